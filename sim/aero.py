@@ -1,0 +1,121 @@
+"""Wing aerodynamics by spanwise strips, in plain floats (per-step code).
+
+Each wing spans along its arm ``a`` (body xy plane) from the hub radius to the motor; its chord is along
+body z (leading edge up, towards the thrust) and its normal is n = z x a. A strip at radius r sits on the
+quarter-chord line (height ``z_qc`` above the CG). Its velocity through the air is the body airspeed plus
+omega x r; the spanwise component is removed, leaving (v_c along the chord, v_n along the normal).
+
+Angle of attack: alpha = atan2(-v_n, v_c): positive when the wing moves towards -n, so that lift, which is
+perpendicular to the local flow, has a +n component at positive alpha. With K = 1/2 rho S |v|:
+    F_chord  = -K (CL v_n + CD v_c)      F_normal = K (CL v_c - CD v_n)
+Drag is along the air's velocity relative to the strip and lift perpendicular to it. The pitching moment
+CM q S c acts about -a (nose-up moves the leading edge towards +n).
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight.airframe import NU_AIR, RHO_AIR, Airframe
+from sim.polars import PolarLookup
+
+TWO_PI = 2.0 * math.pi
+
+
+def wing_aspect_ratio(airframe: Airframe) -> float:
+    """Aspect ratio of a pair of opposite wings: tip-to-tip span squared over their area [-]."""
+    g = airframe.params.geometry
+    span = 2.0 * (g.hub_radius + g.wing_length)
+    return span * span / (2.0 * g.wing_length * g.chord)
+
+
+class Wings:
+    """The four wings (or the quad's arms) of an airframe; :meth:`forces` is the per-step entry."""
+
+    def __init__(self, airframe: Airframe, strips: int | None = None):
+        wp = airframe.params.wing
+        if wp is None:
+            raise ValueError(f"airframe '{airframe.name}' has no wings")
+        g = airframe.params.geometry
+        n = strips or wp.strips
+        dr = g.wing_length / n
+        self.radii = tuple(g.hub_radius + (j + 0.5) * dr for j in range(n))
+        self.chord = g.chord
+        self.strip_area = g.chord * dr
+        self.half_rho_s = 0.5 * RHO_AIR * self.strip_area
+        self.half_rho_sc = self.half_rho_s * g.chord
+        self.z_qc = airframe.quarter_chord_z
+        self.re_per_speed = g.chord / NU_AIR
+        ar = wing_aspect_ratio(airframe) if wp.finite_span else None
+        self.aspect_ratio = ar
+        self.lookup = PolarLookup(wp.airfoil, ar, wp.oswald)
+        for cl, cd, cm in self.lookup.tables:  # one guard sample so index i + 1 is always valid
+            cl.append(cl[-1])
+            cd.append(cd[-1])
+            cm.append(cm[-1])
+        self.arms = tuple((m.arm[0], m.arm[1], m.normal[0], m.normal[1]) for m in airframe.motors)
+        self.mid = len(self.radii) // 2
+        # Diagnostics of the last call, per wing: angle of attack at mid span [rad], force (body) [N].
+        self.alpha_mid = [0.0, 0.0, 0.0, 0.0]
+        self.wing_force = [(0.0, 0.0, 0.0)] * 4
+
+    def forces(self, vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
+        """Total wing force and moment about the CG, body frame [N, N m].
+
+        (vx, vy, vz): body velocity relative to the air [m/s]; (wx, wy, wz): body rates [rad/s].
+        """
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        lk = self.lookup
+        cl_t, cd_t, cm_t = lk.tables[lk.bin_for(speed * self.re_per_speed)]
+        inv_step = lk.inv_step
+        pi = math.pi
+        atan2 = math.atan2
+        sqrt = math.sqrt
+        z = self.z_qc
+        hrs = self.half_rho_s
+        hrsc = self.half_rho_sc
+        radii = self.radii
+        mid_r = radii[self.mid]
+        alpha_mid = self.alpha_mid
+        wing_force = self.wing_force
+        fx = fy = fz = mx = my = mz = 0.0
+        for k, (ax, ay, nx, ny) in enumerate(self.arms):
+            vn_base = nx * vx + ny * vy - z * (wx * ax + wy * ay)
+            wn = wx * nx + wy * ny
+            s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
+            for r in radii:
+                vn = vn_base + wz * r
+                vc = vz - r * wn
+                v2 = vn * vn + vc * vc
+                if v2 < 1e-12:
+                    continue
+                alpha = atan2(-vn, vc)
+                x = (alpha + pi) * inv_step
+                i = int(x)
+                f = x - i
+                c0 = cl_t[i]
+                cl = c0 + f * (cl_t[i + 1] - c0)
+                c0 = cd_t[i]
+                cd = c0 + f * (cd_t[i + 1] - c0)
+                c0 = cm_t[i]
+                s_m += (c0 + f * (cm_t[i + 1] - c0)) * v2
+                kq = hrs * sqrt(v2)
+                f_c = -kq * (cl * vn + cd * vc)
+                f_n = kq * (cl * vc - cd * vn)
+                s_fc += f_c
+                s_fn += f_n
+                s_rfc += r * f_c
+                s_rfn += r * f_n
+                if r == mid_r:
+                    alpha_mid[k] = alpha
+            wfx = s_fn * nx
+            wfy = s_fn * ny
+            wing_force[k] = (wfx, wfy, s_fc)
+            fx += wfx
+            fy += wfy
+            fz += s_fc
+            pitch = z * s_fn + hrsc * s_m
+            mx += -s_rfc * nx - pitch * ax
+            my += -s_rfc * ny - pitch * ay
+            mz += s_rfn
+        return fx, fy, fz, mx, my, mz

@@ -1,0 +1,309 @@
+"""The X-wing plant: 6-DoF rigid body with rotors, wings, body drag, wind, battery, sensors and faults.
+
+``Plant.step(commands)`` advances one fixed step (1 kHz default). No clocks, sockets or global state: time
+is the plant's own ``t``, and every random draw comes from streams seeded by ``PlantConfig.seed``, so
+the same seed and inputs give the same run bit for bit.
+
+Integration (thesis eqs 4.8-4.11): translation by the trapezoidal rule on a semi-implicit velocity update
+(exact for constant acceleration); rotation by the implicit midpoint rule on the body angular momentum
+Pi = J omega with the attitude advanced by the Cayley map of dt * omega_mid. For torque-free motion this
+pair conserves the kinetic energy and the world angular momentum R Pi exactly (up to the fixed-point
+tolerance), which a plain Euler step does not.
+
+Ground: a flat floor at z = 0. While the vehicle rests on its feet and its forces press it down, it
+stays put, level, at its resting height; it leaves as soon as the net vertical force lifts it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from flight.airframe import GRAVITY, RHO_AIR, Airframe
+from flight.rotation import quat_to_matrix, quat_yaw
+from sim.aero import Wings
+from sim.battery import Battery
+from sim.rotor import Rotors
+from sim.sensors import SensorParams, Sensors
+from sim.wind import Wind, WindParams
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    dt: float = 0.001
+    """Integration step [s]."""
+    seed: int = 0
+    """Seed of every random stream (sensors, turbulence)."""
+    aero: bool = True
+    """Wings, body drag and rotor H-force on (False: vacuum, for tests of the rigid body)."""
+    ground: bool = True
+    """Floor at z = 0."""
+    gravity: bool = True
+    strips: int | None = None
+    """Strips per wing (None: the airframe's)."""
+    esc_rate: float = 500.0
+    """ESC telemetry rate [Hz]."""
+    battery_soc: float = 1.0
+    """Initial state of charge [-]."""
+    wind: WindParams = field(default_factory=WindParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+
+    def __post_init__(self):
+        if not (1e-5 <= self.dt <= 0.02):
+            raise ValueError(f"dt must be in [1e-5, 0.02] s (got {self.dt})")
+        if not (0.0 <= self.battery_soc <= 1.0):
+            raise ValueError(f"battery_soc must be in [0, 1] (got {self.battery_soc})")
+        if not (1.0 <= self.esc_rate <= 2000.0):
+            raise ValueError(f"esc_rate must be in [1, 2000] Hz (got {self.esc_rate})")
+
+
+@dataclass(frozen=True)
+class TruthState:
+    """Ground truth at one instant (world ENU, body FLU)."""
+
+    t: float
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    q_wxyz: tuple[float, float, float, float]
+    omega_body: tuple[float, float, float]
+    accel_world: tuple[float, float, float]
+    """Acceleration over the last step [m/s^2]."""
+    motor_krpm: tuple[float, float, float, float]
+    motor_thrust: tuple[float, float, float, float]
+    wing_force_body: tuple[float, float, float]
+    """Total aerodynamic force of the wings, body frame [N]."""
+    wind: tuple[float, float, float]
+    battery_voltage: float
+    battery_current: float
+    battery_soc: float
+    electrical_power: float
+    """Battery output power [W]."""
+    energy: float
+    """Electrical energy drawn so far [J]."""
+    on_ground: bool
+
+
+class Plant:
+    def __init__(self, airframe: Airframe, config: PlantConfig | None = None):
+        self.af = airframe
+        self.cfg = config or PlantConfig()
+        cfg = self.cfg
+        self.dt = cfg.dt
+        self.t = 0.0
+        self.mass = airframe.mass
+        J = airframe.inertia
+        self.J = J
+        self.Jinv = _inv3(J)
+        self.wings = Wings(airframe, cfg.strips) if (airframe.params.wing is not None and cfg.aero) else None
+        self.rotors = Rotors(airframe)
+        self.rotors.aero = cfg.aero
+        bp = airframe.params.battery
+        self.battery = Battery(bp.cells, bp.capacity_mah, bp.internal_resistance, cfg.battery_soc)
+        self.avionics_power = bp.avionics_power
+        self.wind = Wind(cfg.wind, cfg.seed * 104729 + 11)
+        hover_k = airframe.thrust_map.krpm_for_thrust(airframe.hover_thrust)
+        self.sensors = Sensors(cfg.sensors, cfg.seed, hover_k)
+        self.half_rho_cda = 0.5 * RHO_AIR * airframe.params.body.drag_area if cfg.aero else 0.0
+        self.g = GRAVITY if cfg.gravity else 0.0
+        g = airframe.params.geometry
+        self.rest_height = max(0.75 * g.chord + 0.02, 0.08) - airframe.quarter_chord_z
+        """CG height when standing on the floor [m]."""
+        self.esc_period = 1.0 / cfg.esc_rate
+        self._next_esc = 0.0
+        # State.
+        self.p = [0.0, 0.0, self.rest_height if cfg.ground else 0.0]
+        self.v = [0.0, 0.0, 0.0]
+        self.q = [1.0, 0.0, 0.0, 0.0]
+        self.w = [0.0, 0.0, 0.0]
+        self.a = [0.0, 0.0, -self.g]
+        self.on_ground = cfg.ground
+        self.wind_now = (0.0, 0.0, 0.0)
+        self.wing_force = (0.0, 0.0, 0.0)
+        self.wing_moment = (0.0, 0.0, 0.0)
+        self.power = 0.0
+        self.energy = 0.0
+        self.armed = False
+
+    # ---- set-up helpers -------------------------------------------------------------------------
+    def set_state(self, position=None, velocity=None, q_wxyz=None, omega_body=None) -> None:
+        """Place the vehicle (world ENU, body FLU); unspecified parts are kept."""
+        for name, val, n in (("position", position, 3), ("velocity", velocity, 3), ("q_wxyz", q_wxyz, 4),
+                             ("omega_body", omega_body, 3)):
+            if val is not None and (len(val) != n or not all(math.isfinite(x) for x in val)):
+                raise ValueError(f"{name}: expected {n} finite numbers (got {val!r})")
+        if position is not None:
+            self.p = [float(x) for x in position]
+        if velocity is not None:
+            self.v = [float(x) for x in velocity]
+        if q_wxyz is not None:
+            n = math.sqrt(sum(x * x for x in q_wxyz))
+            self.q = [float(x) / n for x in q_wxyz]
+        if omega_body is not None:
+            self.w = [float(x) for x in omega_body]
+        self.on_ground = self.cfg.ground and self.p[2] <= self.rest_height + 1e-9
+
+    def spin_up(self, krpm: float) -> None:
+        """Start the rotors at a speed (e.g. trimmed hover) instead of from rest."""
+        self.rotors.set_speeds(krpm)
+
+    # ---- the step -------------------------------------------------------------------------------
+    def step(self, commands, armed: bool = True) -> None:
+        """Advance one step with normalised motor commands u_1..u_4 in [0, 1] (Betaflight order)."""
+        u0, u1, u2, u3 = commands
+        if not (0.0 <= u0 <= 1.0 and 0.0 <= u1 <= 1.0 and 0.0 <= u2 <= 1.0 and 0.0 <= u3 <= 1.0):
+            raise ValueError(f"motor commands must be finite and in [0, 1] (got {tuple(commands)!r})")
+        self.armed = armed
+        dt = self.dt
+        t = self.t
+        p, v, q, w = self.p, self.v, self.q, self.w
+        qw, qx, qy, qz = q
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix(qw, qx, qy, qz)
+        wind = self.wind.sample(t, dt)
+        self.wind_now = wind
+        # Body-frame airspeed v_a = R^T (v - v_w).
+        ax_, ay_, az_ = v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]
+        bx = r00 * ax_ + r10 * ay_ + r20 * az_
+        by = r01 * ax_ + r11 * ay_ + r21 * az_
+        bz = r02 * ax_ + r12 * ay_ + r22 * az_
+        wx, wy, wz = w
+        # Forces and moments in the body frame.
+        fx, fy, fz, mx, my, mz, p_elec = self.rotors.step(
+            commands, armed, self.battery.voltage, dt, bx, by, bz, wx, wy, wz)
+        if self.wings is not None:
+            afx, afy, afz, amx, amy, amz = self.wings.forces(bx, by, bz, wx, wy, wz)
+            self.wing_force = (afx, afy, afz)
+            self.wing_moment = (amx, amy, amz)
+            fx += afx
+            fy += afy
+            fz += afz
+            mx += amx
+            my += amy
+            mz += amz
+        k = self.half_rho_cda
+        if k > 0.0:
+            k *= math.sqrt(bx * bx + by * by + bz * bz)
+            fx -= k * bx
+            fy -= k * by
+            fz -= k * bz
+        # Battery.
+        p_elec += self.avionics_power
+        self.power = p_elec
+        self.battery.step(p_elec, dt)
+        self.energy += p_elec * dt
+        # Translation: world acceleration, trapezoidal position update.
+        inv_m = 1.0 / self.mass
+        awx = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+        awy = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        awz = (r20 * fx + r21 * fy + r22 * fz) * inv_m - self.g
+        if self.on_ground and awz <= 0.0:
+            # Standing on the feet: the floor carries the weight, friction holds it.
+            self.a = [0.0, 0.0, 0.0]
+            self.v = [0.0, 0.0, 0.0]
+            self.w = [0.0, 0.0, 0.0]
+            self.p[2] = self.rest_height
+            yaw = quat_yaw(qw, qx, qy, qz)
+            self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        else:
+            self.on_ground = False
+            vx1, vy1, vz1 = v[0] + awx * dt, v[1] + awy * dt, v[2] + awz * dt
+            px1 = p[0] + 0.5 * (v[0] + vx1) * dt
+            py1 = p[1] + 0.5 * (v[1] + vy1) * dt
+            pz1 = p[2] + 0.5 * (v[2] + vz1) * dt
+            self.a = [awx, awy, awz]
+            if self.cfg.ground and pz1 <= self.rest_height:
+                # Touch-down: the feet stop the vertical motion.
+                pz1 = self.rest_height
+                self.on_ground = True
+                self.a = [awx, awy, (0.0 - v[2]) / dt]
+                vz1 = 0.0
+            self.p = [px1, py1, pz1]
+            self.v = [vx1, vy1, vz1]
+            self._rotate(mx, my, mz, dt)
+        self.t = t + dt
+        self._sense()
+
+    def _rotate(self, mx: float, my: float, mz: float, dt: float) -> None:
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.J
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self.Jinv
+        wx, wy, wz = self.w
+        # Body angular momentum and the implicit midpoint Pi_m = Pi + dt/2 (Pi_m x w_m + tau).
+        p0x = j00 * wx + j01 * wy + j02 * wz
+        p0y = j10 * wx + j11 * wy + j12 * wz
+        p0z = j20 * wx + j21 * wy + j22 * wz
+        h = 0.5 * dt
+        pmx, pmy, pmz = p0x, p0y, p0z
+        omx, omy, omz = wx, wy, wz
+        for _ in range(8):
+            nx = p0x + h * (pmy * omz - pmz * omy + mx)
+            ny = p0y + h * (pmz * omx - pmx * omz + my)
+            nz = p0z + h * (pmx * omy - pmy * omx + mz)
+            d = abs(nx - pmx) + abs(ny - pmy) + abs(nz - pmz)
+            pmx, pmy, pmz = nx, ny, nz
+            omx = i00 * pmx + i01 * pmy + i02 * pmz
+            omy = i10 * pmx + i11 * pmy + i12 * pmz
+            omz = i20 * pmx + i21 * pmy + i22 * pmz
+            if d <= 1e-15 * (abs(pmx) + abs(pmy) + abs(pmz)) + 1e-300:
+                break
+        p1x, p1y, p1z = 2.0 * pmx - p0x, 2.0 * pmy - p0y, 2.0 * pmz - p0z
+        self.w = [i00 * p1x + i01 * p1y + i02 * p1z,
+                  i10 * p1x + i11 * p1y + i12 * p1z,
+                  i20 * p1x + i21 * p1y + i22 * p1z]
+        # Attitude: q <- q (x) cay(dt w_m), i.e. (1, dt w_m / 2) normalised.
+        cx, cy, cz = h * omx, h * omy, h * omz
+        qw, qx, qy, qz = self.q
+        nw = qw - qx * cx - qy * cy - qz * cz
+        nx = qx + qw * cx + qy * cz - qz * cy
+        ny = qy + qw * cy + qz * cx - qx * cz
+        nz = qz + qw * cz + qx * cy - qy * cx
+        inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self.q = [nw * inv, nx * inv, ny * inv, nz * inv]
+
+    def _sense(self) -> None:
+        t = self.t
+        s = self.sensors
+        qw, qx, qy, qz = self.q
+        r = quat_to_matrix(qw, qx, qy, qz)
+        ax, ay, az = self.a[0], self.a[1], self.a[2] + self.g
+        spec = (r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
+                r[2] * ax + r[5] * ay + r[8] * az)
+        s.sample_imu(t, self.dt, spec, tuple(self.w), self.rotors.krpm, self.rotors.angle)
+        if t + 1e-9 >= self._next_esc:
+            self._next_esc += self.esc_period
+            s.sample_esc(t, self.rotors.krpm, self.battery.voltage, self.battery.current)
+        s.sample_mocap(t, self.p, self.q)
+
+    # ---- outputs --------------------------------------------------------------------------------
+    def truth(self) -> TruthState:
+        b = self.battery
+        return TruthState(
+            t=self.t, position=tuple(self.p), velocity=tuple(self.v), q_wxyz=tuple(self.q),
+            omega_body=tuple(self.w), accel_world=tuple(self.a), motor_krpm=tuple(self.rotors.krpm),
+            motor_thrust=tuple(self.rotors.thrust), wing_force_body=self.wing_force, wind=self.wind_now,
+            battery_voltage=b.voltage, battery_current=b.current, battery_soc=b.soc,
+            electrical_power=self.power, energy=self.energy, on_ground=self.on_ground,
+        )  # type: ignore[arg-type]
+
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy [J]."""
+        v, w, J = self.v, self.w, self.J
+        jw = [sum(J[i][k] * w[k] for k in range(3)) for i in range(3)]
+        return 0.5 * self.mass * sum(x * x for x in v) + 0.5 * sum(w[i] * jw[i] for i in range(3))
+
+    def angular_momentum_world(self) -> tuple[float, float, float]:
+        """R J omega about the CG, world frame [kg m^2/s]."""
+        w, J = self.w, self.J
+        jw = [sum(J[i][k] * w[k] for k in range(3)) for i in range(3)]
+        r = quat_to_matrix(*self.q)
+        return (r[0] * jw[0] + r[1] * jw[1] + r[2] * jw[2], r[3] * jw[0] + r[4] * jw[1] + r[5] * jw[2],
+                r[6] * jw[0] + r[7] * jw[1] + r[8] * jw[2])
+
+
+def _inv3(m):
+    (a, b, c), (d, e, f), (g, h, i) = m
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det) < 1e-18:
+        raise ValueError("inertia tensor is singular")
+    inv = 1.0 / det
+    return ((inv * (e * i - f * h), inv * (c * h - b * i), inv * (b * f - c * e)),
+            (inv * (f * g - d * i), inv * (a * i - c * g), inv * (c * d - a * f)),
+            (inv * (d * h - e * g), inv * (b * g - a * h), inv * (a * e - b * d)))

@@ -1,0 +1,152 @@
+"""Rotors: first-order speed lag, thrust map with voltage dependence, tilt, H-force, power and torque.
+
+Per motor and step (plain floats):
+- speed k [kRPM] relaxes towards k_ss = (a_u u + b_u) V / V_ref with time constant tau (exact discretisation);
+- thrust T = T_map(k) (thesis fig 8.1) times (1 - thrust loss) for the motor-fault option;
+- H-force: -c_H T v_edge, the drag of the disc in edgewise flow (v_edge: the local airspeed in the disc plane);
+- power from momentum theory: the induced velocity v_i solves Glauert's
+  v_i sqrt(v_e^2 + (v_a + v_i)^2) = T / (2 rho A) with v_a the speed along the thrust axis;
+  P_shaft = T (v_a + v_i) (not below 0) + P_profile, with P_profile = (1/FM - 1) T^1.5 / sqrt(2 rho A)
+  (1 + 4.65 mu^2), so that in hover P_shaft = T^1.5 / (FM sqrt(2 rho A)) exactly;
+- reaction torque (P_shaft / Omega + I_r dOmega/dt) along the tilted thrust axis, sign by spin direction.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight.airframe import RHO_AIR, Airframe
+
+KRPM_TO_RAD_S = 1000.0 * 2.0 * math.pi / 60.0
+
+
+def induced_velocity(thrust: float, v_axial: float, v_edge: float, area: float, guess: float = -1.0) -> float:
+    """Glauert induced velocity [m/s] for thrust [N] with axial and edgewise inflow [m/s]; Newton steps.
+
+    ``guess`` < 0 starts from the hover value. Valid outside the vortex-ring state; clamped to [0, 4 v_h].
+    """
+    if thrust <= 0.0:
+        return 0.0
+    c = thrust / (2.0 * RHO_AIR * area)
+    vh = math.sqrt(c)
+    v = vh if guess < 0.0 else guess
+    for _ in range(30):
+        u = v_axial + v
+        s = math.sqrt(v_edge * v_edge + u * u)
+        f = v * s - c
+        df = s + (v * u / s if s > 1e-9 else 0.0)
+        step = f / df if df > 1e-9 else 0.0
+        v -= step
+        if v < 0.0:
+            v = 0.0
+        if abs(step) < 1e-9 * (vh + 1.0):
+            break
+    return min(v, 4.0 * vh)
+
+
+class Rotors:
+    """The four rotors of an airframe and their state (speeds, induced velocities, phases)."""
+
+    def __init__(self, airframe: Airframe):
+        rp = airframe.params.rotor
+        self.af = airframe
+        self.tm = airframe.thrust_map
+        self.tau = rp.time_constant
+        self.area = airframe.rotor_area
+        self.tip_radius = 0.5 * rp.prop_diameter
+        self.k_profile = (1.0 / rp.figure_of_merit - 1.0) / math.sqrt(2.0 * RHO_AIR * self.area)
+        self.inv_2rhoa = 1.0 / (2.0 * RHO_AIR * self.area)
+        self.c_h = rp.h_force_coeff
+        self.i_r = rp.rotor_inertia
+        self.inv_eta = 1.0 / rp.motor_esc_efficiency
+        self.geom = tuple((m.position, m.thrust_axis, m.spin) for m in airframe.motors)
+        self.krpm = [0.0, 0.0, 0.0, 0.0]
+        self.v_induced = [0.0, 0.0, 0.0, 0.0]
+        self.angle = [0.0, 0.0, 0.0, 0.0]
+        self.thrust = [0.0, 0.0, 0.0, 0.0]
+        self.shaft_power = [0.0, 0.0, 0.0, 0.0]
+        self.thrust_loss = [0.0, 0.0, 0.0, 0.0]
+        """Fault: fraction of each motor's thrust lost (0 healthy, 1 no thrust)."""
+        self.aero = True
+        """False: no H-force (aerodynamic damping off); power uses hover inflow."""
+        self._lag_dt = -1.0
+        self._lag = 0.0
+
+    def set_speeds(self, krpm: float) -> None:
+        """Start every rotor spinning at ``krpm`` (e.g. trimmed hover)."""
+        for i in range(4):
+            self.krpm[i] = krpm
+
+    def step(self, commands, spinning: bool, voltage: float, dt: float,
+             vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
+        """Advance the speeds and return (force, moment) on the body [N, N m] and electrical power [W].
+
+        (vx, vy, vz): body velocity relative to the air; (wx, wy, wz): body rates.
+        """
+        if dt != self._lag_dt:
+            self._lag_dt = dt
+            self._lag = 1.0 - math.exp(-dt / self.tau)
+        lag = self._lag
+        tm = self.tm
+        ta, tb, tc, k0 = tm.a, tm.b, tm.c, tm.krpm_zero_thrust
+        vscale = voltage / tm.v_ref
+        slope, offset = tm.rpm_slope, tm.rpm_offset
+        sqrt = math.sqrt
+        k_prof, inv2 = self.k_profile, self.inv_2rhoa
+        c_h, i_r, aero = self.c_h, self.i_r, self.aero
+        krpm, vind, thrusts, powers, loss, angles = (self.krpm, self.v_induced, self.thrust,
+                                                     self.shaft_power, self.thrust_loss, self.angle)
+        inv_tip = 1.0 / self.tip_radius
+        fx = fy = fz = mx = my = mz = 0.0
+        p_total = 0.0
+        two_pi = 2.0 * math.pi
+        for i, ((px, py, pz), (tx, ty, tz), spin) in enumerate(self.geom):
+            k_old = krpm[i]
+            k_ss = (slope * commands[i] + offset) * vscale if spinning else 0.0
+            k = k_old + (k_ss - k_old) * lag
+            krpm[i] = k
+            omega = k * KRPM_TO_RAD_S
+            angles[i] = (angles[i] + spin * omega * dt) % two_pi
+            t = ((ta * k + tb) * k + tc) * (1.0 - loss[i]) if k > k0 else 0.0
+            thrusts[i] = t
+            # Local air velocity at the rotor: v + omega x p.
+            lx = vx + wy * pz - wz * py
+            ly = vy + wz * px - wx * pz
+            lz = vz + wx * py - wy * px
+            va = lx * tx + ly * ty + lz * tz
+            ex, ey, ez = lx - va * tx, ly - va * ty, lz - va * tz
+            ve = sqrt(ex * ex + ey * ey + ez * ez)
+            if not aero:
+                va = ve = 0.0
+            # Force: thrust along the axis, H-force against the edgewise flow.
+            h = c_h * t if aero else 0.0
+            rfx, rfy, rfz = t * tx - h * ex, t * ty - h * ey, t * tz - h * ez
+            fx += rfx
+            fy += rfy
+            fz += rfz
+            if t > 0.0:
+                # Glauert inflow, warm-started from the last step (two Newton steps suffice).
+                c = t * inv2
+                v = vind[i] if vind[i] > 0.0 else sqrt(c)
+                for _ in range(2):
+                    u = va + v
+                    s = sqrt(ve * ve + u * u)
+                    df = s + v * u / s if s > 1e-9 else 1.0
+                    v -= (v * s - c) / df
+                    if v < 0.0:
+                        v = 0.0
+                vind[i] = v
+                mu = ve * inv_tip / omega if omega > 1.0 else 0.0
+                p_ind = t * (va + v)
+                p = (p_ind if p_ind > 0.0 else 0.0) + k_prof * t * sqrt(t) * (1.0 + 4.65 * mu * mu)
+            else:
+                vind[i] = 0.0
+                p = 0.0
+            powers[i] = p
+            p_total += p
+            q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * KRPM_TO_RAD_S / dt
+            q *= spin
+            mx += py * rfz - pz * rfy + q * tx
+            my += pz * rfx - px * rfz + q * ty
+            mz += px * rfy - py * rfx + q * tz
+        return fx, fy, fz, mx, my, mz, p_total * self.inv_eta

@@ -1,0 +1,85 @@
+"""Wind at the vehicle: constant, turbulence (first-order Gauss-Markov per axis), discrete 1-cosine gusts.
+
+World frame (ENU), velocities of the air [m/s]. Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Gust:
+    """A 1-cosine gust: the air speeds up by ``peak`` over ``duration`` seconds from ``start``."""
+
+    start: float
+    """Start time [s]."""
+    duration: float
+    """Rise and fall time [s]."""
+    peak: tuple[float, float, float]
+    """Peak wind added, world frame [m/s]."""
+
+    def __post_init__(self):
+        vals = (self.start, self.duration, *self.peak)
+        if not all(math.isfinite(x) for x in vals):
+            raise ValueError(f"gust: every number must be finite (got {vals})")
+        if not (0.01 <= self.duration <= 600.0):
+            raise ValueError(f"gust.duration must be in [0.01, 600] s (got {self.duration})")
+
+
+@dataclass(frozen=True)
+class WindParams:
+    constant: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Mean wind, world frame [m/s]."""
+    turbulence: float = 0.0
+    """Standard deviation of each turbulence component [m/s]."""
+    turbulence_time: float = 1.0
+    """Correlation time of the turbulence [s]."""
+    gusts: tuple[Gust, ...] = field(default_factory=tuple)
+
+    def __post_init__(self):
+        if not all(math.isfinite(x) for x in self.constant) or any(abs(x) > 40.0 for x in self.constant):
+            raise ValueError(f"wind.constant: each component must be finite, |w| <= 40 m/s (got {self.constant})")
+        if not (0.0 <= self.turbulence <= 10.0):
+            raise ValueError(f"wind.turbulence must be in [0, 10] m/s (got {self.turbulence})")
+        if not (0.01 <= self.turbulence_time <= 100.0):
+            raise ValueError(f"wind.turbulence_time must be in [0.01, 100] s (got {self.turbulence_time})")
+
+
+class Wind:
+    def __init__(self, params: WindParams, seed: int = 0):
+        self.params = params
+        self.rng = random.Random(seed)
+        self.turb = [0.0, 0.0, 0.0]
+        self.gusts: list[Gust] = list(params.gusts)
+        self.constant = list(params.constant)
+
+    def add_gust(self, gust: Gust) -> None:
+        self.gusts.append(gust)
+
+    def sample(self, t: float, dt: float) -> tuple[float, float, float]:
+        """Advance the turbulence by ``dt`` and return the wind at time ``t`` [m/s]."""
+        wx, wy, wz = self.constant
+        sigma = self.params.turbulence
+        if sigma > 0.0:
+            tau = self.params.turbulence_time
+            a = dt / tau
+            b = sigma * math.sqrt(2.0 * a)
+            g = self.rng.gauss
+            tb = self.turb
+            tb[0] += -a * tb[0] + b * g(0.0, 1.0)
+            tb[1] += -a * tb[1] + b * g(0.0, 1.0)
+            tb[2] += -a * tb[2] + b * g(0.0, 1.0)
+            wx += tb[0]
+            wy += tb[1]
+            wz += tb[2]
+        for gust in self.gusts:
+            s = t - gust.start
+            if 0.0 <= s <= gust.duration:
+                k = 0.5 * (1.0 - math.cos(2.0 * math.pi * s / gust.duration))
+                wx += k * gust.peak[0]
+                wy += k * gust.peak[1]
+                wz += k * gust.peak[2]
+        return wx, wy, wz
