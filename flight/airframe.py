@@ -98,6 +98,10 @@ class RotorParams(_Strict):
         0.008, ge=0.0, le=0.1, description="rotor H-force per thrust per edgewise speed [1/(m/s)]"
     )
     rotor_inertia: float = Field(2.5e-5, ge=0.0, le=1e-2, description="prop and bell about the shaft [kg m^2]")
+    zero_thrust_advance_ratio: float = Field(
+        0.60, ge=0.0, le=2.0,
+        description="advance ratio J = V/(n D) at which axial inflow cancels the thrust; 0: static map only [-]",
+    )
 
 
 class BodyParams(_Strict):

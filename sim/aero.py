@@ -5,11 +5,12 @@ body z (leading edge up, towards the thrust) and its normal is n = z x a. A stri
 quarter-chord line (height ``z_qc`` above the CG). Its velocity through the air is the body airspeed plus
 omega x r; the spanwise component is removed, leaving (v_c along the chord, v_n along the normal).
 
-Angle of attack: alpha = atan2(-v_n, v_c): positive when the wing moves towards -n, so that lift, which is
-perpendicular to the local flow, has a +n component at positive alpha. With K = 1/2 rho S |v|:
+Angle of attack: alpha = atan2(-v_n, v_c), v_n measured along the wing's upper-side normal n' = sigma n
+(sigma = +-1: the upper surface faces body -x, i.e. up in wing-borne flight along +x); alpha is positive
+when the wing moves towards -n', so that lift, perpendicular to the local flow, has a +n' component. With K = 1/2 rho S |v|:
     F_chord  = -K (CL v_n + CD v_c)      F_normal = K (CL v_c - CD v_n)
 Drag is along the air's velocity relative to the strip and lift perpendicular to it. The pitching moment
-CM q S c acts about -a (nose-up moves the leading edge towards +n).
+CM q S c acts about -sigma a (nose-up moves the leading edge towards +n').
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 
 from flight.airframe import NU_AIR, RHO_AIR, Airframe
-from sim.polars import PolarLookup
+from sim.polars import polar_lookup
 
 TWO_PI = 2.0 * math.pi
 
@@ -48,12 +49,14 @@ class Wings:
         self.re_per_speed = g.chord / NU_AIR
         ar = wing_aspect_ratio(airframe) if wp.finite_span else None
         self.aspect_ratio = ar
-        self.lookup = PolarLookup(wp.airfoil, ar, wp.oswald)
-        for cl, cd, cm in self.lookup.tables:  # one guard sample so index i + 1 is always valid
-            cl.append(cl[-1])
-            cd.append(cd[-1])
-            cm.append(cm[-1])
-        self.arms = tuple((m.arm[0], m.arm[1], m.normal[0], m.normal[1]) for m in airframe.motors)
+        self.lookup = polar_lookup(wp.airfoil, ar, wp.oswald)
+        # Each wing's upper (suction) side faces body -x: up when the vehicle pitches forward to fly along
+        # +x. sigma = +1 when that side is the +n side; a cambered section's lift then helps in cruise.
+        self.arms = tuple(
+            (m.arm[0], m.arm[1], s * m.normal[0], s * m.normal[1], s)
+            for m in airframe.motors
+            for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),)
+        )
         self.mid = len(self.radii) // 2
         # Diagnostics of the last call, per wing: angle of attack at mid span [rad], force (body) [N].
         self.alpha_mid = [0.0, 0.0, 0.0, 0.0]
@@ -64,9 +67,9 @@ class Wings:
 
         (vx, vy, vz): body velocity relative to the air [m/s]; (wx, wy, wz): body rates [rad/s].
         """
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         lk = self.lookup
-        cl_t, cd_t, cm_t = lk.tables[lk.bin_for(speed * self.re_per_speed)]
+        tables = lk.tables
+        re_k = self.re_per_speed
         inv_step = lk.inv_step
         pi = math.pi
         atan2 = math.atan2
@@ -79,12 +82,18 @@ class Wings:
         alpha_mid = self.alpha_mid
         wing_force = self.wing_force
         fx = fy = fz = mx = my = mz = 0.0
-        for k, (ax, ay, nx, ny) in enumerate(self.arms):
-            vn_base = nx * vx + ny * vy - z * (wx * ax + wy * ay)
-            wn = wx * nx + wy * ny
+        for k, (ax, ay, nx, ny, sig) in enumerate(self.arms):
+            # (nx, ny): the upper-side normal n' = sigma n; rates enter through the geometric normal.
+            vn_base = nx * vx + ny * vy - sig * z * (wx * ax + wy * ay)
+            wzs = sig * wz
+            wn = sig * (wx * nx + wy * ny)
+            # Reynolds number of the flow in the chord plane at mid span picks the polar.
+            vn = vn_base + wzs * mid_r
+            vc = vz - mid_r * wn
+            cl_t, cd_t, cm_t = tables[lk.bin_for(sqrt(vn * vn + vc * vc) * re_k)]
             s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
             for r in radii:
-                vn = vn_base + wz * r
+                vn = vn_base + wzs * r
                 vc = vz - r * wn
                 v2 = vn * vn + vc * vc
                 if v2 < 1e-12:
@@ -114,8 +123,8 @@ class Wings:
             fx += wfx
             fy += wfy
             fz += s_fc
-            pitch = z * s_fn + hrsc * s_m
-            mx += -s_rfc * nx - pitch * ax
-            my += -s_rfc * ny - pitch * ay
-            mz += s_rfn
+            pitch = sig * (z * s_fn + hrsc * s_m)
+            mx += -sig * s_rfc * nx - pitch * ax
+            my += -sig * s_rfc * ny - pitch * ay
+            mz += sig * s_rfn
         return fx, fy, fz, mx, my, mz

@@ -231,7 +231,9 @@ class PolarLookup:
         for b in range(bins):
             re = math.exp(self.log_re_lo + (b / self.inv_log_step if bins > 1 else 0.0))
             p = section_polar(key, re, aspect_ratio, oswald)
-            self.tables.append((p.cl.tolist(), p.cd.tolist(), p.cm.tolist()))
+            # One guard sample at the end so per-step code may always read index i + 1.
+            cl, cd, cm = p.cl.tolist(), p.cd.tolist(), p.cm.tolist()
+            self.tables.append((cl + cl[-1:], cd + cd[-1:], cm + cm[-1:]))
 
     def bin_for(self, re: float) -> int:
         """Index of the Reynolds bin nearest ``re`` (clamped to the tables' range)."""
@@ -239,3 +241,9 @@ class PolarLookup:
             return 0
         b = int((math.log(re) - self.log_re_lo) * self.inv_log_step + 0.5)
         return 0 if b < 0 else (self.bins - 1 if b >= self.bins else b)
+
+
+@lru_cache(maxsize=32)
+def polar_lookup(key: str, aspect_ratio: float | None, oswald: float) -> PolarLookup:
+    """Shared, read-only lookup tables (building them takes tens of milliseconds)."""
+    return PolarLookup(key, aspect_ratio, oswald)

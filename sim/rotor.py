@@ -2,12 +2,16 @@
 
 Per motor and step (plain floats):
 - speed k [kRPM] relaxes towards k_ss = (a_u u + b_u) V / V_ref with time constant tau (exact discretisation);
-- thrust T = T_map(k) (thesis fig 8.1) times (1 - thrust loss) for the motor-fault option;
+- thrust T = T_map(k) (thesis fig 8.1, static) times the axial-inflow factor 1 - J/J_0 (J = v_a/(n D), the
+  advance ratio, J_0 where the thrust vanishes; capped at 1.25 in descent) times (1 - thrust loss) for the
+  motor-fault option. The controller knows only the static map: in fast flight along the thrust axis the
+  real thrust at a given RPM is lower, one of the unmodelled effects INDI must absorb;
 - H-force: -c_H T v_edge, the drag of the disc in edgewise flow (v_edge: the local airspeed in the disc plane);
 - power from momentum theory: the induced velocity v_i solves Glauert's
   v_i sqrt(v_e^2 + (v_a + v_i)^2) = T / (2 rho A) with v_a the speed along the thrust axis;
-  P_shaft = T (v_a + v_i) (not below 0) + P_profile, with P_profile = (1/FM - 1) T^1.5 / sqrt(2 rho A)
-  (1 + 4.65 mu^2), so that in hover P_shaft = T^1.5 / (FM sqrt(2 rho A)) exactly;
+  P_shaft = T (v_a + v_i) (not below 0) + P_profile, with P_profile = (1/FM - 1) T_s^1.5 / sqrt(2 rho A)
+  (1 + 4.65 mu^2) where T_s is the static thrust at the current speed (so profile power grows as Omega^3),
+  and in hover P_shaft = T^1.5 / (FM sqrt(2 rho A)) exactly;
 - reaction torque (P_shaft / Omega + I_r dOmega/dt) along the tilted thrust axis, sign by spin direction.
 """
 
@@ -59,6 +63,9 @@ class Rotors:
         self.c_h = rp.h_force_coeff
         self.i_r = rp.rotor_inertia
         self.inv_eta = 1.0 / rp.motor_esc_efficiency
+        # Inflow factor 1 - v_a / (J0 n D) = 1 - v_a * inflow_k / k with k in kRPM (0: off).
+        j0 = rp.zero_thrust_advance_ratio
+        self.inflow_k = 0.0 if j0 <= 0.0 else 1.0 / (j0 * rp.prop_diameter * 1000.0 / 60.0)
         self.geom = tuple((m.position, m.thrust_axis, m.spin) for m in airframe.motors)
         self.krpm = [0.0, 0.0, 0.0, 0.0]
         self.v_induced = [0.0, 0.0, 0.0, 0.0]
@@ -71,6 +78,32 @@ class Rotors:
         """False: no H-force (aerodynamic damping off); power uses hover inflow."""
         self._lag_dt = -1.0
         self._lag = 0.0
+
+    def krpm_for_thrust(self, thrust: float, v_axial: float) -> float:
+        """Speed [kRPM] at which a rotor gives ``thrust`` [N] with axial inflow ``v_axial`` [m/s]."""
+        tm = self.tm
+        if thrust <= 0.0:
+            return tm.krpm_zero_thrust
+        k = tm.krpm_for_thrust(thrust)
+        if self.inflow_k <= 0.0:
+            return k
+        lo, hi = tm.krpm_zero_thrust, max(k, 1.0)
+        while self._thrust_at(hi, v_axial) < thrust and hi < 1e3:
+            hi *= 1.5
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if self._thrust_at(mid, v_axial) < thrust:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    def _thrust_at(self, k: float, v_axial: float) -> float:
+        t = self.tm.thrust(k)
+        if t <= 0.0 or self.inflow_k <= 0.0:
+            return t
+        fac = 1.0 - v_axial * self.inflow_k / k
+        return t * min(max(fac, 0.0), 1.25)
 
     def set_speeds(self, krpm: float) -> None:
         """Start every rotor spinning at ``krpm`` (e.g. trimmed hover)."""
@@ -97,6 +130,7 @@ class Rotors:
         krpm, vind, thrusts, powers, loss, angles = (self.krpm, self.v_induced, self.thrust,
                                                      self.shaft_power, self.thrust_loss, self.angle)
         inv_tip = 1.0 / self.tip_radius
+        inflow_k = self.inflow_k
         fx = fy = fz = mx = my = mz = 0.0
         p_total = 0.0
         two_pi = 2.0 * math.pi
@@ -107,8 +141,7 @@ class Rotors:
             krpm[i] = k
             omega = k * KRPM_TO_RAD_S
             angles[i] = (angles[i] + spin * omega * dt) % two_pi
-            t = ((ta * k + tb) * k + tc) * (1.0 - loss[i]) if k > k0 else 0.0
-            thrusts[i] = t
+            t_static = ((ta * k + tb) * k + tc) if k > k0 else 0.0
             # Local air velocity at the rotor: v + omega x p.
             lx = vx + wy * pz - wz * py
             ly = vy + wz * px - wx * pz
@@ -118,6 +151,11 @@ class Rotors:
             ve = sqrt(ex * ex + ey * ey + ez * ez)
             if not aero:
                 va = ve = 0.0
+            t = t_static * (1.0 - loss[i])
+            if t > 0.0 and inflow_k > 0.0:
+                fac = 1.0 - va * inflow_k / k
+                t *= 0.0 if fac < 0.0 else (1.25 if fac > 1.25 else fac)
+            thrusts[i] = t
             # Force: thrust along the axis, H-force against the edgewise flow.
             h = c_h * t if aero else 0.0
             rfx, rfy, rfz = t * tx - h * ex, t * ty - h * ey, t * tz - h * ez
@@ -138,10 +176,10 @@ class Rotors:
                 vind[i] = v
                 mu = ve * inv_tip / omega if omega > 1.0 else 0.0
                 p_ind = t * (va + v)
-                p = (p_ind if p_ind > 0.0 else 0.0) + k_prof * t * sqrt(t) * (1.0 + 4.65 * mu * mu)
+                p = (p_ind if p_ind > 0.0 else 0.0) + k_prof * t_static * sqrt(t_static) * (1.0 + 4.65 * mu * mu)
             else:
                 vind[i] = 0.0
-                p = 0.0
+                p = k_prof * t_static * sqrt(t_static)
             powers[i] = p
             p_total += p
             q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * KRPM_TO_RAD_S / dt

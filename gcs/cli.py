@@ -1,0 +1,242 @@
+"""The ``xwing`` command line.
+
+Exit codes: 0 success, 1 the question has no answer (e.g. no steady flight at that speed), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+
+EXIT_OK, EXIT_NO_RESULT, EXIT_BAD_INPUT = 0, 1, 2
+MAX_RANGE_POINTS = 4000
+
+
+class UsageError(ValueError):
+    """Bad command-line input: reported on stderr, exit code 2."""
+
+
+def parse_range(text: str, name: str, lo: float, hi: float) -> list[float]:
+    """'V' or 'START:STOP:STEP' (STOP included) -> values, each checked against [lo, hi]."""
+    parts = text.split(":")
+    try:
+        nums = [float(p) for p in parts]
+    except ValueError:
+        raise UsageError(f"{name}: '{text}' is not a number or START:STOP:STEP") from None
+    if not all(math.isfinite(x) for x in nums):
+        raise UsageError(f"{name}: '{text}' contains a non-finite number")
+    if len(nums) == 1:
+        values = nums
+    elif len(nums) == 3:
+        start, stop, step = nums
+        if step <= 0:
+            raise UsageError(f"{name}: step must be > 0 (got {step:g})")
+        if stop < start:
+            raise UsageError(f"{name}: stop {stop:g} is below start {start:g}")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        if n > MAX_RANGE_POINTS:
+            raise UsageError(f"{name}: {n} points, more than the limit {MAX_RANGE_POINTS}")
+        values = [start + i * step for i in range(n)]
+    else:
+        raise UsageError(f"{name}: '{text}' must be V or START:STOP:STEP")
+    for v in values:
+        if not (lo <= v <= hi):
+            raise UsageError(f"{name}: {v:g} is outside the limit [{lo:g}, {hi:g}]")
+    return values
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
+    out = ["  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True))]
+    out.append("  ".join("-" * w for w in widths))
+    out += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(out)
+
+
+def _airframe(name: str):
+    from flight.airframe import AirframeError, get_airframe
+
+    try:
+        return get_airframe(name)
+    except AirframeError as err:
+        raise UsageError(str(err)) from None
+
+
+# ---- xwing trim ---------------------------------------------------------------------------------
+def cmd_trim(args: argparse.Namespace) -> int:
+    from sim.trim import Trimmer
+
+    speeds = parse_range(args.speed, "--speed", 0.0, 40.0)
+    af = _airframe(args.airframe)
+    trimmer = Trimmer(af)
+    cmp = Trimmer(_airframe(args.compare)) if args.compare else None
+    if args.heading_sweep:
+        headings = parse_range(args.heading_sweep, "--heading-sweep", -360.0, 360.0)
+        if len(speeds) != 1:
+            raise UsageError("--heading-sweep needs a single --speed")
+        jobs = [(speeds[0], h) for h in headings]
+    else:
+        if not (math.isfinite(args.heading) and abs(args.heading) <= 360.0):
+            raise UsageError(f"--heading: {args.heading:g} is outside the limit [-360, 360]")
+        jobs = [(v, args.heading) for v in speeds]
+    results = []
+    progress = len(jobs) > 8 and not args.json and sys.stderr.isatty()
+    for n, (v, h) in enumerate(jobs, start=1):
+        pts = trimmer.equilibria(v, h)
+        feasible = [p for p in pts if p.feasible]
+        best = min(feasible, key=lambda p: p.electrical_power) if feasible else None
+        ref = cmp.best(v, 0.0) if cmp else None
+        results.append((v, h, pts, best, ref))
+        if progress:
+            print(f"\rtrim {n}/{len(jobs)}", end="", file=sys.stderr, flush=True)
+    if progress:
+        print("\r" + " " * 20 + "\r", end="", file=sys.stderr)
+
+    if args.json:
+        out = []
+        for v, h, pts, best, ref in results:
+            entry = {"speed": v, "heading_deg": h, "best": best.as_dict() if best else None}
+            if args.all:
+                entry["equilibria"] = [p.as_dict() for p in pts]
+            if cmp:
+                entry["compare"] = ref.as_dict() if ref else None
+                entry["saving_percent"] = (
+                    100.0 * (1.0 - best.electrical_power / ref.electrical_power) if best and ref else None
+                )
+            out.append(entry)
+        print(json.dumps({"airframe": af.name, "mass": af.mass, "weight": af.weight,
+                          "compare": cmp.af.name if cmp else None, "points": out}, indent=2))
+    else:
+        print(f"{af.name}: mass {af.mass:.3f} kg, weight {af.weight:.2f} N, "
+              f"max thrust {4 * af.max_thrust:.1f} N at {af.params.rotor.v_ref:g} V")
+        headers = ["V m/s", "head deg", "tilt deg", "roll deg", "alpha deg (1..4)", "lift N", "lift %",
+                   "thrust N (1..4)", "P W", "J/m"]
+        if cmp:
+            headers += [f"{cmp.af.name} W", "saving %"]
+        rows = []
+        for v, h, pts, best, ref in results:
+            shown = pts if args.all else ([best] if best else [])
+            if not shown:
+                row = [f"{v:.1f}", f"{h:.0f}", "no steady level flight"] + [""] * (len(headers) - 3)
+                rows.append(row)
+                continue
+            for p in shown:
+                mark = "*" if (args.all and p is best) else ""
+                row = [f"{v:.1f}", f"{h:.0f}", f"{p.tilt_deg:.1f}{mark}", f"{p.roll_deg:.1f}",
+                       " ".join(f"{a:.1f}" for a in p.wing_alpha_deg) or "-", f"{p.wing_lift:.1f}",
+                       f"{100 * p.lift_share:.0f}", " ".join(f"{t:.2f}" for t in p.motor_thrust),
+                       f"{p.electrical_power:.0f}" + ("" if p.feasible else " (infeasible)"),
+                       "inf" if not math.isfinite(p.energy_per_metre) else f"{p.energy_per_metre:.1f}"]
+                if cmp:
+                    row += [f"{ref.electrical_power:.0f}" if ref else "-",
+                            f"{100 * (1 - p.electrical_power / ref.electrical_power):.0f}" if ref else "-"]
+                rows.append(row)
+        print(_table(headers, rows))
+        if args.all:
+            print("* minimum-power equilibrium")
+    if len(jobs) == 1 and results[0][3] is None:
+        print(f"no feasible steady level flight at {jobs[0][0]:g} m/s", file=sys.stderr)
+        return EXIT_NO_RESULT
+    return EXIT_OK
+
+
+# ---- xwing aero ---------------------------------------------------------------------------------
+def cmd_aero(args: argparse.Namespace) -> int:
+    from sim.polars import PolarError, available_sections, section_polar
+
+    if args.airfoil not in available_sections():
+        raise UsageError(f"--airfoil: unknown '{args.airfoil}'; known: {', '.join(available_sections())}")
+    alphas = parse_range(args.alpha, "--alpha", -180.0, 180.0)
+    if not (math.isfinite(args.re) and 1e3 <= args.re <= 1e7):
+        raise UsageError(f"--re: {args.re:g} is outside the limit [1e3, 1e7]")
+    try:
+        polar = section_polar(args.airfoil, args.re, args.aspect_ratio, args.oswald)
+    except PolarError as err:
+        raise UsageError(str(err)) from None
+    cl, cd, cm = polar.at(alphas)
+    if args.json:
+        print(json.dumps({"airfoil": args.airfoil, "re": args.re, "aspect_ratio": args.aspect_ratio,
+                          "alpha_deg": alphas, "cl": cl.tolist(), "cd": cd.tolist(), "cm": cm.tolist()},
+                         indent=2))
+        return EXIT_OK
+    span = "section (2D)" if args.aspect_ratio is None else f"wing, AR {args.aspect_ratio:g}"
+    print(f"{args.airfoil} at Re {args.re:.3g}, {span}")
+    rows = [[f"{a:.2f}", f"{l:.4f}", f"{d:.4f}", f"{m:.4f}", f"{l / d:.1f}"]
+            for a, l, d, m in zip(alphas, cl, cd, cm, strict=True)]
+    print(_table(["alpha deg", "CL", "CD", "CM", "L/D"], rows))
+    return EXIT_OK
+
+
+# ---- entry --------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    from flight.airframe import available_airframes
+
+    names = ", ".join(available_airframes())
+    p = argparse.ArgumentParser(prog="xwing", description="X-wing quadrotor: simulator, flight stack, ground station")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    t = sub.add_parser("trim", help="steady level flight: attitude, thrust, power, J/m",
+                       description="Trim the simulated airframe in steady level flight at an airspeed.",
+                       epilog="examples:\n  xwing trim --airframe xwing-naca0015 --speed 12\n"
+                              "  xwing trim --airframe xwing-naca0015 --speed 0:16:1 --compare quad\n"
+                              "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("--airframe", default="xwing-naca0015", help=f"name or TOML path ({names})")
+    t.add_argument("--speed", default="12", help="airspeed V or START:STOP:STEP [m/s], 0..40 (default 12)")
+    t.add_argument("--heading", type=float, default=0.0,
+                   help="flight direction in the body frame [deg]: 0 between the front arms (default)")
+    t.add_argument("--heading-sweep", metavar="START:STOP:STEP", help="trim against heading at one speed")
+    t.add_argument("--compare", metavar="AIRFRAME", help="add another airframe's power and the saving (e.g. quad)")
+    t.add_argument("--all", action="store_true", help="show every equilibrium, not only the minimum-power one")
+    t.add_argument("--json", action="store_true", help="machine-readable output")
+    t.set_defaults(func=cmd_trim)
+
+    a = sub.add_parser("aero", help="airfoil polar over the full angle range",
+                       description="Print a section (or finite-wing) polar from the simulator's tables.",
+                       epilog="example:\n  xwing aero --airfoil naca0015 --alpha -180:180:5 --re 2e5",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    a.add_argument("--airfoil", default="naca0015", help="naca0015, ag25 or rod")
+    a.add_argument("--alpha", default="-20:20:1", help="angle A or START:STOP:STEP [deg], -180..180")
+    a.add_argument("--re", type=float, default=2e5, help="Reynolds number (default 2e5)")
+    a.add_argument("--aspect-ratio", type=float, default=None, help="apply the finite-wing correction")
+    a.add_argument("--oswald", type=float, default=0.85, help="span efficiency with --aspect-ratio")
+    a.add_argument("--json", action="store_true", help="machine-readable output")
+    a.set_defaults(func=cmd_aero)
+    return p
+
+
+RANGE_OPTIONS = ("--alpha", "--speed", "--heading", "--heading-sweep")
+
+
+def _glue_negative_values(argv: list[str]) -> list[str]:
+    """Let '--alpha -180:180:5' through: argparse would take '-180:180:5' for an option."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok in RANGE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") and len(argv[i + 1]) > 1 \
+                and (argv[i + 1][1].isdigit() or argv[i + 1][1] == "."):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(_glue_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except UsageError as err:
+        print(f"xwing {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
