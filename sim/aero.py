@@ -7,7 +7,8 @@ omega x r; the spanwise component is removed, leaving (v_c along the chord, v_n 
 
 Angle of attack: alpha = atan2(-v_n, v_c), v_n measured along the wing's upper-side normal n' = sigma n
 (sigma = +-1: the upper surface faces body -x, i.e. up in wing-borne flight along +x); alpha is positive
-when the wing moves towards -n', so that lift, perpendicular to the local flow, has a +n' component. With K = 1/2 rho S |v|:
+when the wing moves towards -n', so that lift, perpendicular to the local flow, has a +n' component.
+With K = 1/2 rho S |v|:
     F_chord  = -K (CL v_n + CD v_c)      F_normal = K (CL v_c - CD v_n)
 Drag is along the air's velocity relative to the strip and lift perpendicular to it. The pitching moment
 CM q S c acts about -sigma a (nose-up moves the leading edge towards +n').
@@ -16,6 +17,7 @@ CM q S c acts about -sigma a (nose-up moves the leading edge towards +n').
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 
 from flight.airframe import NU_AIR, RHO_AIR, Airframe
 from sim.polars import polar_lookup
@@ -58,20 +60,25 @@ class Wings:
             for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),)
         )
         self.mid = len(self.radii) // 2
-        # Diagnostics of the last call, per wing: angle of attack at mid span [rad], force (body) [N].
-        self.alpha_mid = [0.0, 0.0, 0.0, 0.0]
+        self.edges2 = self.lookup.edges_speed2(self.re_per_speed)
+        # Diagnostics of the last call, per wing: mid-span chord-plane flow (v_n', v_c) [m/s], force (body) [N].
+        self.mid_flow = [(0.0, 1.0)] * 4
         self.wing_force = [(0.0, 0.0, 0.0)] * 4
+
+    @property
+    def alpha_mid(self) -> list[float]:
+        """Angle of attack of each wing at mid span in the last :meth:`forces` call [rad]."""
+        return [math.atan2(-vn, vc) for vn, vc in self.mid_flow]
 
     def forces(self, vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
         """Total wing force and moment about the CG, body frame [N, N m].
 
         (vx, vy, vz): body velocity relative to the air [m/s]; (wx, wy, wz): body rates [rad/s].
         """
-        lk = self.lookup
-        tables = lk.tables
-        re_k = self.re_per_speed
-        inv_step = lk.inv_step
-        pi = math.pi
+        tables = self.lookup.tables
+        edges = self.edges2
+        inv_step = self.lookup.inv_step
+        offset = math.pi * inv_step
         atan2 = math.atan2
         sqrt = math.sqrt
         z = self.z_qc
@@ -79,7 +86,7 @@ class Wings:
         hrsc = self.half_rho_sc
         radii = self.radii
         mid_r = radii[self.mid]
-        alpha_mid = self.alpha_mid
+        mid_flow = self.mid_flow
         wing_force = self.wing_force
         fx = fy = fz = mx = my = mz = 0.0
         for k, (ax, ay, nx, ny, sig) in enumerate(self.arms):
@@ -87,27 +94,23 @@ class Wings:
             vn_base = nx * vx + ny * vy - sig * z * (wx * ax + wy * ay)
             wzs = sig * wz
             wn = sig * (wx * nx + wy * ny)
-            # Reynolds number of the flow in the chord plane at mid span picks the polar.
+            # The chord-plane flow at mid span picks the Reynolds-number table.
             vn = vn_base + wzs * mid_r
             vc = vz - mid_r * wn
-            cl_t, cd_t, cm_t = tables[lk.bin_for(sqrt(vn * vn + vc * vc) * re_k)]
+            mid_flow[k] = (vn, vc)
+            tab = tables[bisect_right(edges, vn * vn + vc * vc)]
             s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
             for r in radii:
                 vn = vn_base + wzs * r
                 vc = vz - r * wn
                 v2 = vn * vn + vc * vc
-                if v2 < 1e-12:
-                    continue
-                alpha = atan2(-vn, vc)
-                x = (alpha + pi) * inv_step
+                x = atan2(-vn, vc) * inv_step + offset
                 i = int(x)
                 f = x - i
-                c0 = cl_t[i]
-                cl = c0 + f * (cl_t[i + 1] - c0)
-                c0 = cd_t[i]
-                cd = c0 + f * (cd_t[i + 1] - c0)
-                c0 = cm_t[i]
-                s_m += (c0 + f * (cm_t[i + 1] - c0)) * v2
+                l0, dl, d0, dd, m0, dm = tab[i]
+                cl = l0 + f * dl
+                cd = d0 + f * dd
+                s_m += (m0 + f * dm) * v2
                 kq = hrs * sqrt(v2)
                 f_c = -kq * (cl * vn + cd * vc)
                 f_n = kq * (cl * vc - cd * vn)
@@ -115,8 +118,6 @@ class Wings:
                 s_fn += f_n
                 s_rfc += r * f_c
                 s_rfn += r * f_n
-                if r == mid_r:
-                    alpha_mid[k] = alpha
             wfx = s_fn * nx
             wfy = s_fn * ny
             wing_force[k] = (wfx, wfy, s_fc)

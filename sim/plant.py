@@ -114,6 +114,8 @@ class Plant:
         self.p = [0.0, 0.0, self.rest_height if cfg.ground else 0.0]
         self.v = [0.0, 0.0, 0.0]
         self.q = [1.0, 0.0, 0.0, 0.0]
+        self._R = quat_to_matrix(1.0, 0.0, 0.0, 0.0)
+        """Rotation matrix of q, row-major, kept in step with q."""
         self.w = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, -self.g]
         self.on_ground = cfg.ground
@@ -140,6 +142,7 @@ class Plant:
             self.q = [float(x) / n for x in q_wxyz]
         if omega_body is not None:
             self.w = [float(x) for x in omega_body]
+        self._R = quat_to_matrix(*self.q)
         self.on_ground = self.cfg.ground and self.p[2] <= self.rest_height + 1e-9
 
     def spin_up(self, krpm: float) -> None:
@@ -155,9 +158,8 @@ class Plant:
         self.armed = armed
         dt = self.dt
         t = self.t
-        p, v, q, w = self.p, self.v, self.q, self.w
-        qw, qx, qy, qz = q
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_matrix(qw, qx, qy, qz)
+        p, v, w = self.p, self.v, self.w
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
         wind = self.wind.sample(t, dt)
         self.wind_now = wind
         # Body-frame airspeed v_a = R^T (v - v_w).
@@ -201,8 +203,9 @@ class Plant:
             self.v = [0.0, 0.0, 0.0]
             self.w = [0.0, 0.0, 0.0]
             self.p[2] = self.rest_height
-            yaw = quat_yaw(qw, qx, qy, qz)
+            yaw = quat_yaw(*self.q)
             self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+            self._R = quat_to_matrix(*self.q)
         else:
             self.on_ground = False
             vx1, vy1, vz1 = v[0] + awx * dt, v[1] + awy * dt, v[2] + awz * dt
@@ -233,17 +236,14 @@ class Plant:
         h = 0.5 * dt
         pmx, pmy, pmz = p0x, p0y, p0z
         omx, omy, omz = wx, wy, wz
-        for _ in range(8):
-            nx = p0x + h * (pmy * omz - pmz * omy + mx)
-            ny = p0y + h * (pmz * omx - pmx * omz + my)
-            nz = p0z + h * (pmx * omy - pmy * omx + mz)
-            d = abs(nx - pmx) + abs(ny - pmy) + abs(nz - pmz)
-            pmx, pmy, pmz = nx, ny, nz
+        # Fixed point: each pass shrinks the error by ~dt |omega| / 2 (1e-3 at 2 rad/s), so four passes leave
+        # ~1e-12 relative; the energy test (1e-6 over 10 s) bounds what this costs.
+        for _ in range(4):
+            pmx, pmy, pmz = (p0x + h * (pmy * omz - pmz * omy + mx), p0y + h * (pmz * omx - pmx * omz + my),
+                             p0z + h * (pmx * omy - pmy * omx + mz))
             omx = i00 * pmx + i01 * pmy + i02 * pmz
             omy = i10 * pmx + i11 * pmy + i12 * pmz
             omz = i20 * pmx + i21 * pmy + i22 * pmz
-            if d <= 1e-15 * (abs(pmx) + abs(pmy) + abs(pmz)) + 1e-300:
-                break
         p1x, p1y, p1z = 2.0 * pmx - p0x, 2.0 * pmy - p0y, 2.0 * pmz - p0z
         self.w = [i00 * p1x + i01 * p1y + i02 * p1z,
                   i10 * p1x + i11 * p1y + i12 * p1z,
@@ -256,13 +256,14 @@ class Plant:
         ny = qy + qw * cy + qz * cx - qx * cz
         nz = qz + qw * cz + qx * cy - qy * cx
         inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = [nw * inv, nx * inv, ny * inv, nz * inv]
+        nw, nx, ny, nz = nw * inv, nx * inv, ny * inv, nz * inv
+        self.q = [nw, nx, ny, nz]
+        self._R = quat_to_matrix(nw, nx, ny, nz)
 
     def _sense(self) -> None:
         t = self.t
         s = self.sensors
-        qw, qx, qy, qz = self.q
-        r = quat_to_matrix(qw, qx, qy, qz)
+        r = self._R
         ax, ay, az = self.a[0], self.a[1], self.a[2] + self.g
         spec = (r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
                 r[2] * ax + r[5] * ay + r[8] * az)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +69,7 @@ def available_sections() -> list[str]:
     return sorted([p.stem for p in AIRFOIL_DIR.glob("*.toml")] + ["rod"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_section(key: str) -> Section:
     """Load a section by key ('naca0015', 'ag25', 'rod')."""
     if key == "rod":
@@ -213,8 +213,8 @@ def section_polar(key: str, re: float, aspect_ratio: float | None = None, oswald
 class PolarLookup:
     """Per-step polar lookup: tables in plain lists at log-spaced Reynolds bins.
 
-    ``table(re)`` returns (cl, cd, cm) lists on a uniform grid starting at -pi with step
-    ``step_rad``; per-step code indexes them directly (see sim/aero.py).
+    ``tables[bin]`` is a list of rows (cl, dcl, cd, dcd, cm, dcm) on a uniform grid starting at -pi with step
+    ``step_rad``; per-step code indexes it directly (see sim/aero.py).
     """
 
     def __init__(self, key: str, aspect_ratio: float | None, oswald: float, bins: int = 25):
@@ -231,9 +231,20 @@ class PolarLookup:
         for b in range(bins):
             re = math.exp(self.log_re_lo + (b / self.inv_log_step if bins > 1 else 0.0))
             p = section_polar(key, re, aspect_ratio, oswald)
-            # One guard sample at the end so per-step code may always read index i + 1.
+            # Per grid point (cl, dcl, cd, dcd, cm, dcm): value and step to the next point, so per-step code
+            # interpolates with one list index; a last guard row makes index n - 1 safe too.
             cl, cd, cm = p.cl.tolist(), p.cd.tolist(), p.cm.tolist()
-            self.tables.append((cl + cl[-1:], cd + cd[-1:], cm + cm[-1:]))
+            rows = [(cl[i], cl[i + 1] - cl[i], cd[i], cd[i + 1] - cd[i], cm[i], cm[i + 1] - cm[i])
+                    for i in range(len(cl) - 1)]
+            rows.append((cl[-1], 0.0, cd[-1], 0.0, cm[-1], 0.0))
+            self.tables.append(rows)
+        # Squared chord-plane speed at each bin boundary, for bisect in per-step code: bin_for_speed2.
+        self.re_edges = [math.exp(self.log_re_lo + (b + 0.5) / self.inv_log_step) for b in range(bins - 1)] \
+            if bins > 1 else []
+
+    def edges_speed2(self, re_per_speed: float) -> list[float]:
+        """Bin boundaries as squared speed for a chord: bisect_right(edges, v^2) is the bin index."""
+        return [(re / re_per_speed) ** 2 for re in self.re_edges]
 
     def bin_for(self, re: float) -> int:
         """Index of the Reynolds bin nearest ``re`` (clamped to the tables' range)."""

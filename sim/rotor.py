@@ -55,6 +55,7 @@ class Rotors:
         rp = airframe.params.rotor
         self.af = airframe
         self.tm = airframe.thrust_map
+        self.k0 = self.tm.krpm_zero_thrust
         self.tau = rp.time_constant
         self.area = airframe.rotor_area
         self.tip_radius = 0.5 * rp.prop_diameter
@@ -121,7 +122,7 @@ class Rotors:
             self._lag = 1.0 - math.exp(-dt / self.tau)
         lag = self._lag
         tm = self.tm
-        ta, tb, tc, k0 = tm.a, tm.b, tm.c, tm.krpm_zero_thrust
+        ta, tb, tc, k0 = tm.a, tm.b, tm.c, self.k0
         vscale = voltage / tm.v_ref
         slope, offset = tm.rpm_slope, tm.rpm_offset
         sqrt = math.sqrt
@@ -163,16 +164,15 @@ class Rotors:
             fy += rfy
             fz += rfz
             if t > 0.0:
-                # Glauert inflow, warm-started from the last step (two Newton steps suffice).
+                # Glauert inflow: one Newton step a tick from the last tick's value (quadratic convergence
+                # and a 1 ms step keep it within 1e-6 of the root in flight; trim iterates to convergence).
                 c = t * inv2
                 v = vind[i] if vind[i] > 0.0 else sqrt(c)
-                for _ in range(2):
-                    u = va + v
-                    s = sqrt(ve * ve + u * u)
-                    df = s + v * u / s if s > 1e-9 else 1.0
-                    v -= (v * s - c) / df
-                    if v < 0.0:
-                        v = 0.0
+                u = va + v
+                s = sqrt(ve * ve + u * u)
+                v -= (v * s - c) / (s + v * u / s if s > 1e-9 else 1.0)
+                if v < 0.0:
+                    v = 0.0
                 vind[i] = v
                 mu = ve * inv_tip / omega if omega > 1.0 else 0.0
                 p_ind = t * (va + v)

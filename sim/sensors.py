@@ -1,15 +1,18 @@
 """Sensors: IMU (noise, bias random walk, motor vibration), ESC telemetry with delay, mocap pose.
 
 Each noise source draws from its own seeded stream, so one effect switched on or off leaves the others'
-samples unchanged, and the same seed gives the same samples bit for bit.
+samples unchanged, and the same seed gives the same samples bit for bit. Samples are NamedTuples: immutable
+like frozen dataclasses but cheap enough to build a thousand times a second.
 """
 
 from __future__ import annotations
 
 import math
-import random
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
+
+from sim.noise import normal_stream, uniform_stream
 
 
 @dataclass(frozen=True)
@@ -59,8 +62,7 @@ class SensorParams:
             raise ValueError(f"sensors.mocap_dropout must be in [0, 1] (got {self.mocap_dropout})")
 
 
-@dataclass(frozen=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     t: float
     """Sample time [s]."""
     accel: tuple[float, float, float]
@@ -69,8 +71,7 @@ class ImuSample:
     """Angular rate, body FLU [rad/s]."""
 
 
-@dataclass(frozen=True)
-class EscSample:
+class EscSample(NamedTuple):
     t: float
     """Time the values were measured (before the delay) [s]."""
     rpm: tuple[float, float, float, float]
@@ -81,8 +82,7 @@ class EscSample:
     """Battery current [A]."""
 
 
-@dataclass(frozen=True)
-class MocapSample:
+class MocapSample(NamedTuple):
     t: float
     """Time the pose was captured (before the latency) [s]."""
     position: tuple[float, float, float]
@@ -94,10 +94,11 @@ class MocapSample:
 class Sensors:
     def __init__(self, params: SensorParams, seed: int, hover_krpm: float):
         self.p = params
-        self.rng_imu = random.Random(seed * 7919 + 1)
-        self.rng_bias = random.Random(seed * 7919 + 2)
-        self.rng_esc = random.Random(seed * 7919 + 3)
-        self.rng_mocap = random.Random(seed * 7919 + 4)
+        self.n_imu = normal_stream(seed * 7919 + 1)
+        self.n_bias = normal_stream(seed * 7919 + 2)
+        self.n_esc = normal_stream(seed * 7919 + 3)
+        self.n_mocap = normal_stream(seed * 7919 + 4)
+        self.u_mocap = uniform_stream(seed * 7919 + 5)
         self.accel_bias = [0.0, 0.0, 0.0]
         self.gyro_bias = [0.0, 0.0, 0.0]
         self.inv_hover_k2 = 1.0 / (hover_krpm * hover_krpm)
@@ -119,18 +120,25 @@ class Sensors:
         if not p.noise:
             self.imu = ImuSample(t, accel, gyro)
             return
-        g = self.rng_imu.gauss
-        gb = self.rng_bias.gauss
-        sa = p.accel_bias_walk * math.sqrt(dt)
-        sg = p.gyro_bias_walk * math.sqrt(dt)
+        g = self.n_imu
+        gb = self.n_bias
+        sdt = math.sqrt(dt)
+        sa = p.accel_bias_walk * sdt
+        sg = p.gyro_bias_walk * sdt
         ab, gbias = self.accel_bias, self.gyro_bias
-        for i in range(3):
-            ab[i] += sa * gb(0.0, 1.0)
-            gbias[i] += sg * gb(0.0, 1.0)
+        ab[0] += sa * gb()
+        ab[1] += sa * gb()
+        ab[2] += sa * gb()
+        gbias[0] += sg * gb()
+        gbias[1] += sg * gb()
+        gbias[2] += sg * gb()
         vx = vy = vz = 0.0
         cos, sin = math.cos, math.sin
-        for k, ang in zip(krpm, angles, strict=True):
-            amp = k * k * self.inv_hover_k2
+        inv = self.inv_hover_k2
+        for i in range(4):
+            k = krpm[i]
+            ang = angles[i]
+            amp = k * k * inv
             c, s = cos(ang), sin(ang)
             vx += amp * c
             vy += amp * s
@@ -139,23 +147,27 @@ class Sensors:
         an, gn = p.accel_noise, p.gyro_noise
         self.imu = ImuSample(
             t,
-            (accel[0] + ab[0] + av * vx + an * g(0.0, 1.0),
-             accel[1] + ab[1] + av * vy + an * g(0.0, 1.0),
-             accel[2] + ab[2] + av * vz + an * g(0.0, 1.0)),
-            (gyro[0] + gbias[0] + gv * vy + gn * g(0.0, 1.0),
-             gyro[1] + gbias[1] + gv * vx + gn * g(0.0, 1.0),
-             gyro[2] + gbias[2] + gn * g(0.0, 1.0)),
+            (accel[0] + ab[0] + av * vx + an * g(),
+             accel[1] + ab[1] + av * vy + an * g(),
+             accel[2] + ab[2] + av * vz + an * g()),
+            (gyro[0] + gbias[0] + gv * vy + gn * g(),
+             gyro[1] + gbias[1] + gv * vx + gn * g(),
+             gyro[2] + gbias[2] + gn * g()),
         )
 
     def sample_esc(self, t, krpm, voltage, current) -> None:
         p = self.p
         if p.noise:
-            g = self.rng_esc.gauss
-            rpm = tuple(max(0.0, 1000.0 * k + p.esc_rpm_noise * g(0.0, 1.0)) for k in krpm)
-            voltage += p.esc_voltage_noise * g(0.0, 1.0)
-            current += p.esc_current_noise * g(0.0, 1.0)
+            g = self.n_esc
+            sr = p.esc_rpm_noise
+            r0, r1, r2, r3 = (1000.0 * krpm[0] + sr * g(), 1000.0 * krpm[1] + sr * g(),
+                              1000.0 * krpm[2] + sr * g(), 1000.0 * krpm[3] + sr * g())
+            rpm = (r0 if r0 > 0.0 else 0.0, r1 if r1 > 0.0 else 0.0, r2 if r2 > 0.0 else 0.0,
+                   r3 if r3 > 0.0 else 0.0)
+            voltage += p.esc_voltage_noise * g()
+            current += p.esc_current_noise * g()
         else:
-            rpm = tuple(1000.0 * k for k in krpm)
+            rpm = (1000.0 * krpm[0], 1000.0 * krpm[1], 1000.0 * krpm[2], 1000.0 * krpm[3])
         q = self.esc_queue
         q.append(EscSample(t, rpm, voltage, current))  # type: ignore[arg-type]
         while q and q[0].t <= t - p.esc_delay + 1e-9:
@@ -167,16 +179,14 @@ class Sensors:
         self.mocap_new = False
         if t + 1e-9 >= self.next_mocap:
             self.next_mocap += self.mocap_period
-            rng = self.rng_mocap
-            lost = self.mocap_lost or (p.mocap_dropout > 0.0 and rng.random() < p.mocap_dropout)
+            lost = self.mocap_lost or (p.mocap_dropout > 0.0 and self.u_mocap() < p.mocap_dropout)
             if not lost:
                 if p.noise:
-                    g = rng.gauss
+                    g = self.n_mocap
                     sp, sa = p.mocap_position_noise, 0.5 * p.mocap_attitude_noise
-                    pos = (position[0] + sp * g(0.0, 1.0), position[1] + sp * g(0.0, 1.0),
-                           position[2] + sp * g(0.0, 1.0))
+                    pos = (position[0] + sp * g(), position[1] + sp * g(), position[2] + sp * g())
                     w, x, y, z = q_wxyz
-                    ex, ey, ez = sa * g(0.0, 1.0), sa * g(0.0, 1.0), sa * g(0.0, 1.0)
+                    ex, ey, ez = sa * g(), sa * g(), sa * g()
                     # q (x) (1, e): a small body-frame attitude error.
                     qn = (w - x * ex - y * ey - z * ez, x + w * ex + y * ez - z * ey,
                           y + w * ey + z * ex - x * ez, z + w * ez + x * ey - y * ex)

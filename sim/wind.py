@@ -6,8 +6,9 @@ World frame (ENU), velocities of the air [m/s]. Deterministic for a seed.
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass, field
+
+from sim.noise import normal_stream
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class WindParams:
 class Wind:
     def __init__(self, params: WindParams, seed: int = 0):
         self.params = params
-        self.rng = random.Random(seed)
+        self.normal = normal_stream(seed)
         self.turb = [0.0, 0.0, 0.0]
         self.gusts: list[Gust] = list(params.gusts)
         self.constant = list(params.constant)
@@ -67,11 +68,11 @@ class Wind:
             tau = self.params.turbulence_time
             a = dt / tau
             b = sigma * math.sqrt(2.0 * a)
-            g = self.rng.gauss
+            g = self.normal
             tb = self.turb
-            tb[0] += -a * tb[0] + b * g(0.0, 1.0)
-            tb[1] += -a * tb[1] + b * g(0.0, 1.0)
-            tb[2] += -a * tb[2] + b * g(0.0, 1.0)
+            tb[0] += -a * tb[0] + b * g()
+            tb[1] += -a * tb[1] + b * g()
+            tb[2] += -a * tb[2] + b * g()
             wx += tb[0]
             wy += tb[1]
             wz += tb[2]
