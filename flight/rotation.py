@@ -64,3 +64,27 @@ def rotate_inverse(q: Quat, v: tuple[float, float, float]) -> tuple[float, float
     return (r[0] * v[0] + r[3] * v[1] + r[6] * v[2],
             r[1] * v[0] + r[4] * v[1] + r[7] * v[2],
             r[2] * v[0] + r[5] * v[1] + r[8] * v[2])
+
+
+def matrix_to_quat(r) -> Quat:
+    """Unit quaternion (w, x, y, z), w >= 0, of a 3x3 rotation matrix given as rows (Shepperd's method)."""
+    m00, m01, m02 = r[0][0], r[0][1], r[0][2]
+    m10, m11, m12 = r[1][0], r[1][1], r[1][2]
+    m20, m21, m22 = r[2][0], r[2][1], r[2][2]
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    if q[0] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    n = math.sqrt(sum(c * c for c in q))
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
