@@ -120,8 +120,7 @@ def cmd_trim(args: argparse.Namespace) -> int:
         for v, h, pts, best, ref in results:
             shown = pts if args.all else ([best] if best else [])
             if not shown:
-                row = [f"{v:.1f}", f"{h:.0f}", "no steady level flight"] + [""] * (len(headers) - 3)
-                rows.append(row)
+                rows.append([f"{v:.1f}", f"{h:.0f}", "none"] + ["-"] * (len(headers) - 3))
                 continue
             for p in shown:
                 mark = "*" if (args.all and p is best) else ""
@@ -135,6 +134,8 @@ def cmd_trim(args: argparse.Namespace) -> int:
                             f"{100 * (1 - p.electrical_power / ref.electrical_power):.0f}" if ref else "-"]
                 rows.append(row)
         print(_table(headers, rows))
+        if any(r[3] is None for r in results):
+            print("none: no feasible steady level flight at that speed and heading")
         if args.all:
             print("* minimum-power equilibrium")
     if len(jobs) == 1 and results[0][3] is None:
