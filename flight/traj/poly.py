@@ -1,0 +1,128 @@
+"""Piecewise polynomials in normalised segment time, and sampling of the flat outputs.
+
+Segment i runs for ``durations[i]`` seconds; on it p(t) = sum_j c[i, j] tau^j with tau = (t - t_i) / T_i in
+[0, 1]. Normalised time keeps the coefficients the size of the motion (metres), whatever the durations, so
+the solver's matrices stay well conditioned and the JSON stays readable.
+
+Two samplers: :meth:`Piecewise.sample` (numpy, many times at once, for plots and checks) and
+:meth:`Piecewise.eval_scalar` (plain floats, Horner, for the control loop).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def derivative_table(m: int, orders: int) -> np.ndarray:
+    """F[d, j] = j! / (j - d)!: the factor of c_j tau^(j - d) in the d-th derivative (0 for j < d)."""
+    F = np.zeros((orders + 1, m))
+    for d in range(orders + 1):
+        for j in range(d, m):
+            F[d, j] = math.factorial(j) / math.factorial(j - d)
+    return F
+
+
+@dataclass(frozen=True)
+class Piecewise:
+    """``coeffs`` shape (N, m, D): N segments, m = order + 1 coefficients, D axes; ``durations`` shape (N,)."""
+
+    durations: np.ndarray
+    coeffs: np.ndarray
+
+    def __post_init__(self):
+        d = np.asarray(self.durations, float)
+        c = np.asarray(self.coeffs, float)
+        if d.ndim != 1 or c.ndim != 3 or c.shape[0] != d.shape[0] or d.shape[0] < 1:
+            raise ValueError(f"piecewise: durations (N,) and coeffs (N, m, D) disagree: {d.shape} vs {c.shape}")
+        if not (np.all(np.isfinite(d)) and np.all(d > 0)):
+            raise ValueError("piecewise: every segment duration must be finite and > 0")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("piecewise: coefficients must be finite")
+        object.__setattr__(self, "durations", d)
+        object.__setattr__(self, "coeffs", c)
+        object.__setattr__(self, "_starts", np.concatenate([[0.0], np.cumsum(d)]))
+        object.__setattr__(self, "_starts_list", self._starts.tolist())
+        object.__setattr__(self, "_c_list", c.tolist())
+        object.__setattr__(self, "_t_list", d.tolist())
+        object.__setattr__(self, "_F", derivative_table(c.shape[1], c.shape[1] - 1).tolist())
+
+    @property
+    def duration(self) -> float:
+        return float(self._starts[-1])
+
+    @property
+    def segments(self) -> int:
+        return int(self.durations.shape[0])
+
+    @property
+    def order(self) -> int:
+        return int(self.coeffs.shape[1]) - 1
+
+    @property
+    def axes(self) -> int:
+        return int(self.coeffs.shape[2])
+
+    @property
+    def starts(self) -> np.ndarray:
+        """Start time of each segment and the end time, shape (N + 1,)."""
+        return self._starts
+
+    def segment_index(self, t: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(self._starts, t, side="right") - 1, 0, self.segments - 1)
+
+    def sample(self, t, derivatives: int = 0) -> np.ndarray:
+        """Values at times t (clamped to [0, duration]): shape (derivatives + 1, len(t), D)."""
+        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.duration)
+        i = self.segment_index(t)
+        T = self.durations[i]
+        tau = (t - self._starts[i]) / T
+        m = self.coeffs.shape[1]
+        F = derivative_table(m, derivatives)
+        powers = tau[:, None] ** np.arange(m)[None, :]  # (n, m)
+        out = np.empty((derivatives + 1, t.shape[0], self.axes))
+        c = self.coeffs[i]  # (n, m, D)
+        for d in range(derivatives + 1):
+            shifted = np.zeros_like(powers)
+            shifted[:, d:] = powers[:, : m - d]
+            out[d] = np.einsum("nj,nj,njk->nk", shifted, np.broadcast_to(F[d], shifted.shape), c) / T[:, None] ** d
+        return out
+
+    def eval_scalar(self, t: float, derivatives: int, out: list[list[float]] | None = None) -> list[list[float]]:
+        """Plain-float sample at one time: out[d][axis] for d = 0..derivatives (Horner per derivative)."""
+        starts = self._starts_list
+        if t <= 0.0:
+            i, tau = 0, 0.0
+        elif t >= starts[-1]:
+            i, tau = len(self._t_list) - 1, 1.0
+        else:
+            i = bisect_right(starts, t) - 1
+            tau = (t - starts[i]) / self._t_list[i]
+        T = self._t_list[i]
+        c = self._c_list[i]
+        m = len(c)
+        D = len(c[0])
+        res = out if out is not None else [[0.0] * D for _ in range(derivatives + 1)]
+        inv_t = 1.0 / T
+        scale = 1.0
+        for d in range(derivatives + 1):
+            Fd = self._F[d] if d < m else [0.0] * m
+            for a in range(D):
+                acc = 0.0
+                for j in range(m - 1, d - 1, -1):
+                    acc = acc * tau + Fd[j] * c[j][a]
+                res[d][a] = acc * scale
+            scale *= inv_t
+        return res
+
+    def boundary_jumps(self, derivatives: int) -> np.ndarray:
+        """Jump of each derivative 0..derivatives at each interior knot, shape (N - 1, derivatives + 1, D)."""
+        F = derivative_table(self.coeffs.shape[1], derivatives)
+        T = self.durations
+        end = np.einsum("dj,njk->ndk", F, self.coeffs) / T[:, None, None] ** np.arange(derivatives + 1)[None, :, None]
+        start = np.stack([math.factorial(d) * self.coeffs[:, d, :] for d in range(derivatives + 1)], axis=1)
+        start = start / T[:, None, None] ** np.arange(derivatives + 1)[None, :, None]
+        return start[1:] - end[:-1]
