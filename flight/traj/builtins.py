@@ -252,9 +252,9 @@ def racetrack(length: float = 30.0, width: float = 10.0, speed: float = 8.0, lap
         p = np.empty((len(s), 2))
         head = np.empty(len(s))
         kap = np.zeros(len(s))
-        for part, (s0, sign, x0, y0, h0) in enumerate(
-            [(0.0, 0, -L / 2, -width / 2, 0.0), (L, 1, L / 2, -width / 2, 0.0),
-             (L + Lt, 0, L / 2, width / 2, math.pi), (2 * L + Lt, 1, -L / 2, width / 2, math.pi)]
+        for part, (s0, x0, y0, h0) in enumerate(
+            [(0.0, -L / 2, -width / 2, 0.0), (L, L / 2, -width / 2, 0.0),
+             (L + Lt, L / 2, width / 2, math.pi), (2 * L + Lt, -L / 2, width / 2, math.pi)]
         ):
             seg_len = L if part % 2 == 0 else Lt
             m = (s >= s0) & (s < s0 + seg_len) if part < 3 else (s >= s0)

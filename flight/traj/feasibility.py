@@ -113,7 +113,8 @@ class Violation:
     unit: str
 
     def message(self) -> str:
-        return f"{self.check}: worst {self.worst:.3g} {self.unit} at t = {self.time:.2f} s (limit {self.limit:.3g} {self.unit})"
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.check}: worst {self.worst:.3g}{unit} at t = {self.time:.2f} s (limit {self.limit:.3g}{unit})"
 
 
 @dataclass(frozen=True)
