@@ -48,7 +48,7 @@ class Piecewise:
         object.__setattr__(self, "_starts_list", self._starts.tolist())
         object.__setattr__(self, "_c_list", c.tolist())
         object.__setattr__(self, "_t_list", d.tolist())
-        object.__setattr__(self, "_F", derivative_table(c.shape[1], c.shape[1] - 1).tolist())
+        object.__setattr__(self, "_cache", {})
 
     @property
     def duration(self) -> float:
@@ -91,8 +91,26 @@ class Piecewise:
             out[d] = np.einsum("nj,nj,njk->nk", shifted, np.broadcast_to(F[d], shifted.shape), c) / T[:, None] ** d
         return out
 
-    def eval_scalar(self, t: float, derivatives: int, out: list[list[float]] | None = None) -> list[list[float]]:
-        """Plain-float sample at one time: out[d][axis] for d = 0..derivatives (Horner per derivative)."""
+    def _scalar_matrix(self, i: int, derivatives: int) -> np.ndarray:
+        """Per segment: rows (d, axis), columns powers of tau, so that M @ tau^0..m-1 gives every value."""
+        key = (i, derivatives)
+        cache = self._cache
+        M = cache.get(key)
+        if M is None:
+            m, D = self.coeffs.shape[1], self.coeffs.shape[2]
+            F = derivative_table(m, derivatives)
+            T = self.durations[i]
+            M = np.zeros(((derivatives + 1) * D, m))
+            for d in range(derivatives + 1):
+                for j in range(d, m):
+                    M[d * D:(d + 1) * D, j - d] = F[d, j] * self.coeffs[i, j, :] / T**d
+            if len(cache) > 4096:
+                cache.clear()
+            cache[key] = M
+        return M
+
+    def eval_scalar(self, t: float, derivatives: int) -> list[list[float]]:
+        """Plain-float sample at one time (clamped): out[d][axis] for d = 0..derivatives."""
         starts = self._starts_list
         if t <= 0.0:
             i, tau = 0, 0.0
@@ -101,22 +119,14 @@ class Piecewise:
         else:
             i = bisect_right(starts, t) - 1
             tau = (t - starts[i]) / self._t_list[i]
-        T = self._t_list[i]
-        c = self._c_list[i]
-        m = len(c)
-        D = len(c[0])
-        res = out if out is not None else [[0.0] * D for _ in range(derivatives + 1)]
-        inv_t = 1.0 / T
-        scale = 1.0
-        for d in range(derivatives + 1):
-            Fd = self._F[d] if d < m else [0.0] * m
-            for a in range(D):
-                acc = 0.0
-                for j in range(m - 1, d - 1, -1):
-                    acc = acc * tau + Fd[j] * c[j][a]
-                res[d][a] = acc * scale
-            scale *= inv_t
-        return res
+        M = self._scalar_matrix(i, derivatives)
+        m = M.shape[1]
+        pw = [1.0] * m
+        for j in range(1, m):
+            pw[j] = pw[j - 1] * tau
+        vals = (M @ np.array(pw)).tolist()
+        D = self.coeffs.shape[2]
+        return [vals[d * D:(d + 1) * D] for d in range(derivatives + 1)]
 
     def boundary_jumps(self, derivatives: int) -> np.ndarray:
         """Jump of each derivative 0..derivatives at each interior knot, shape (N - 1, derivatives + 1, D)."""

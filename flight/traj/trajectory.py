@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Annotated, Literal, NamedTuple
 
@@ -71,6 +72,14 @@ class Trajectory:
             raise ValueError("yaw polynomial must be one axis on the position's segments")
         if isinstance(self.yaw, FollowYaw):
             object.__setattr__(self, "_hold_starts", [h[0] for h in self.yaw.holds])
+            object.__setattr__(self, "_combined", None)
+        else:
+            # One 4-axis polynomial (x, y, z, yaw padded to the position's order) for the scalar sampler.
+            m = max(self.position.coeffs.shape[1], self.yaw.coeffs.shape[1])
+            c = np.zeros((self.position.segments, m, 4))
+            c[:, : self.position.coeffs.shape[1], :3] = self.position.coeffs
+            c[:, : self.yaw.coeffs.shape[1], 3] = self.yaw.coeffs[:, :, 0]
+            object.__setattr__(self, "_combined", Piecewise(self.position.durations, c))
 
     @property
     def duration(self) -> float:
@@ -105,18 +114,17 @@ class Trajectory:
 
     def reference(self, t: float) -> FlatReference:
         """Scalar sample for the control loop (plain floats)."""
-        r = self.position.eval_scalar(t, 4)
-        if isinstance(self.yaw, Piecewise):
-            y = self.yaw.eval_scalar(t, 1)
-            yaw, rate = y[0][0], y[1][0]
+        if self._combined is not None:
+            r = self._combined.eval_scalar(t, 4)
+            yaw, rate = r[0][3], r[1][3]
+            r = [row[:3] for row in r]
         else:
+            r = self.position.eval_scalar(t, 4)
             vx, vy = r[1][0], r[1][1]
             ax, ay = r[2][0], r[2][1]
             hold = None
             holds = self.yaw.holds
             if holds:
-                from bisect import bisect_right
-
                 i = bisect_right(self._hold_starts, t) - 1
                 if i >= 0 and t <= holds[i][1]:
                     hold = holds[i][2]
