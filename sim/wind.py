@@ -21,13 +21,17 @@ class Gust:
     """Rise and fall time [s]."""
     peak: tuple[float, float, float]
     """Peak wind added, world frame [m/s]."""
+    shape: str = "1-cos"
+    """'1-cos' (rises and falls smoothly over duration) or 'step' (on for duration, sharp edges)."""
 
     def __post_init__(self):
         vals = (self.start, self.duration, *self.peak)
         if not all(math.isfinite(x) for x in vals):
             raise ValueError(f"gust: every number must be finite (got {vals})")
-        if not (0.01 <= self.duration <= 600.0):
-            raise ValueError(f"gust.duration must be in [0.01, 600] s (got {self.duration})")
+        if not (0.01 <= self.duration <= 3600.0):
+            raise ValueError(f"gust.duration must be in [0.01, 3600] s (got {self.duration})")
+        if self.shape not in ("1-cos", "step"):
+            raise ValueError(f"gust.shape must be '1-cos' or 'step' (got {self.shape!r})")
 
 
 @dataclass(frozen=True)
@@ -79,7 +83,7 @@ class Wind:
         for gust in self.gusts:
             s = t - gust.start
             if 0.0 <= s <= gust.duration:
-                k = 0.5 * (1.0 - math.cos(2.0 * math.pi * s / gust.duration))
+                k = 1.0 if gust.shape == "step" else 0.5 * (1.0 - math.cos(2.0 * math.pi * s / gust.duration))
                 wx += k * gust.peak[0]
                 wy += k * gust.peak[1]
                 wz += k * gust.peak[2]

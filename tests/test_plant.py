@@ -207,5 +207,7 @@ def test_bad_plant_settings_are_refused(naca):
         WindParams(turbulence=-1.0)
     with pytest.raises(ValueError, match="sensors.accel_noise must be finite"):
         SensorParams(accel_noise=float("nan"))
+    with pytest.raises(ValueError, match="gust.shape"):
+        Gust(0.0, 1.0, (1.0, 0.0, 0.0), shape="square")
     with pytest.raises(ValueError, match="gust.duration"):
         Gust(0.0, 0.0, (1.0, 0.0, 0.0))

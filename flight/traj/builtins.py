@@ -1,4 +1,4 @@
-"""Built-in trajectories: hover, takeoff, land, line, circle, figure-8, lemniscate, racetrack.
+"""Built-in trajectories: hover, takeoff, land, line, circle, figure-8, lemniscate, racetrack, cruise, step.
 
 Closed curves are flown at constant speed along the path with a smooth (quintic) ramp in and out,
 measured in laps. Waypoints are placed at equal time steps; at each, the path's exact velocity and
@@ -21,7 +21,7 @@ from flight.traj.planner import PlanOptions, plan_points
 from flight.traj.poly import Piecewise
 from flight.traj.trajectory import Trajectory
 
-BUILTINS = ("hover", "takeoff", "land", "line", "circle", "figure8", "lemniscate", "racetrack")
+BUILTINS = ("hover", "takeoff", "land", "line", "circle", "figure8", "lemniscate", "racetrack", "cruise", "step")
 REST_TO_REST_PEAK = 35.0 / 16.0
 """Peak speed of a rest-to-rest minimum-snap segment is this times distance / duration."""
 
@@ -86,6 +86,42 @@ def line(start=(0.0, 0.0, 1.0), end=(5.0, 0.0, 1.0), v_max: float = 2.0, a_max: 
     alloc = minsnap.allocate(pts, v_max, a_max)
     return plan_points(pts, alloc.durations, None, PlanOptions(v_max=v_max, a_max=a_max, yaw=yaw),
                        name="line", extra_meta={"builtin": "line"})
+
+
+def cruise(speed: float = 8.0, distance: float = 40.0, accel: float = 2.0, altitude: float = 2.0,
+           start=(0.0, 0.0), yaw: str = "follow") -> Trajectory:
+    """Accelerate along +x, hold ``speed`` for ``distance`` metres, stop: steady flight as in a large hall."""
+    _check("speed", speed, 0.2, 30.0)
+    _check("distance", distance, 0.5, 10000.0)
+    _check("accel", accel, 0.2, 20.0)
+    _check("altitude", altitude, 0.1, 500.0)
+    x0 = np.array([start[0], start[1], altitude], float)
+    # Quintic speed ramps: covering speed * T / 2 each, peak acceleration 1.875 speed / T.
+    T_ramp = 1.875 * speed / accel
+    d_ramp = speed * T_ramp / 2.0
+    T_cruise = distance / speed
+    pts = np.stack([x0, x0 + [d_ramp, 0, 0], x0 + [d_ramp + distance, 0, 0], x0 + [2 * d_ramp + distance, 0, 0]])
+    v = np.array([speed, 0.0, 0.0])
+    z = np.zeros(3)
+    cons = Constraints(fixed={1: {1: v, 2: z}, 2: {1: v, 2: z}})
+    opts = PlanOptions(v_max=speed, a_max=accel, yaw=yaw)
+    return plan_points(pts, np.array([T_ramp, T_cruise, T_ramp]), cons, opts, name="cruise",
+                       extra_meta={"builtin": "cruise", "speed": speed, "distance": distance,
+                                   "cruise_window": [T_ramp, T_ramp + T_cruise]})
+
+
+def step(start=(0.0, 0.0, 1.5), offset=(1.0, 0.0, 0.0), at: float = 1.0, duration: float = 4.0) -> Trajectory:
+    """A position step: hold ``start``, jump to ``start + offset`` at time ``at`` (a discontinuous reference)."""
+    p0 = _vec("start", start)
+    p1 = p0 + _vec("offset", offset)
+    _check("at", at, 0.01, 3600.0)
+    _check("duration", duration, 0.1, 3600.0)
+    c = np.zeros((2, 8, 3))
+    c[0, 0], c[1, 0] = p0, p1
+    y = np.zeros((2, 6, 1))
+    T = np.array([at, duration])
+    return Trajectory(Piecewise(T, c), Piecewise(T, y), {"name": "step", "builtin": "step", "start": p0.tolist(),
+                                                          "yaw": "fixed", "step_time": at})
 
 
 # ---- closed curves ----------------------------------------------------------------------------------
@@ -285,7 +321,7 @@ def racetrack(length: float = 30.0, width: float = 10.0, speed: float = 8.0, lap
 def build(name: str, **params) -> Trajectory:
     """Build a built-in by name with its keyword parameters (unknown parameters are refused)."""
     funcs = {"hover": hover, "takeoff": takeoff, "land": land, "line": line, "circle": circle,
-             "figure8": figure8, "lemniscate": lemniscate, "racetrack": racetrack}
+             "figure8": figure8, "lemniscate": lemniscate, "racetrack": racetrack, "cruise": cruise, "step": step}
     if name not in funcs:
         raise PlanError(f"unknown built-in '{name}' ({', '.join(BUILTINS)})")
     import inspect

@@ -1,0 +1,266 @@
+"""Lockstep experiments: the flight controller against the plant, in one process, faster than real time.
+
+The plant steps at 1 kHz; the controller and estimator tick at 500 Hz on the mean of the last two IMU
+samples (what the FC emulator sends), the latest ESC telemetry (delayed in the plant) and every mocap
+sample as it arrives (200 Hz, delayed). The code is the onboard code (``flight.control``); only the wiring
+differs. Metrics are taken on the ground truth against the reference, over a stated window.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+from flight.airframe import GRAVITY, get_airframe
+from flight.control.controller import Controller
+from flight.control.estimator import Estimator
+from flight.control.params import VARIANTS, ControllerParams, controller_params
+from flight.traj import builtins
+from flight.traj.minsnap import PlanError
+from sim.plant import Plant, PlantConfig
+from sim.sensors import SensorParams
+from sim.wind import Gust, WindParams
+
+EXPERIMENTS = ("hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust")
+PRE_ROLL = 0.5
+"""Seconds of hover at the start point before the reference starts (the estimator settles)."""
+
+
+class ExperimentError(ValueError):
+    """Bad experiment request; the message names the option and the limit."""
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    name: str = "hover"
+    airframe: str = "xwing-naca0015"
+    controller: str = "indi"
+    seed: int = 0
+    noise: bool = True
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence: float = 0.0
+    accel_g: float = 3.0
+    radius: float = 2.5
+    laps: float = 3.0
+    speed: float = 8.0
+    distance: float = 40.0
+    size: float = 2.0
+    gust: float = 5.0
+    """Side gust [m/s] for 'gust' (a step) and 'hover' (a 1-cos gust; 0: none)."""
+    duration: float = 6.0
+    """Hover/step/gust length [s]."""
+    params: dict = field(default_factory=dict)
+    """Controller parameter overrides."""
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    name: str
+    airframe: str
+    controller: str
+    seed: int
+    noise: bool
+    window: tuple[float, float]
+    """Metric window, seconds of reference time."""
+    window_note: str
+    rms_position_error: float
+    max_position_error: float
+    rms_altitude_error: float
+    max_accel_g: float
+    saturation_share: float
+    mean_power: float
+    energy: float
+    energy_per_metre: float | None
+    wing_lift_share: float
+    indi_residual_rms: float
+    final_position_error: float
+    sim_seconds: float
+    wall_seconds: float
+    realtime_factor: float
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _trajectory(spec: ExperimentSpec):
+    n = spec.name
+    start = (0.0, 0.0, 1.5)
+    if n == "hover":
+        return builtins.hover(start, spec.duration), (1.0, spec.duration), "after 1 s of hover"
+    if n == "gust":
+        return builtins.hover(start, spec.duration), (0.0, spec.duration), "whole run (gust step at 1 s)"
+    if n == "step":
+        return builtins.step(start, (1.0, 0.0, 0.0), 1.0, spec.duration), (1.0, 1.0 + spec.duration), \
+            "from the 1 m step on"
+    if n == "circle":
+        tr = builtins.circle(accel_g=spec.accel_g, radius=spec.radius, laps=spec.laps, altitude=1.5)
+    elif n == "figure8":
+        tr = builtins.figure8(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5)
+    elif n == "lemniscate":
+        tr = builtins.lemniscate(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5)
+    elif n == "cruise":
+        tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0)
+        w = tr.metadata["cruise_window"]
+        return tr, (w[0], w[1]), "the constant-speed part"
+    else:
+        raise ExperimentError(f"unknown experiment '{n}' ({', '.join(EXPERIMENTS)})")
+    m = tr.metadata
+    t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
+    return tr, (t_ramp, tr.duration - t_ramp), "the constant-speed laps (ramp in and out excluded)"
+
+
+def run(spec: ExperimentSpec) -> ExperimentResult:
+    """Fly one experiment in lockstep and return its metrics."""
+    if spec.controller not in VARIANTS:
+        raise ExperimentError(f"--controller: unknown '{spec.controller}' ({', '.join(VARIANTS)})")
+    if not all(math.isfinite(w) and abs(w) <= 20.0 for w in spec.wind):
+        raise ExperimentError(f"--wind: each component must be finite and within 20 m/s (got {spec.wind})")
+    if not (math.isfinite(spec.turbulence) and 0.0 <= spec.turbulence <= 5.0):
+        raise ExperimentError(f"--turbulence must be in [0, 5] m/s (got {spec.turbulence})")
+    if not (math.isfinite(spec.gust) and 0.0 <= spec.gust <= 20.0):
+        raise ExperimentError(f"--gust must be in [0, 20] m/s (got {spec.gust})")
+    if not (math.isfinite(spec.duration) and 1.0 <= spec.duration <= 600.0):
+        raise ExperimentError(f"--duration must be in [1, 600] s (got {spec.duration})")
+    af = get_airframe(spec.airframe)
+    try:
+        traj, window, note = _trajectory(spec)
+    except PlanError as err:
+        raise ExperimentError(str(err)) from None
+    params = controller_params(**{"variant": spec.controller, **spec.params})
+    gusts = ()
+    if spec.name == "gust" and spec.gust > 0:
+        gusts = (Gust(PRE_ROLL + 1.0, 3600.0, (0.0, spec.gust, 0.0), shape="step"),)
+    elif spec.name == "hover" and spec.gust > 0:
+        gusts = (Gust(PRE_ROLL + 1.0, 2.0, (0.0, spec.gust, 0.0)),)
+    wind = WindParams(constant=spec.wind, turbulence=spec.turbulence, turbulence_time=0.5, gusts=gusts)
+    sensors = SensorParams() if spec.noise else SensorParams(noise=False)
+    plant = Plant(af, PlantConfig(seed=spec.seed, wind=wind, sensors=sensors, ground=False))
+    return fly(plant, traj, params, window, note, spec)
+
+
+def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: ExperimentSpec) -> ExperimentResult:
+    af = plant.af
+    ctrl = Controller(af, params)
+    est = Estimator()
+    start = traj.reference(0.0)
+    plant.set_state(position=start.position, q_wxyz=(math.cos(start.yaw / 2), 0, 0, math.sin(start.yaw / 2)))
+    k_hover = af.thrust_map.krpm_for_thrust(af.hover_thrust)
+    plant.spin_up(k_hover)
+    u_hover = af.thrust_map.command_for_krpm(k_hover, plant.battery.voltage)
+    commands = (u_hover,) * 4
+    ratio = int(round(1.0 / (plant.dt * params.rate_hz)))
+    t_end = PRE_ROLL + traj.duration
+    n_steps = int(round(t_end / plant.dt))
+    sens = plant.sensors
+    acc_sum = [0.0, 0.0, 0.0]
+    gyr_sum = [0.0, 0.0, 0.0]
+    n_imu = 0
+    # Metrics.
+    w0, w1 = window
+    n = 0
+    se = se_z = 0.0
+    e_max = 0.0
+    a_max = 0.0
+    sat = 0
+    e0 = None
+    e_last = 0.0
+    dist = 0.0
+    lift = 0.0
+    res2 = 0.0
+    last_p = None
+    t_window_start = None
+    t_window_end = None
+    final_err = 0.0
+    extra: dict = {"max_deviation": 0.0, "recovered_after": None}
+    gust_t = 1.0  # reference time of the gust (gust experiment)
+    recovered = None
+    wall0 = time.perf_counter()
+    mass_g = af.mass * GRAVITY
+    for k in range(n_steps):
+        plant.step(commands)
+        imu = sens.imu
+        a_, g_ = imu.accel, imu.gyro
+        acc_sum[0] += a_[0]
+        acc_sum[1] += a_[1]
+        acc_sum[2] += a_[2]
+        gyr_sum[0] += g_[0]
+        gyr_sum[1] += g_[1]
+        gyr_sum[2] += g_[2]
+        n_imu += 1
+        if sens.mocap_new:
+            mc = sens.mocap
+            est.correct(mc.t, mc.position, mc.q_wxyz)
+        if (k + 1) % ratio:
+            continue
+        t = plant.t
+        inv = 1.0 / n_imu
+        accel = (acc_sum[0] * inv, acc_sum[1] * inv, acc_sum[2] * inv)
+        gyro = (gyr_sum[0] * inv, gyr_sum[1] * inv, gyr_sum[2] * inv)
+        acc_sum = [0.0, 0.0, 0.0]
+        gyr_sum = [0.0, 0.0, 0.0]
+        n_imu = 0
+        est.predict(t, gyro, accel)
+        tr = t - PRE_ROLL
+        ref = traj.reference(tr)
+        if not est.initialised:
+            continue
+        esc = sens.esc
+        krpm = (esc.rpm[0] * 1e-3, esc.rpm[1] * 1e-3, esc.rpm[2] * 1e-3, esc.rpm[3] * 1e-3) if esc else \
+            tuple(plant.rotors.krpm)
+        out = ctrl.update(est.p, est.v, est.q, gyro, accel, krpm, esc.voltage if esc else plant.battery.voltage,
+                          ref)
+        commands = out.commands
+        # Metrics on the truth.
+        pt = plant.p
+        rp = ref.position
+        ex, ey, ez = pt[0] - rp[0], pt[1] - rp[1], pt[2] - rp[2]
+        e = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if spec.name == "gust" and tr >= gust_t:
+            extra["max_deviation"] = max(extra["max_deviation"], e)
+            if e > 0.05:
+                recovered = None
+            elif recovered is None:
+                recovered = tr
+        if w0 <= tr <= w1:
+            if t_window_start is None:
+                t_window_start = tr
+                e0 = plant.energy
+            t_window_end = tr
+            e_last = plant.energy
+            n += 1
+            se += e * e
+            se_z += ez * ez
+            e_max = max(e_max, e)
+            a = plant.a
+            a_max = max(a_max, math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
+            sat += any(out.saturated)
+            r = out.residual
+            res2 += r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+            if last_p is not None:
+                dist += math.dist(pt, last_p)
+            last_p = (pt[0], pt[1], pt[2])
+            # Wing lift: world z of the wing force.
+            wf = plant.wing_force
+            R = plant._R
+            lift += (R[6] * wf[0] + R[7] * wf[1] + R[8] * wf[2]) / mass_g
+        final_err = e
+    wall = time.perf_counter() - wall0
+    if spec.name == "gust":
+        extra["recovered_after"] = None if recovered is None else recovered - gust_t
+    sim_s = n_steps * plant.dt
+    span = (t_window_end - t_window_start) if t_window_start is not None else 0.0
+    energy = (e_last - e0) if e0 is not None else 0.0
+    return ExperimentResult(
+        name=spec.name, airframe=af.name, controller=params.variant, seed=spec.seed, noise=spec.noise,
+        window=(w0, w1), window_note=note,
+        rms_position_error=math.sqrt(se / n) if n else float("nan"),
+        max_position_error=e_max, rms_altitude_error=math.sqrt(se_z / n) if n else float("nan"),
+        max_accel_g=a_max / GRAVITY, saturation_share=sat / n if n else 0.0,
+        mean_power=energy / span if span > 0 else 0.0, energy=energy,
+        energy_per_metre=energy / dist if dist > 0.5 else None, wing_lift_share=lift / n if n else 0.0,
+        indi_residual_rms=math.sqrt(res2 / n) if n else 0.0, final_position_error=final_err,
+        sim_seconds=sim_s, wall_seconds=wall, realtime_factor=sim_s / wall if wall > 0 else float("inf"),
+        extra=extra,
+    )
