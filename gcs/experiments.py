@@ -50,6 +50,8 @@ class ExperimentSpec:
     """Side gust [m/s] for 'gust' (a step) and 'hover' (a 1-cos gust; 0: none)."""
     duration: float = 6.0
     """Hover/step/gust length [s]."""
+    yaw: str = "follow"
+    """Yaw law of the curved trajectories: follow (coordinated turn) or fixed."""
     params: dict = field(default_factory=dict)
     """Controller parameter overrides."""
 
@@ -95,13 +97,13 @@ def _trajectory(spec: ExperimentSpec):
         return builtins.step(start, (1.0, 0.0, 0.0), 1.0, spec.duration), (1.0, 1.0 + spec.duration), \
             "from the 1 m step on"
     if n == "circle":
-        tr = builtins.circle(accel_g=spec.accel_g, radius=spec.radius, laps=spec.laps, altitude=1.5)
+        tr = builtins.circle(accel_g=spec.accel_g, radius=spec.radius, laps=spec.laps, altitude=1.5, yaw=spec.yaw)
     elif n == "figure8":
-        tr = builtins.figure8(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5)
+        tr = builtins.figure8(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5, yaw=spec.yaw)
     elif n == "lemniscate":
-        tr = builtins.lemniscate(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5)
+        tr = builtins.lemniscate(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5, yaw=spec.yaw)
     elif n == "cruise":
-        tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0)
+        tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0, yaw=spec.yaw)
         w = tr.metadata["cruise_window"]
         return tr, (w[0], w[1]), "the constant-speed part"
     else:

@@ -166,7 +166,6 @@ class Controller:
         f3 = ff[3] + a * (f_meas[3] - ff[3])
         self.f_f = (f0, f1, f2, f3)
         G = self.G
-        fT_f = G[0][0] * f0 + G[0][1] * f1 + G[0][2] * f2 + G[0][3] * f3
         # Aero feedforward inputs: accelerometer (delayed like the ESC telemetry) and the rotors' collective
         # thrust through the SAME accelerometer filter, so that only what the thrust model misses remains.
         self.acc_hist.append((accel[0], accel[1], accel[2]))
@@ -228,7 +227,8 @@ class Controller:
         zdx, zdy, zdz = acx / n_ac, acy / n_ac, acz / n_ac
         # ---- heading (6.4): coordinated turn from the reference velocity, else the reference yaw.
         vxy = math.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
-        if vxy > p.heading_speed:
+        follow = p.heading_from_velocity and vxy > p.heading_speed
+        if follow:
             xcx, xcy, xcz = vd[0] / vxy, vd[1] / vxy, 0.0
         else:
             xcx, xcy, xcz = math.cos(ref.yaw), math.sin(ref.yaw), 0.0
@@ -266,7 +266,7 @@ class Controller:
             hx, hy, hz = (jx - dj * zdx) / fm, (jy - dj * zdy) / fm, (jz - dj * zdz) / fm
             o1 = -(hx * ydx + hy * ydy + hz * ydz)
             o2 = hx * xdx + hy * xdy + hz * xdz
-            if vxy > p.heading_speed:  # heading follows the velocity: its rate, from a and v
+            if follow:  # heading follows the velocity: its rate, from a and v
                 psi_dot = (vd[0] * ad[1] - vd[1] * ad[0]) / (vxy * vxy)
             else:
                 psi_dot = ref.yaw_rate
@@ -301,7 +301,7 @@ class Controller:
             ddx, ddy, ddz = alx - wdot_s[0], aly - wdot_s[1], alz - wdot_s[2]
             tx = tau_f[0] + j00 * ddx + j01 * ddy + j02 * ddz
             ty = tau_f[1] + j10 * ddx + j11 * ddy + j12 * ddz
-            tz = ndi[2]  # 6.15: yaw from the NDI request
+            tz = tau_f[2] + j20 * ddx + j21 * ddy + j22 * ddz if p.indi_yaw else ndi[2]  # 6.15: NDI yaw
         else:
             tx, ty, tz = ndi
         # INDI residual (health): tau_f - J omega_dot_f - omega x J omega, on the synchronised samples.

@@ -39,10 +39,16 @@ class ControllerParams(BaseModel):
     indi_sync_ticks: int = Field(
         2, ge=0, le=20, description="delay of the gyro path to match the ESC telemetry delay [ticks]"
     )
+    indi_yaw: bool = Field(
+        False, description="yaw moment by INDI too; False: from the NDI request as thesis 6.15 (yaw oscillations)"
+    )
     # Switches.
     indi_min_height: float = Field(0.5, ge=0.0, le=10.0, description="NDI below this height (6.3.2) [m]")
     aero_min_height: float = Field(0.5, ge=0.0, le=10.0, description="aero feedforward above this height [m]")
     heading_speed: float = Field(0.2, ge=0.0, le=5.0, description="heading from velocity above this speed [m/s]")
+    heading_from_velocity: bool = Field(
+        True, description="6.4's coordinated-turn heading when moving; False: always the reference yaw"
+    )
     degeneracy_deg: float = Field(5.0, ge=0.1, le=45.0, description="anti-degeneracy angle (6.4) [deg]")
     aero_accel_limit: float = Field(30.0, ge=0.0, le=100.0, description="clamp of the aero feedforward [m/s^2]")
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
