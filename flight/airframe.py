@@ -77,7 +77,7 @@ class GeometryParams(_Strict):
 
 class WingParams(_Strict):
     airfoil: Literal["naca0015", "ag25", "rod"] = Field("naca0015", description="section polar")
-    strips: int = Field(4, ge=1, le=32, description="spanwise strips per wing [-]")
+    strips: int = Field(3, ge=1, le=32, description="spanwise Gauss-Legendre strips per wing [-]")
     finite_span: bool = Field(
         True, description="lifting-line correction with the aspect ratio of a pair of opposite wings"
     )

@@ -283,6 +283,62 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK if report.feasible else EXIT_NO_RESULT
 
 
+# ---- xwing experiment ---------------------------------------------------------------------------
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from flight.control.params import ControllerParamsError
+    from gcs.experiments import ExperimentError, ExperimentSpec, run
+
+    wind = tuple(_floats(args.wind, "--wind", 3)) if args.wind else (0.0, 0.0, 0.0)
+    params = {}
+    for item in args.param or []:
+        if "=" not in item:
+            raise UsageError(f"--param: '{item}' must be NAME=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            params[k] = json.loads(v)
+        except json.JSONDecodeError:
+            params[k] = v
+    spec_kw = {"name": args.name, "airframe": args.airframe, "controller": args.controller, "seed": args.seed,
+               "noise": args.noise == "on", "wind": wind, "turbulence": args.turbulence, "params": params,
+               "yaw": args.yaw}
+    for key in ("accel_g", "radius", "laps", "speed", "distance", "size", "gust", "duration"):
+        v = getattr(args, key)
+        if v is not None:
+            spec_kw[key] = v
+    try:
+        _airframe(args.airframe)
+        res = run(ExperimentSpec(**spec_kw))
+    except (ExperimentError, ControllerParamsError, ValueError) as err:
+        raise UsageError(str(err)) from None
+    if args.json:
+        print(json.dumps(res.as_dict(), indent=2))
+        return EXIT_OK
+    r = res
+    print(f"{r.name} on {r.airframe}, controller {r.controller}, seed {r.seed}, noise {'on' if r.noise else 'off'}")
+    print(f"measured over {r.window_note}: t = {r.window[0]:.2f}..{r.window[1]:.2f} s of the reference")
+    rows = [
+        ("RMS position error", f"{100 * r.rms_position_error:.2f} cm"),
+        ("max position error", f"{100 * r.max_position_error:.2f} cm"),
+        ("RMS altitude error", f"{100 * r.rms_altitude_error:.2f} cm"),
+        ("max acceleration", f"{r.max_accel_g:.2f} g"),
+        ("motor saturation share", f"{100 * r.saturation_share:.0f} %"),
+        ("mean electrical power", f"{r.mean_power:.0f} W"),
+        ("energy", f"{r.energy:.0f} J"),
+        ("energy per metre", "-" if r.energy_per_metre is None else f"{r.energy_per_metre:.1f} J/m"),
+        ("wing lift share", f"{100 * r.wing_lift_share:.0f} %"),
+        ("INDI residual RMS", f"{r.indi_residual_rms:.3f} N m"),
+        ("sim / wall seconds", f"{r.sim_seconds:.1f} / {r.wall_seconds:.2f} ({r.realtime_factor:.1f}x real time)"),
+    ]
+    if r.name == "gust":
+        rec = r.extra.get("recovered_after")
+        rows.insert(2, ("max deviation after the gust", f"{100 * r.extra['max_deviation']:.1f} cm"))
+        rows.insert(3, ("back within 5 cm after", "never" if rec is None else f"{rec:.2f} s"))
+    w = max(len(a) for a, _ in rows)
+    for a, b in rows:
+        print(f"  {a.ljust(w)}  {b}")
+    return EXIT_OK
+
+
 # ---- entry --------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     from flight.airframe import available_airframes
@@ -350,11 +406,39 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true", help="print the report as JSON")
     pl.add_argument("--schema", action="store_true", help="print the trajectory JSON Schema and exit")
     pl.set_defaults(func=cmd_plan)
+
+    ex = sub.add_parser(
+        "experiment", help="fly the controller against the simulator in lockstep and report metrics",
+        description="Lockstep experiment: plant at 1 kHz, estimator and controller at 500 Hz, noise and delays on.",
+        epilog="examples:\n  xwing experiment circle --accel-g 3 --radius 2.5 --laps 3 --controller indi\n"
+               "  xwing experiment circle --controller ndi --json\n"
+               "  xwing experiment gust --gust 5\n"
+               "  xwing experiment cruise --speed 12 --distance 50 --airframe xwing-ag25",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex.add_argument("name", choices=["hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust"])
+    ex.add_argument("--airframe", default="xwing-naca0015", help=f"name or TOML path ({names})")
+    ex.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
+    ex.add_argument("--wind", metavar="WX,WY,WZ", help="mean wind, world ENU [m/s]")
+    ex.add_argument("--turbulence", type=float, default=0.0, help="turbulence intensity per axis [m/s]")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--noise", choices=["on", "off"], default="on", help="sensor noise, bias and vibration")
+    ex.add_argument("--accel-g", dest="accel_g", type=float, help="circle: centripetal acceleration [g]")
+    ex.add_argument("--radius", type=float, help="circle radius [m]")
+    ex.add_argument("--laps", type=float, help="laps at full speed")
+    ex.add_argument("--speed", type=float, help="cruise, figure8, lemniscate speed [m/s]")
+    ex.add_argument("--distance", type=float, help="cruise distance at constant speed [m]")
+    ex.add_argument("--size", type=float, help="figure8, lemniscate half-width [m]")
+    ex.add_argument("--gust", type=float, help="gust: side gust step [m/s]; hover: a 1-cos side gust")
+    ex.add_argument("--duration", type=float, help="hover, step, gust length [s]")
+    ex.add_argument("--yaw", choices=["follow", "fixed"], default="follow", help="yaw law of curved paths")
+    ex.add_argument("--param", action="append", metavar="NAME=VALUE", help="controller parameter override")
+    ex.add_argument("--json", action="store_true")
+    ex.set_defaults(func=cmd_experiment)
     return p
 
 
 RANGE_OPTIONS = ("--alpha", "--speed", "--heading", "--heading-sweep", "--geofence", "--geofence-polygon",
-                 "--fence-z", "--yaw-deg", "--zmin")
+                 "--fence-z", "--yaw-deg", "--zmin", "--wind")
 
 
 def _glue_negative_values(argv: list[str]) -> list[str]:

@@ -138,6 +138,8 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
         gusts = (Gust(PRE_ROLL + 1.0, 2.0, (0.0, spec.gust, 0.0)),)
     wind = WindParams(constant=spec.wind, turbulence=spec.turbulence, turbulence_time=0.5, gusts=gusts)
     sensors = SensorParams() if spec.noise else SensorParams(noise=False)
+    # 1 kHz IMU, averaged over each 2 ms controller tick as the FC emulator does (an anti-alias filter for
+    # the motor vibration: sampling at 500 Hz instead raised the 3 g circle's error from 2.8 to 4.4 cm).
     plant = Plant(af, PlantConfig(seed=spec.seed, wind=wind, sensors=sensors, ground=False))
     return fly(plant, traj, params, window, note, spec)
 
@@ -156,9 +158,6 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     t_end = PRE_ROLL + traj.duration
     n_steps = int(round(t_end / plant.dt))
     sens = plant.sensors
-    acc_sum = [0.0, 0.0, 0.0]
-    gyr_sum = [0.0, 0.0, 0.0]
-    n_imu = 0
     # Metrics.
     w0, w1 = window
     n = 0
@@ -174,52 +173,72 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     last_p = None
     t_window_start = None
     t_window_end = None
-    final_err = 0.0
+    final_e2 = 0.0
     extra: dict = {"max_deviation": 0.0, "recovered_after": None}
     gust_t = 1.0  # reference time of the gust (gust experiment)
     recovered = None
     wall0 = time.perf_counter()
     mass_g = af.mass * GRAVITY
-    for k in range(n_steps):
-        plant.step(commands)
-        imu = sens.imu
-        a_, g_ = imu.accel, imu.gyro
-        acc_sum[0] += a_[0]
-        acc_sum[1] += a_[1]
-        acc_sum[2] += a_[2]
-        gyr_sum[0] += g_[0]
-        gyr_sum[1] += g_[1]
-        gyr_sum[2] += g_[2]
+    ax_s = ay_s = az_s = gx_s = gy_s = gz_s = 0.0
+    n_imu = 0
+    step = plant.step
+    reference = traj.reference
+    update = ctrl.update
+    is_gust = spec.name == "gust"
+    imu_every = plant._imu_every
+    for _ in range(n_steps):
+        step(commands)
         n_imu += 1
-        if sens.mocap_new:
-            mc = sens.mocap
-            est.correct(mc.t, mc.position, mc.q_wxyz)
-        if (k + 1) % ratio:
-            continue
-        t = plant.t
-        inv = 1.0 / n_imu
-        accel = (acc_sum[0] * inv, acc_sum[1] * inv, acc_sum[2] * inv)
-        gyro = (gyr_sum[0] * inv, gyr_sum[1] * inv, gyr_sum[2] * inv)
-        acc_sum = [0.0, 0.0, 0.0]
-        gyr_sum = [0.0, 0.0, 0.0]
+        if imu_every > 1:
+            if sens.mocap_new:
+                mc = sens.mocap
+                est.correct(mc.t, mc.position, mc.q_wxyz)
+            if n_imu < ratio:
+                continue
+            imu = sens.imu
+            accel, gyro = imu.accel, imu.gyro
+        else:  # 1 kHz IMU: average the samples of one controller tick, as the FC emulator does
+            imu = sens.imu
+            a_, g_ = imu.accel, imu.gyro
+            ax_s += a_[0]
+            ay_s += a_[1]
+            az_s += a_[2]
+            gx_s += g_[0]
+            gy_s += g_[1]
+            gz_s += g_[2]
+            if sens.mocap_new:
+                mc = sens.mocap
+                est.correct(mc.t, mc.position, mc.q_wxyz)
+            if n_imu < ratio:
+                continue
+            inv = 1.0 / n_imu
+            accel = (ax_s * inv, ay_s * inv, az_s * inv)
+            gyro = (gx_s * inv, gy_s * inv, gz_s * inv)
+            ax_s = ay_s = az_s = gx_s = gy_s = gz_s = 0.0
         n_imu = 0
+        t = plant.t
         est.predict(t, gyro, accel)
         tr = t - PRE_ROLL
-        ref = traj.reference(tr)
         if not est.initialised:
             continue
+        ref = reference(tr)
         esc = sens.esc
-        krpm = (esc.rpm[0] * 1e-3, esc.rpm[1] * 1e-3, esc.rpm[2] * 1e-3, esc.rpm[3] * 1e-3) if esc else \
-            tuple(plant.rotors.krpm)
-        out = ctrl.update(est.p, est.v, est.q, gyro, accel, krpm, esc.voltage if esc else plant.battery.voltage,
-                          ref)
+        if esc is not None:
+            r_ = esc.rpm
+            krpm = (r_[0] * 1e-3, r_[1] * 1e-3, r_[2] * 1e-3, r_[3] * 1e-3)
+            volt = esc.voltage
+        else:
+            krpm = tuple(plant.rotors.krpm)
+            volt = plant.battery.voltage
+        out = update(est.p, est.v, est.q, gyro, accel, krpm, volt, ref)
         commands = out.commands
         # Metrics on the truth.
         pt = plant.p
         rp = ref.position
         ex, ey, ez = pt[0] - rp[0], pt[1] - rp[1], pt[2] - rp[2]
-        e = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if spec.name == "gust" and tr >= gust_t:
+        e2 = ex * ex + ey * ey + ez * ez
+        if is_gust and tr >= gust_t:
+            e = math.sqrt(e2)
             extra["max_deviation"] = max(extra["max_deviation"], e)
             if e > 0.05:
                 recovered = None
@@ -232,22 +251,27 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             t_window_end = tr
             e_last = plant.energy
             n += 1
-            se += e * e
+            se += e2
             se_z += ez * ez
-            e_max = max(e_max, e)
+            if e2 > e_max:
+                e_max = e2
             a = plant.a
-            a_max = max(a_max, math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
-            sat += any(out.saturated)
+            a2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+            if a2 > a_max:
+                a_max = a2
+            s_ = out.saturated
+            if s_[0] or s_[1] or s_[2] or s_[3]:
+                sat += 1
             r = out.residual
             res2 += r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
             if last_p is not None:
-                dist += math.dist(pt, last_p)
+                dist += math.sqrt((pt[0] - last_p[0]) ** 2 + (pt[1] - last_p[1]) ** 2 + (pt[2] - last_p[2]) ** 2)
             last_p = (pt[0], pt[1], pt[2])
             # Wing lift: world z of the wing force.
             wf = plant.wing_force
             R = plant._R
             lift += (R[6] * wf[0] + R[7] * wf[1] + R[8] * wf[2]) / mass_g
-        final_err = e
+        final_e2 = e2
     wall = time.perf_counter() - wall0
     if spec.name == "gust":
         extra["recovered_after"] = None if recovered is None else recovered - gust_t
@@ -258,11 +282,11 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         name=spec.name, airframe=af.name, controller=params.variant, seed=spec.seed, noise=spec.noise,
         window=(w0, w1), window_note=note,
         rms_position_error=math.sqrt(se / n) if n else float("nan"),
-        max_position_error=e_max, rms_altitude_error=math.sqrt(se_z / n) if n else float("nan"),
-        max_accel_g=a_max / GRAVITY, saturation_share=sat / n if n else 0.0,
+        max_position_error=math.sqrt(e_max), rms_altitude_error=math.sqrt(se_z / n) if n else float("nan"),
+        max_accel_g=math.sqrt(a_max) / GRAVITY, saturation_share=sat / n if n else 0.0,
         mean_power=energy / span if span > 0 else 0.0, energy=energy,
         energy_per_metre=energy / dist if dist > 0.5 else None, wing_lift_share=lift / n if n else 0.0,
-        indi_residual_rms=math.sqrt(res2 / n) if n else 0.0, final_position_error=final_err,
+        indi_residual_rms=math.sqrt(res2 / n) if n else 0.0, final_position_error=math.sqrt(final_e2),
         sim_seconds=sim_s, wall_seconds=wall, realtime_factor=sim_s / wall if wall > 0 else float("inf"),
         extra=extra,
     )

@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
+import numpy as np
+
 from flight.airframe import NU_AIR, RHO_AIR, Airframe
 from sim.polars import polar_lookup
 
@@ -41,12 +43,16 @@ class Wings:
             raise ValueError(f"airframe '{airframe.name}' has no wings")
         g = airframe.params.geometry
         n = strips or wp.strips
-        dr = g.wing_length / n
-        self.radii = tuple(g.hub_radius + (j + 0.5) * dr for j in range(n))
+        # Strips at Gauss-Legendre points of the span, each with its share of the area: n points integrate
+        # the spanwise load exactly up to degree 2n - 1 in r (n midpoint strips: degree 1), so three of
+        # them beat four equal strips at three quarters of the cost. One strip is the midpoint.
+        nodes, weights = np.polynomial.legendre.leggauss(n)
+        half = 0.5 * g.wing_length
+        self.radii = tuple(float(g.hub_radius + half * (1.0 + x)) for x in nodes)
+        self.strip_k = tuple(float(0.5 * RHO_AIR * g.chord * half * w) for w in weights)
+        """1/2 rho S_j of each strip [kg/m]."""
+        self.strips = tuple(zip(self.radii, self.strip_k, strict=True))
         self.chord = g.chord
-        self.strip_area = g.chord * dr
-        self.half_rho_s = 0.5 * RHO_AIR * self.strip_area
-        self.half_rho_sc = self.half_rho_s * g.chord
         self.z_qc = airframe.quarter_chord_z
         self.re_per_speed = g.chord / NU_AIR
         ar = wing_aspect_ratio(airframe) if wp.finite_span else None
@@ -82,10 +88,9 @@ class Wings:
         atan2 = math.atan2
         sqrt = math.sqrt
         z = self.z_qc
-        hrs = self.half_rho_s
-        hrsc = self.half_rho_sc
-        radii = self.radii
-        mid_r = radii[self.mid]
+        chord = self.chord
+        strips = self.strips
+        mid_r = self.radii[self.mid]
         mid_flow = self.mid_flow
         wing_force = self.wing_force
         fx = fy = fz = mx = my = mz = 0.0
@@ -100,7 +105,7 @@ class Wings:
             mid_flow[k] = (vn, vc)
             tab = tables[bisect_right(edges, vn * vn + vc * vc)]
             s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
-            for r in radii:
+            for r, kj in strips:
                 vn = vn_base + wzs * r
                 vc = vz - r * wn
                 v2 = vn * vn + vc * vc
@@ -110,8 +115,8 @@ class Wings:
                 l0, dl, d0, dd, m0, dm = tab[i]
                 cl = l0 + f * dl
                 cd = d0 + f * dd
-                s_m += (m0 + f * dm) * v2
-                kq = hrs * sqrt(v2)
+                s_m += kj * (m0 + f * dm) * v2
+                kq = kj * sqrt(v2)
                 f_c = -kq * (cl * vn + cd * vc)
                 f_n = kq * (cl * vc - cd * vn)
                 s_fc += f_c
@@ -124,7 +129,7 @@ class Wings:
             fx += wfx
             fy += wfy
             fz += s_fc
-            pitch = sig * (z * s_fn + hrsc * s_m)
+            pitch = sig * (z * s_fn + chord * s_m)
             mx += -sig * s_rfc * nx - pitch * ax
             my += -sig * s_rfc * ny - pitch * ay
             mz += sig * s_rfn

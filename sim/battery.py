@@ -22,6 +22,16 @@ def cell_ocv(soc: float) -> float:
     return OCV_POINTS[i] + (soc - s0) / (s1 - s0) * (OCV_POINTS[i + 1] - OCV_POINTS[i])
 
 
+_OCV_TABLE = None
+
+
+def _ocv_table() -> list[float]:
+    global _OCV_TABLE
+    if _OCV_TABLE is None:
+        _OCV_TABLE = [cell_ocv(i / 1000.0) for i in range(1001)] + [OCV_POINTS[-1]]
+    return _OCV_TABLE
+
+
 class Battery:
     """State: state of charge; per step, the load power gives current, terminal voltage and drain."""
 
@@ -30,6 +40,7 @@ class Battery:
         self.capacity_c = capacity_mah * 3.6  # coulombs
         self.resistance = resistance
         self.soc = soc
+        self._tab = _ocv_table()
         self.current = 0.0
         """Last current [A]."""
         self.voltage = cells * cell_ocv(soc)
@@ -39,7 +50,15 @@ class Battery:
         self.used_coulombs = 0.0
 
     def ocv(self) -> float:
-        return self.cells * cell_ocv(self.soc)
+        """Open-circuit voltage [V] (table on a 0.1 % grid of state of charge, linear in between)."""
+        x = self.soc * 1000.0
+        if x <= 0.0:
+            return self.cells * OCV_POINTS[0]
+        i = int(x)
+        if i >= 1000:
+            return self.cells * OCV_POINTS[-1]
+        tab = self._tab
+        return self.cells * (tab[i] + (x - i) * (tab[i + 1] - tab[i]))
 
     def step(self, power: float, dt: float) -> float:
         """Draw ``power`` [W] for ``dt`` [s]; returns the terminal voltage [V]."""

@@ -43,6 +43,9 @@ class PlantConfig:
     """Strips per wing (None: the airframe's)."""
     esc_rate: float = 500.0
     """ESC telemetry rate [Hz]."""
+    imu_rate: float = 1000.0
+    """IMU sample rate [Hz]: every step at 1 kHz, or a divisor of the step rate (e.g. 500 to match the
+    controller directly in lockstep runs)."""
     battery_soc: float = 1.0
     """Initial state of charge [-]."""
     wind: WindParams = field(default_factory=WindParams)
@@ -55,6 +58,9 @@ class PlantConfig:
             raise ValueError(f"battery_soc must be in [0, 1] (got {self.battery_soc})")
         if not (1.0 <= self.esc_rate <= 2000.0):
             raise ValueError(f"esc_rate must be in [1, 2000] Hz (got {self.esc_rate})")
+        ratio = 1.0 / (self.dt * self.imu_rate) if self.imu_rate > 0 else 0.0
+        if not (self.imu_rate > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1):
+            raise ValueError(f"imu_rate must divide the step rate {1.0 / self.dt:g} Hz (got {self.imu_rate})")
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,9 @@ class Plant:
         self.rest_height = max(0.75 * g.chord + 0.02, 0.08) - airframe.quarter_chord_z
         """CG height when standing on the floor [m]."""
         self.esc_period = 1.0 / cfg.esc_rate
+        self._imu_every = int(round(1.0 / (cfg.dt * cfg.imu_rate)))
+        self._imu_dt = cfg.dt * self._imu_every
+        self._imu_count = self._imu_every - 1
         self._next_esc = 0.0
         # State.
         self.p = [0.0, 0.0, self.rest_height if cfg.ground else 0.0]
@@ -267,11 +276,17 @@ class Plant:
         ax, ay, az = self.a[0], self.a[1], self.a[2] + self.g
         spec = (r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
                 r[2] * ax + r[5] * ay + r[8] * az)
-        s.sample_imu(t, self.dt, spec, tuple(self.w), self.rotors.krpm, self.rotors.angle)
+        self._imu_count += 1
+        if self._imu_count >= self._imu_every:
+            self._imu_count = 0
+            s.sample_imu(t, self._imu_dt, spec, self.w, self.rotors.krpm, self.rotors.angle)
         if t + 1e-9 >= self._next_esc:
             self._next_esc += self.esc_period
             s.sample_esc(t, self.rotors.krpm, self.battery.voltage, self.battery.current)
-        s.sample_mocap(t, self.p, self.q)
+        if s.mocap_queue or t + 1e-9 >= s.next_mocap:
+            s.sample_mocap(t, self.p, self.q)
+        else:
+            s.mocap_new = False
 
     # ---- outputs --------------------------------------------------------------------------------
     def truth(self) -> TruthState:

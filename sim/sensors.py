@@ -101,6 +101,8 @@ class Sensors:
         self.u_mocap = uniform_stream(seed * 7919 + 5)
         self.accel_bias = [0.0, 0.0, 0.0]
         self.gyro_bias = [0.0, 0.0, 0.0]
+        self._walk_dt = -1.0
+        self._walk = (0.0, 0.0)
         self.inv_hover_k2 = 1.0 / (hover_krpm * hover_krpm)
         self.esc_queue: deque[EscSample] = deque()
         self.mocap_queue: deque[MocapSample] = deque()
@@ -118,13 +120,14 @@ class Sensors:
         """IMU from true specific force and rates; vibration from each motor's speed and phase."""
         p = self.p
         if not p.noise:
-            self.imu = ImuSample(t, accel, gyro)
+            self.imu = ImuSample(t, accel, (gyro[0], gyro[1], gyro[2]))
             return
         g = self.n_imu
         gb = self.n_bias
-        sdt = math.sqrt(dt)
-        sa = p.accel_bias_walk * sdt
-        sg = p.gyro_bias_walk * sdt
+        if dt != self._walk_dt:
+            self._walk_dt = dt
+            self._walk = (p.accel_bias_walk * math.sqrt(dt), p.gyro_bias_walk * math.sqrt(dt))
+        sa, sg = self._walk
         ab, gbias = self.accel_bias, self.gyro_bias
         ab[0] += sa * gb()
         ab[1] += sa * gb()

@@ -40,23 +40,32 @@ def allocate(mu, ginv, f_min: float, f_max: float, cos_tilt: float) -> Allocatio
     if f_min <= u0 <= f_max and f_min <= u1 <= f_max and f_min <= u2 <= f_max and f_min <= u3 <= f_max:
         return AllocationResult((u0, u1, u2, u3), (False, False, False, False), 1.0, fT, 1.0)
     span = f_max - f_min
-    lo, hi = min(rp), max(rp)
+    r0, r1, r2, r3 = rp
+    lo = min(r0, r1, r2, r3)
+    hi = max(r0, r1, r2, r3)
     s = 1.0
     if hi - lo > span:
         s = span / (hi - lo)
-        rp = (rp[0] * s, rp[1] * s, rp[2] * s, rp[3] * s)
+        r0, r1, r2, r3 = r0 * s, r1 * s, r2 * s, r3 * s
         lo, hi = lo * s, hi * s
     # Collective within [f_min - lo, f_max - hi].
     c_lo, c_hi = f_min - lo, f_max - hi
     c = c_lo if c < c_lo else (c_hi if c > c_hi else c)
-    base = (c + rp[0], c + rp[1], c + rp[2], c + rp[3])
+    b0, b1, b2, b3 = c + r0, c + r1, c + r2, c + r3
     k = 1.0
-    for b, y in zip(base, yw, strict=True):
-        if y > 0.0 and b + y > f_max:
-            k = min(k, (f_max - b) / y)
+    for b, y in ((b0, yw[0]), (b1, yw[1]), (b2, yw[2]), (b3, yw[3])):
+        if y > 0.0:
+            if b + y > f_max:
+                k = min(k, (f_max - b) / y)
         elif y < 0.0 and b + y < f_min:
             k = min(k, (f_min - b) / y)
-    k = max(0.0, k)
-    u = tuple(min(f_max, max(f_min, b + k * y)) for b, y in zip(base, yw, strict=True))
-    sat = tuple(x <= f_min + 1e-9 or x >= f_max - 1e-9 for x in u)
-    return AllocationResult(u, sat, s, c / g0[0] if g0[0] else 0.0, k)  # type: ignore[arg-type]
+    if k < 0.0:
+        k = 0.0
+    u0, u1, u2, u3 = b0 + k * yw[0], b1 + k * yw[1], b2 + k * yw[2], b3 + k * yw[3]
+    u0 = f_min if u0 < f_min else (f_max if u0 > f_max else u0)
+    u1 = f_min if u1 < f_min else (f_max if u1 > f_max else u1)
+    u2 = f_min if u2 < f_min else (f_max if u2 > f_max else u2)
+    u3 = f_min if u3 < f_min else (f_max if u3 > f_max else u3)
+    lo_s, hi_s = f_min + 1e-9, f_max - 1e-9
+    sat = (u0 <= lo_s or u0 >= hi_s, u1 <= lo_s or u1 >= hi_s, u2 <= lo_s or u2 >= hi_s, u3 <= lo_s or u3 >= hi_s)
+    return AllocationResult((u0, u1, u2, u3), sat, s, c / g0[0] if g0[0] else 0.0, k)

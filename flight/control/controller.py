@@ -104,6 +104,10 @@ class Controller:
         self.cos_tilt = math.cos(math.radians(airframe.params.geometry.motor_tilt_deg))
         self.axes = tuple(m.thrust_axis for m in airframe.motors)
         self.tm = airframe.thrust_map
+        tm = self.tm
+        self._tmap = (tm.a, tm.b, tm.c, tm.krpm_zero_thrust)
+        self._vref_over_slope = tm.v_ref / tm.rpm_slope
+        self._off_over_slope = tm.rpm_offset / tm.rpm_slope
         self.f_max = airframe.thrust_map.max_thrust(airframe.params.rotor.v_ref) * p.thrust_max_fraction
         self.f_min = p.thrust_min
         self.a_indi = _lpf_alpha(p.indi_cutoff_hz, self.dt)
@@ -136,8 +140,10 @@ class Controller:
         # ---- filters: gyro and rotor thrusts through the same LPF; accelerometer through its own.
         a = self.a_indi
         gx, gy, gz = gyro
-        tmap = self.tm.thrust
-        f_meas = (tmap(motor_krpm[0]), tmap(motor_krpm[1]), tmap(motor_krpm[2]), tmap(motor_krpm[3]))
+        ta, tb, tc, k0 = self._tmap
+        k_0, k_1, k_2, k_3 = motor_krpm
+        f_meas = ((ta * k_0 + tb) * k_0 + tc if k_0 > k0 else 0.0, (ta * k_1 + tb) * k_1 + tc if k_1 > k0 else 0.0,
+                  (ta * k_2 + tb) * k_2 + tc if k_2 > k0 else 0.0, (ta * k_3 + tb) * k_3 + tc if k_3 > k0 else 0.0)
         if self.w_f is None:
             self.w_f = (gx, gy, gz)
             self.w_f_prev = self.w_f
@@ -313,11 +319,22 @@ class Controller:
                tau_f[2] - (j20 * wdot_s[0] + j21 * wdot_s[1] + j22 * wdot_s[2]) - (ws0 * jws[1] - ws1 * jws[0]))
         # ---- allocation and the thrust map.
         alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max, self.cos_tilt)
-        cmd_for = self.tm.command_for_thrust
         v = voltage if voltage > 1.0 else self.tm.v_ref
         th = alloc.thrust
-        cmds = (cmd_for(th[0], v), cmd_for(th[1], v), cmd_for(th[2], v), cmd_for(th[3], v))
-        valid = all(map(math.isfinite, (*cmds, *th, f_coll, tx, ty, tz)))
+        # Thrust -> speed (inverse of the static map, 6.17) -> command at the measured voltage, clipped.
+        scale = self._vref_over_slope / v
+        off = self._off_over_slope
+        sq = math.sqrt
+        b2, a4, inv2a = tb * tb, 4.0 * ta, 0.5 / ta
+        cmds = []
+        for f in th:
+            k = (-tb + sq(b2 - a4 * (tc - f))) * inv2a if f > 0.0 else k0
+            u = k * scale - off
+            cmds.append(0.0 if u < 0.0 else (1.0 if u > 1.0 else u))
+        cmds = tuple(cmds)
+        # A NaN or infinity anywhere propagates into this sum.
+        valid = math.isfinite(th[0] + th[1] + th[2] + th[3] + f_coll + tx + ty + tz + cmds[0] + cmds[1] + cmds[2]
+                              + cmds[3])
         if not valid:
             cmds = (0.0, 0.0, 0.0, 0.0)
         return ControlOutput(cmds, th, valid, indi_active, aero_active, alloc.saturated, alloc.rp_scale,

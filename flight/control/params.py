@@ -27,9 +27,11 @@ class ControllerParams(BaseModel):
     kv_z: float = Field(10.0, ge=0.0, le=60.0, description="velocity gain, vertical [1/s]")
     # Attitude (eq 6.6-6.8) and rate (6.9).
     katt_xy: float = Field(14.0, ge=0.0, le=100.0, description="tilt gain [1/s]")
-    katt_z: float = Field(5.0, ge=0.0, le=100.0, description="yaw gain [1/s]")
+    katt_z: float = Field(
+        1.0, ge=0.0, le=100.0, description="yaw gain [1/s] (low: the X-wing has little yaw authority, see docs)"
+    )
     krate_xy: float = Field(40.0, ge=0.0, le=500.0, description="roll/pitch rate gain [1/s]")
-    krate_z: float = Field(12.0, ge=0.0, le=500.0, description="yaw rate gain [1/s]")
+    krate_z: float = Field(4.0, ge=0.0, le=500.0, description="yaw rate gain [1/s]")
     rate_feedforward: bool = Field(
         True, description="add body rates and angular accelerations from the reference's jerk and yaw rate"
     )
