@@ -134,6 +134,8 @@ class Plant:
         self.power = 0.0
         self.energy = 0.0
         self.armed = False
+        self.disturbance_torque = (0.0, 0.0, 0.0)
+        """Fault/test hook: an external torque on the body, body frame [N m]."""
 
     # ---- set-up helpers -------------------------------------------------------------------------
     def set_state(self, position=None, velocity=None, q_wxyz=None, omega_body=None) -> None:
@@ -190,6 +192,10 @@ class Plant:
             mx += amx
             my += amy
             mz += amz
+        dtq = self.disturbance_torque
+        mx += dtq[0]
+        my += dtq[1]
+        mz += dtq[2]
         k = self.half_rho_cda
         if k > 0.0:
             k *= math.sqrt(bx * bx + by * by + bz * bz)
