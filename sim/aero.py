@@ -67,20 +67,39 @@ class Wings:
         )
         self.mid = len(self.radii) // 2
         self.edges2 = self.lookup.edges_speed2(self.re_per_speed)
-        # Diagnostics of the last call, per wing: mid-span chord-plane flow (v_n', v_c) [m/s], force (body) [N].
-        self.mid_flow = [(0.0, 1.0)] * 4
-        self.wing_force = [(0.0, 0.0, 0.0)] * 4
+        # Per-wing diagnostics are recomputed on demand from the last call's inputs (off the per-step path).
+        self._last = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._detail_for = None
+        self._mid_flow: list = []
+        self._wing_force: list = []
 
     @property
     def alpha_mid(self) -> list[float]:
         """Angle of attack of each wing at mid span in the last :meth:`forces` call [rad]."""
-        return [math.atan2(-vn, vc) for vn, vc in self.mid_flow]
+        self._detail()
+        return [math.atan2(-vn, vc) for vn, vc in self._mid_flow]
+
+    @property
+    def wing_force(self) -> list[tuple[float, float, float]]:
+        """Force of each wing in the last :meth:`forces` call, body frame [N]."""
+        self._detail()
+        return self._wing_force
+
+    def _detail(self) -> None:
+        if self._detail_for is not self._last:
+            self._mid_flow, self._wing_force = [], []
+            self._loads(*self._last, True)
+            self._detail_for = self._last
 
     def forces(self, vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
         """Total wing force and moment about the CG, body frame [N, N m].
 
         (vx, vy, vz): body velocity relative to the air [m/s]; (wx, wy, wz): body rates [rad/s].
         """
+        self._last = (vx, vy, vz, wx, wy, wz)
+        return self._loads(vx, vy, vz, wx, wy, wz, False)
+
+    def _loads(self, vx, vy, vz, wx, wy, wz, detail: bool):
         tables = self.lookup.tables
         edges = self.edges2
         inv_step = self.lookup.inv_step
@@ -91,19 +110,16 @@ class Wings:
         chord = self.chord
         strips = self.strips
         mid_r = self.radii[self.mid]
-        mid_flow = self.mid_flow
-        wing_force = self.wing_force
         fx = fy = fz = mx = my = mz = 0.0
-        for k, (ax, ay, nx, ny, sig) in enumerate(self.arms):
+        for ax, ay, nx, ny, sig in self.arms:
             # (nx, ny): the upper-side normal n' = sigma n; rates enter through the geometric normal.
             vn_base = nx * vx + ny * vy - sig * z * (wx * ax + wy * ay)
             wzs = sig * wz
             wn = sig * (wx * nx + wy * ny)
-            # The chord-plane flow at mid span picks the Reynolds-number table.
-            vn = vn_base + wzs * mid_r
-            vc = vz - mid_r * wn
-            mid_flow[k] = (vn, vc)
-            tab = tables[bisect_right(edges, vn * vn + vc * vc)]
+            # The chord-plane flow at mid span picks the Reynolds-number table (spanwise flow excluded).
+            vn_m = vn_base + wzs * mid_r
+            vc_m = vz - mid_r * wn
+            tab = tables[bisect_right(edges, vn_m * vn_m + vc_m * vc_m)]
             s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
             for r, kj in strips:
                 vn = vn_base + wzs * r
@@ -125,7 +141,9 @@ class Wings:
                 s_rfn += r * f_n
             wfx = s_fn * nx
             wfy = s_fn * ny
-            wing_force[k] = (wfx, wfy, s_fc)
+            if detail:
+                self._mid_flow.append((vn_m, vc_m))
+                self._wing_force.append((wfx, wfy, s_fc))
             fx += wfx
             fy += wfy
             fz += s_fc

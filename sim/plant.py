@@ -251,9 +251,9 @@ class Plant:
         h = 0.5 * dt
         pmx, pmy, pmz = p0x, p0y, p0z
         omx, omy, omz = wx, wy, wz
-        # Fixed point: each pass shrinks the error by ~dt |omega| / 2 (1e-3 at 2 rad/s), so four passes leave
+        # Fixed point: each pass shrinks the error by ~dt |omega| / 2 (1e-3 at 2 rad/s), so three passes leave
         # ~1e-12 relative; the energy test (1e-6 over 10 s) bounds what this costs.
-        for _ in range(4):
+        for _ in range(3):
             pmx, pmy, pmz = (p0x + h * (pmy * omz - pmz * omy + mx), p0y + h * (pmz * omx - pmx * omz + my),
                              p0z + h * (pmx * omy - pmy * omx + mz))
             omx = i00 * pmx + i01 * pmy + i02 * pmz

@@ -109,6 +109,27 @@ class Piecewise:
             cache[key] = M
         return M
 
+    def eval_flat(self, t: float, derivatives: int) -> list[float]:
+        """Like :meth:`eval_scalar` but one flat list, derivative-major: [d0 axes..., d1 axes..., ...]."""
+        starts = self._starts_list
+        if t <= 0.0:
+            i, tau = 0, 0.0
+        elif t >= starts[-1]:
+            i, tau = len(self._t_list) - 1, 1.0
+        else:
+            i = bisect_right(starts, t) - 1
+            tau = (t - starts[i]) / self._t_list[i]
+        M = self._cache.get((i, derivatives))
+        if M is None:
+            M = self._scalar_matrix(i, derivatives)
+        t2 = tau * tau
+        t4 = t2 * t2
+        m = M.shape[1]
+        pw = (1.0, tau, t2, t2 * tau, t4, t4 * tau, t4 * t2, t4 * t2 * tau)
+        if m != 8:
+            pw = tuple(tau**j for j in range(m))
+        return (M @ np.array(pw)).tolist()
+
     def eval_scalar(self, t: float, derivatives: int) -> list[list[float]]:
         """Plain-float sample at one time (clamped): out[d][axis] for d = 0..derivatives."""
         starts = self._starts_list

@@ -115,9 +115,10 @@ class Trajectory:
     def reference(self, t: float) -> FlatReference:
         """Scalar sample for the control loop (plain floats)."""
         if self._combined is not None:
-            r = self._combined.eval_scalar(t, 4)
-            yaw, rate = r[0][3], r[1][3]
-            r = [row[:3] for row in r]
+            v = self._combined.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z, yaw), flat
+            tc = min(max(t, 0.0), self.position.duration)
+            return FlatReference(tc, (v[0], v[1], v[2]), (v[4], v[5], v[6]), (v[8], v[9], v[10]),
+                                 (v[12], v[13], v[14]), (v[16], v[17], v[18]), v[3], v[7])
         else:
             r = self.position.eval_scalar(t, 4)
             vx, vy = r[1][0], r[1][1]
