@@ -78,8 +78,11 @@ def test_follow_yaw_is_the_coordinated_turn():
     # Yaw rate = a_lateral / V (thesis eq 6.1 with level flight): omega = V / r in the cruise.
     cruise = (t > 0.4 * traj.duration) & (t < 0.6 * traj.duration)
     assert np.allclose(s["yaw_rate"][cruise], math.sqrt(GRAVITY * 2.0) / 2.0, rtol=0.01)
-    # At the start the plan holds the departure heading (+y for this counter-clockwise circle).
+    # At the start the plan holds the departure heading (+y for this counter-clockwise circle), also for
+    # times before the start (a vehicle waiting at the start point) and after the end (the last heading).
     assert traj.reference(0.0).yaw == pytest.approx(math.pi / 2, abs=0.05)
+    assert traj.reference(-1.0).yaw == traj.reference(0.0).yaw
+    assert traj.reference(traj.duration + 5.0).yaw == traj.reference(traj.duration).yaw
 
 
 def test_yaw_through_waypoint_headings_turns_the_short_way():

@@ -113,7 +113,11 @@ class Trajectory:
         return out
 
     def reference(self, t: float) -> FlatReference:
-        """Scalar sample for the control loop (plain floats)."""
+        """Scalar sample for the control loop (plain floats); t is clamped to [0, duration]."""
+        if t < 0.0:
+            t = 0.0
+        elif t > self.position.duration:
+            t = self.position.duration
         if self._combined is not None:
             v = self._combined.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z, yaw), flat
             tc = min(max(t, 0.0), self.position.duration)
