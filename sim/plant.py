@@ -107,6 +107,7 @@ class Plant:
         self.battery = Battery(bp.cells, bp.capacity_mah, bp.internal_resistance, cfg.battery_soc)
         self.avionics_power = bp.avionics_power
         self.wind = Wind(cfg.wind, cfg.seed * 104729 + 11)
+
         hover_k = airframe.thrust_map.krpm_for_thrust(airframe.hover_thrust)
         self.sensors = Sensors(cfg.sensors, cfg.seed, hover_k)
         self.half_rho_cda = 0.5 * RHO_AIR * airframe.params.body.drag_area if cfg.aero else 0.0
@@ -171,7 +172,8 @@ class Plant:
         t = self.t
         p, v, w = self.p, self.v, self.w
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._R
-        wind = self.wind.sample(t, dt)
+        wnd = self.wind
+        wind = wnd.constant if wnd.steady else wnd.sample(t, dt)
         self.wind_now = wind
         # Body-frame airspeed v_a = R^T (v - v_w).
         ax_, ay_, az_ = v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]

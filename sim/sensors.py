@@ -14,6 +14,9 @@ from typing import NamedTuple
 
 from sim.noise import normal_stream, uniform_stream
 
+WALK_EVERY = 10
+"""IMU samples per bias random-walk update."""
+
 
 @dataclass(frozen=True)
 class SensorParams:
@@ -103,6 +106,7 @@ class Sensors:
         self.gyro_bias = [0.0, 0.0, 0.0]
         self._walk_dt = -1.0
         self._walk = (0.0, 0.0)
+        self._walk_n = 0
         self.inv_hover_k2 = 1.0 / (hover_krpm * hover_krpm)
         self.esc_queue: deque[EscSample] = deque()
         self.mocap_queue: deque[MocapSample] = deque()
@@ -124,17 +128,23 @@ class Sensors:
             return
         g = self.n_imu
         gb = self.n_bias
-        if dt != self._walk_dt:
-            self._walk_dt = dt
-            self._walk = (p.accel_bias_walk * math.sqrt(dt), p.gyro_bias_walk * math.sqrt(dt))
-        sa, sg = self._walk
+        # Bias random walk, advanced every WALK_EVERY samples with the variance of that many steps (the
+        # biases drift over seconds; their 10 ms granularity is invisible, and it saves five draws in six).
         ab, gbias = self.accel_bias, self.gyro_bias
-        ab[0] += sa * gb()
-        ab[1] += sa * gb()
-        ab[2] += sa * gb()
-        gbias[0] += sg * gb()
-        gbias[1] += sg * gb()
-        gbias[2] += sg * gb()
+        self._walk_n += 1
+        if self._walk_n >= WALK_EVERY:
+            self._walk_n = 0
+            if dt != self._walk_dt:
+                self._walk_dt = dt
+                self._walk = (p.accel_bias_walk * math.sqrt(dt * WALK_EVERY),
+                              p.gyro_bias_walk * math.sqrt(dt * WALK_EVERY))
+            sa, sg = self._walk
+            ab[0] += sa * gb()
+            ab[1] += sa * gb()
+            ab[2] += sa * gb()
+            gbias[0] += sg * gb()
+            gbias[1] += sg * gb()
+            gbias[2] += sg * gb()
         vx = vy = vz = 0.0
         cos, sin = math.cos, math.sin
         inv = self.inv_hover_k2

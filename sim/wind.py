@@ -59,10 +59,18 @@ class Wind:
         self.normal = normal_stream(seed)
         self.turb = [0.0, 0.0, 0.0]
         self.gusts: list[Gust] = list(params.gusts)
-        self.constant = list(params.constant)
+        self.constant = tuple(params.constant)
+        self.steady = not self.gusts and params.turbulence <= 0.0
+        """True while the wind is the constant alone (per-step code skips :meth:`sample`)."""
 
     def add_gust(self, gust: Gust) -> None:
         self.gusts.append(gust)
+        self.steady = False
+
+    def set_constant(self, wind: tuple[float, float, float]) -> None:
+        if len(wind) != 3 or not all(math.isfinite(x) and abs(x) <= 40.0 for x in wind):
+            raise ValueError(f"wind.constant: three finite components within 40 m/s (got {wind!r})")
+        self.constant = tuple(float(x) for x in wind)
 
     def sample(self, t: float, dt: float) -> tuple[float, float, float]:
         """Advance the turbulence by ``dt`` and return the wind at time ``t`` [m/s]."""
