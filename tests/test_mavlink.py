@@ -1,0 +1,109 @@
+"""MAVLink bridge: the contract's messages round-trip, frames convert once, signing drops what it must,
+and no input crashes the reader."""
+
+import os
+import socket
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flight.mavlink_bridge import (
+    AckMsg,
+    ArmCmdMsg,
+    BatteryMsg,
+    EscMsg,
+    HeartbeatMsg,
+    ImuMsg,
+    MavCodec,
+    MotorCmdMsg,
+    UdpLink,
+    enu_to_ned,
+    flu_to_frd,
+    frd_to_flu,
+    ned_to_enu,
+)
+
+
+def test_frames_convert_and_invert():
+    v = (1.0, 2.0, 3.0)
+    assert frd_to_flu(v) == (1.0, -2.0, -3.0) and flu_to_frd(frd_to_flu(v)) == v
+    assert enu_to_ned(v) == (2.0, 1.0, -3.0) and ned_to_enu(enu_to_ned(v)) == v
+
+
+def test_contract_messages_round_trip():
+    fc, fl = MavCodec(1, 1), MavCodec(1, 191)
+    data = (fc.imu(1.5, (0.1, 0.2, 9.81), (0.01, -0.02, 0.03)) + fc.esc((12000, 12100, 12200, 12300), 24.1, 20.0)
+            + fc.battery(24.1, 20.0, 0.9) + fc.heartbeat(True, onboard=False) + fc.ack(400, False))
+    imu, esc, bat, hb, ack = fl.feed(data)
+    assert isinstance(imu, ImuMsg) and imu.t == 1.5
+    assert imu.accel == pytest.approx((0.1, 0.2, 9.81), abs=1e-6)  # FLU in, FRD on the wire, FLU out
+    assert imu.gyro == pytest.approx((0.01, -0.02, 0.03), abs=1e-7)
+    assert isinstance(esc, EscMsg) and esc.rpm == (12000, 12100, 12200, 12300)
+    assert esc.voltage == pytest.approx(24.1, abs=0.01) and esc.current == pytest.approx(20.0, abs=0.04)
+    assert isinstance(bat, BatteryMsg) and bat.remaining == pytest.approx(0.9)
+    assert isinstance(hb, HeartbeatMsg) and hb.armed
+    assert isinstance(ack, AckMsg) and not ack.accepted and ack.command == 400
+    cmd, arm = fc.feed(fl.motors(2.0, (0.1, 0.2, 0.3, 0.4)) + fl.arm(True))
+    assert isinstance(cmd, MotorCmdMsg) and cmd.controls == pytest.approx((0.1, 0.2, 0.3, 0.4), abs=1e-7)
+    assert isinstance(arm, ArmCmdMsg) and arm.arm and not arm.force
+    assert fl.stats.bad == 0 and fc.stats.received == 2
+
+
+@pytest.mark.parametrize("bad", [(float("nan"), 0, 0, 0), (0, 0, 1.5, 0), (0, -0.1, 0, 0), (0, 0, 0)])
+def test_non_finite_or_out_of_range_motor_commands_never_leave(bad):
+    with pytest.raises(ValueError, match="four finite numbers in"):
+        MavCodec(1, 191).motors(0.0, bad)
+
+
+def test_signing_drops_and_counts_unsigned_and_wrongly_signed():
+    key = os.urandom(32)
+    fc, fl = MavCodec(1, 1, key), MavCodec(1, 191, key)
+    stranger, unsigned = MavCodec(1, 1, os.urandom(32)), MavCodec(1, 1)
+    assert len(fl.feed(fc.imu(1.0, (0, 0, 9.8), (0, 0, 0)))) == 1
+    assert fl.feed(unsigned.imu(1.0, (0, 0, 9.8), (0, 0, 0))) == []
+    assert fl.feed(stranger.imu(1.0, (0, 0, 9.8), (0, 0, 0))) == []
+    assert fl.stats.unsigned_dropped == 1 and fl.stats.badsig_dropped == 1
+    assert len(fl.feed(fc.imu(2.0, (0, 0, 9.8), (0, 0, 0)))) == 1  # and it still decodes the good ones
+    # A forged packet (wrong key) with a far-future timestamp must not block the genuine stream.
+    stranger.mav.signing.timestamp += 10**12
+    assert fl.feed(stranger.imu(3.0, (0, 0, 9.8), (0, 0, 0))) == []
+    assert len(fl.feed(fc.imu(3.0, (0, 0, 9.8), (0, 0, 0)))) == 1
+    # A replayed genuine packet is refused.
+    pkt = fc.imu(4.0, (0, 0, 9.8), (0, 0, 0))
+    assert len(fl.feed(pkt)) == 1 and fl.feed(pkt) == []
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=0, max_size=600))
+def test_random_bytes_never_crash_the_reader_and_it_keeps_decoding(junk):
+    fc, fl = MavCodec(1, 1), MavCodec(1, 191)
+    fl.feed(junk)
+    # Good packets after the junk: a stray start byte can announce up to 280 bytes, so the parser may
+    # swallow the next few packets while it resynchronises; after that every packet decodes.
+    got = []
+    for i in range(12):
+        got += fl.feed(fc.imu(float(i), (0.0, 0.0, 9.81), (0.0, 0.0, 0.0)))
+    assert [m.t for m in got if isinstance(m, ImuMsg)][-7:] == [5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0]
+
+
+def test_udp_link_real_sockets_on_loopback():
+    a = UdpLink(("127.0.0.1", 0))
+    b = UdpLink(("127.0.0.1", 0), peer=a.sock.getsockname())
+    fc, fl = MavCodec(1, 1), MavCodec(1, 191)
+    b.send(fc.imu(0.5, (0, 0, 9.81), (0, 0, 0)))
+    deadline = time.monotonic() + 1.0
+    got = []
+    while not got and time.monotonic() < deadline:
+        for pkt in a.recv_all():
+            got += fl.feed(pkt)
+    assert got and got[0].t == 0.5
+    assert a.peer == b.sock.getsockname()  # learnt the peer from the first packet
+    a.close()
+    b.close()
+    with pytest.raises(ValueError, match="expected udp:HOST:PORT"):
+        UdpLink.parse("tcp:1.2.3.4:5")
+    with pytest.raises(ValueError, match="outside 1..65535"):
+        UdpLink.parse("udp:127.0.0.1:70000")
+    assert socket is not None
