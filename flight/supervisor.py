@@ -1,0 +1,326 @@
+"""Supervisor: modes, arming checks and failsafes as a pure state machine (time is an argument).
+
+Modes: disarmed, armed (motors idle on the ground), takeoff, hold, tracking, landing, failsafe-hold,
+failsafe-land, killed. ``command`` answers operator commands with accepted/rejected and a reason;
+``update`` applies the failsafes every tick. Nothing here reads a clock or a socket: the runtime passes
+``SupervisorInputs`` and acts on the returned mode and ``Action``.
+
+Failsafes (thresholds in :class:`SupervisorParams`), most severe first:
+- kill (operator): motors stopped, final until disarm + reset;
+- non-finite controller output: motors stopped on the ground, failsafe-land in the air;
+- estimate lost or diverging, FC link lost, battery critical: failsafe-land at once (estimate lost: blind
+  descent on the IMU attitude);
+- battery low: failsafe-land; gcs heartbeat lost longer than ``gcs_land_after`` more: failsafe-land;
+- gcs heartbeat lost, geofence breach: failsafe-hold (a breach lands after ``fence_land_after``).
+A failsafe never lowers the severity of the mode already in force; a latched failsafe blocks arming until
+it is cleared by disarming with its cause gone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Mode(str, Enum):
+    DISARMED = "disarmed"
+    ARMED = "armed"
+    TAKEOFF = "takeoff"
+    HOLD = "hold"
+    TRACKING = "tracking"
+    LANDING = "landing"
+    FAILSAFE_HOLD = "failsafe-hold"
+    FAILSAFE_LAND = "failsafe-land"
+    KILLED = "killed"
+
+
+FLYING = {Mode.TAKEOFF, Mode.HOLD, Mode.TRACKING, Mode.LANDING, Mode.FAILSAFE_HOLD, Mode.FAILSAFE_LAND}
+SEVERITY = {Mode.DISARMED: 0, Mode.ARMED: 0, Mode.TAKEOFF: 0, Mode.HOLD: 0, Mode.TRACKING: 0, Mode.LANDING: 1,
+            Mode.FAILSAFE_HOLD: 2, Mode.FAILSAFE_LAND: 3, Mode.KILLED: 4}
+
+
+class Action(str, Enum):
+    OFF = "off"
+    """Motors stopped (no commands sent: the FC's 100 ms timeout stops them too)."""
+    IDLE = "idle"
+    """Armed on the ground, motors at idle."""
+    FLY = "fly"
+    """The controller flies the mode's reference."""
+    BLIND_DESCENT = "blind-descent"
+    """No position estimate: level on the IMU attitude, sink slowly."""
+
+
+class SupervisorParams(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    fc_link_timeout: float = Field(0.5, ge=0.05, le=5.0, description="FC heartbeat/IMU silence -> lost [s]")
+    imu_timeout: float = Field(0.05, ge=0.005, le=1.0, description="IMU fresh within [s]")
+    rpm_timeout: float = Field(0.1, ge=0.005, le=2.0, description="ESC telemetry fresh within [s]")
+    estimate_timeout: float = Field(0.1, ge=0.01, le=2.0, description="estimate fresh within [s]")
+    estimate_divergence: float = Field(0.5, ge=0.05, le=10.0, description="mocap-estimate innovation limit [m]")
+    gcs_timeout: float = Field(0.5, ge=0.1, le=10.0, description="gcs heartbeat lost -> hold within [s]")
+    gcs_land_after: float = Field(5.0, ge=0.0, le=120.0, description="then land after this much more [s]")
+    fence_land_after: float = Field(2.0, ge=0.0, le=60.0, description="geofence breach: hold, then land [s]")
+    battery_arm_min_cell: float = Field(3.7, ge=3.0, le=4.3, description="arming needs this per cell [V]")
+    battery_low_cell: float = Field(3.5, ge=3.0, le=4.2, description="land below this per cell [V]")
+    battery_critical_cell: float = Field(3.3, ge=2.8, le=4.0, description="land at once below this [V]")
+    battery_filter_time: float = Field(1.0, ge=0.0, le=10.0, description="low/critical must last this long [s]")
+    ground_height: float = Field(0.35, ge=0.0, le=2.0, description="on the ground below this CG height [m]")
+    still_speed: float = Field(0.15, ge=0.0, le=2.0, description="still below this speed [m/s]")
+    still_rate: float = Field(0.2, ge=0.0, le=5.0, description="still below this body rate [rad/s]")
+
+
+class SupervisorInputs(NamedTuple):
+    """What the runtime knows at time t (None: never received)."""
+
+    fc_heartbeat_t: float | None
+    imu_t: float | None
+    rpm_t: float | None
+    estimate_valid: bool
+    estimate_t: float | None
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    omega: tuple[float, float, float]
+    innovation: float
+    """Last mocap-minus-estimate distance [m]."""
+    battery_voltage: float
+    cells: int
+    gcs_heartbeat_t: float | None
+    inside_geofence: bool
+    trajectory_loaded: bool
+    trajectory_valid: bool
+    controller_finite: bool
+    reference_done: bool
+    """The mode's reference (takeoff, trajectory, landing) has reached its end."""
+
+
+class Reply(NamedTuple):
+    accepted: bool
+    reason: str
+    mode: Mode
+    failing: tuple[str, ...] = ()
+
+
+@dataclass
+class Supervisor:
+    params: SupervisorParams = field(default_factory=SupervisorParams)
+    mode: Mode = Mode.DISARMED
+    latched: set = field(default_factory=set)
+    events: list = field(default_factory=list)
+    """(t, kind, text) since the last ``drain_events``."""
+    _since: dict = field(default_factory=dict)
+    _mode_t: float = 0.0
+
+    # ---- helpers --------------------------------------------------------------------------------
+    def _fresh(self, t: float, stamp: float | None, limit: float) -> bool:
+        return stamp is not None and (t - stamp) <= limit
+
+    def on_ground(self, inp: SupervisorInputs) -> bool:
+        return inp.position[2] <= self.params.ground_height
+
+    def still(self, inp: SupervisorInputs) -> bool:
+        p = self.params
+        return (math.hypot(*inp.velocity) <= p.still_speed) and (math.hypot(*inp.omega) <= p.still_rate)
+
+    def _set(self, t: float, mode: Mode, why: str) -> None:
+        if mode != self.mode:
+            self.events.append((t, "mode", f"{self.mode.value} -> {mode.value}: {why}"))
+            self.mode = mode
+            self._mode_t = t
+
+    def _held(self, key: str, cond: bool, t: float, duration: float) -> bool:
+        """True once ``cond`` has held continuously for ``duration``."""
+        if not cond:
+            self._since.pop(key, None)
+            return False
+        t0 = self._since.setdefault(key, t)
+        return t - t0 >= duration
+
+    def drain_events(self) -> list:
+        ev, self.events = self.events, []
+        return ev
+
+    def action(self, inp: SupervisorInputs | None = None) -> Action:
+        if self.mode in (Mode.DISARMED, Mode.KILLED):
+            return Action.OFF
+        if self.mode == Mode.ARMED:
+            return Action.IDLE
+        if self.mode == Mode.FAILSAFE_LAND and "estimate_lost" in self.latched:
+            return Action.BLIND_DESCENT
+        return Action.FLY
+
+    # ---- arming checks --------------------------------------------------------------------------
+    def arming_failures(self, t: float, inp: SupervisorInputs) -> list[str]:
+        p = self.params
+        fails = []
+        if not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout):
+            fails.append("fc_link: no FC heartbeat within %.2f s" % p.fc_link_timeout)
+        if not self._fresh(t, inp.imu_t, p.imu_timeout):
+            fails.append("imu: no IMU sample within %.3f s" % p.imu_timeout)
+        if not self._fresh(t, inp.rpm_t, p.rpm_timeout):
+            fails.append("rpm: no ESC telemetry within %.3f s" % p.rpm_timeout)
+        if not (inp.estimate_valid and self._fresh(t, inp.estimate_t, p.estimate_timeout)):
+            fails.append("estimate: no valid position estimate (mocap) within %.2f s" % p.estimate_timeout)
+        cell = inp.battery_voltage / max(inp.cells, 1)
+        if not (cell >= p.battery_arm_min_cell):
+            fails.append(f"battery: {cell:.2f} V per cell, below the arming minimum {p.battery_arm_min_cell:.2f} V")
+        if not inp.inside_geofence:
+            fails.append("geofence: vehicle outside the geofence")
+        if not self.on_ground(inp):
+            fails.append(f"ground: CG at {inp.position[2]:.2f} m, above {p.ground_height:.2f} m (not on the ground)")
+        if not self.still(inp):
+            fails.append("still: vehicle moving")
+        if not self._fresh(t, inp.gcs_heartbeat_t, p.gcs_timeout):
+            fails.append("gcs: no ground-station heartbeat within %.1f s" % p.gcs_timeout)
+        if self.latched:
+            fails.append("failsafe latched: " + ", ".join(sorted(self.latched)))
+        if inp.trajectory_loaded and not inp.trajectory_valid:
+            fails.append("trajectory: loaded but not validated")
+        return fails
+
+    # ---- operator commands ----------------------------------------------------------------------
+    def command(self, t: float, name: str, inp: SupervisorInputs) -> Reply:
+        m = self.mode
+        if name == "kill":
+            self.latched.add("killed")
+            self._set(t, Mode.KILLED, "kill commanded")
+            return Reply(True, "motors stopped", self.mode)
+        if name == "reset":
+            if m == Mode.KILLED:
+                return Reply(False, "disarm first", m)
+            if m != Mode.DISARMED:
+                return Reply(False, f"reset only when disarmed (mode {m.value})", m)
+            self.latched.clear()
+            return Reply(True, "failsafes cleared", m)
+        if name == "disarm":
+            if m in FLYING and not self.on_ground(inp):
+                return Reply(False, "airborne: land first (or kill)", m)
+            self._set(t, Mode.DISARMED, "disarm commanded")
+            self._clear_latches(t, inp)
+            return Reply(True, "disarmed", self.mode)
+        if name == "arm":
+            if m != Mode.DISARMED:
+                return Reply(False, f"already {m.value}", m)
+            fails = self.arming_failures(t, inp)
+            if fails:
+                return Reply(False, "arming refused: " + "; ".join(fails), m, tuple(fails))
+            self._set(t, Mode.ARMED, "arm commanded, all checks passed")
+            return Reply(True, "armed", self.mode)
+        if name == "takeoff":
+            if m != Mode.ARMED:
+                return Reply(False, f"takeoff needs armed (mode {m.value})", m)
+            self._set(t, Mode.TAKEOFF, "takeoff commanded")
+            return Reply(True, "taking off", self.mode)
+        if name == "start":
+            if m not in (Mode.HOLD, Mode.TRACKING):
+                return Reply(False, f"start needs hold (mode {m.value})", m)
+            if not (inp.trajectory_loaded and inp.trajectory_valid):
+                return Reply(False, "no validated trajectory loaded", m)
+            self._set(t, Mode.TRACKING, "start commanded")
+            return Reply(True, "tracking", self.mode)
+        if name == "hold":
+            if m == Mode.FAILSAFE_HOLD:
+                gcs_ok = self._fresh(t, inp.gcs_heartbeat_t, self.params.gcs_timeout)
+                if not (gcs_ok and inp.inside_geofence):
+                    return Reply(False, "failsafe-hold: its cause (gcs link or geofence) persists", m)
+                self.latched -= {"gcs_lost", "geofence"}
+            elif m not in (Mode.TAKEOFF, Mode.TRACKING, Mode.LANDING, Mode.HOLD):
+                return Reply(False, f"hold needs flight (mode {m.value})", m)
+            self._set(t, Mode.HOLD, "hold commanded")
+            return Reply(True, "holding", self.mode)
+        if name == "land":
+            if m in (Mode.FAILSAFE_LAND, Mode.LANDING):
+                return Reply(True, "already landing", m)
+            if m not in FLYING:
+                return Reply(False, f"land needs flight (mode {m.value})", m)
+            self._set(t, Mode.LANDING, "land commanded")
+            return Reply(True, "landing", self.mode)
+        return Reply(False, f"unknown command '{name}'", m)
+
+    def _clear_latches(self, t: float, inp: SupervisorInputs) -> None:
+        keep = set()
+        if "killed" in self.latched:
+            keep.add("killed")  # only reset clears a kill
+        p = self.params
+        cell = inp.battery_voltage / max(inp.cells, 1)
+        if "battery_critical" in self.latched and cell < p.battery_critical_cell:
+            keep.add("battery_critical")
+        if "battery_low" in self.latched and cell < p.battery_low_cell:
+            keep.add("battery_low")
+        if "estimate_lost" in self.latched and not inp.estimate_valid:
+            keep.add("estimate_lost")
+        if "fc_link_lost" in self.latched and not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout):
+            keep.add("fc_link_lost")
+        self.latched = keep
+
+    # ---- the tick -------------------------------------------------------------------------------
+    def update(self, t: float, inp: SupervisorInputs) -> Mode:
+        p = self.params
+        m = self.mode
+        flying = m in FLYING
+        # Mode progress.
+        if m == Mode.TAKEOFF and inp.reference_done:
+            self._set(t, Mode.HOLD, "takeoff complete")
+        elif m == Mode.TRACKING and inp.reference_done:
+            self._set(t, Mode.HOLD, "trajectory complete")
+        elif m in (Mode.LANDING, Mode.FAILSAFE_LAND) and self.on_ground(inp) and self.still(inp) and (
+                inp.reference_done or self.action() == Action.BLIND_DESCENT):
+            self._set(t, Mode.DISARMED, "landed")
+            self._clear_latches(t, inp)
+            return self.mode
+        if not flying and m != Mode.ARMED:
+            return self.mode
+        wanted = Mode.HOLD  # placeholder: least severe
+        reasons = []
+
+        def want(mode: Mode, latch: str, text: str) -> None:
+            nonlocal wanted
+            if latch not in self.latched:
+                self.events.append((t, "failsafe", text))
+            self.latched.add(latch)
+            reasons.append(text)
+            if SEVERITY[mode] > SEVERITY[wanted]:
+                wanted = mode
+
+        cell = inp.battery_voltage / max(inp.cells, 1)
+        if not inp.controller_finite:
+            if not flying or self.on_ground(inp):
+                self.latched.add("nonfinite")
+                self._set(t, Mode.KILLED, "non-finite controller output on the ground: motors stopped")
+                return self.mode
+            want(Mode.FAILSAFE_LAND, "nonfinite", "non-finite controller output: landing")
+        if not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout) or not self._fresh(t, inp.imu_t, p.fc_link_timeout):
+            want(Mode.FAILSAFE_LAND, "fc_link_lost", "FC link lost: the FC's 100 ms timeout stops the motors")
+        est_ok = inp.estimate_valid and self._fresh(t, inp.estimate_t, p.estimate_timeout)
+        if not est_ok:
+            want(Mode.FAILSAFE_LAND, "estimate_lost", "position estimate lost: blind descent on the IMU attitude")
+        elif inp.innovation > p.estimate_divergence:
+            want(Mode.FAILSAFE_LAND, "estimate_lost", f"estimate diverging ({inp.innovation:.2f} m): landing")
+        if self._held("bat_crit", cell < p.battery_critical_cell, t, p.battery_filter_time):
+            want(Mode.FAILSAFE_LAND, "battery_critical", f"battery critical ({cell:.2f} V/cell): landing now")
+        elif self._held("bat_low", cell < p.battery_low_cell, t, p.battery_filter_time):
+            want(Mode.FAILSAFE_LAND, "battery_low", f"battery low ({cell:.2f} V/cell): landing")
+        gcs_ok = self._fresh(t, inp.gcs_heartbeat_t, p.gcs_timeout)
+        if not gcs_ok and flying:
+            silent = t - (inp.gcs_heartbeat_t if inp.gcs_heartbeat_t is not None else -math.inf)
+            if silent > p.gcs_timeout + p.gcs_land_after:
+                want(Mode.FAILSAFE_LAND, "gcs_lost", "gcs heartbeat lost: landing")
+            else:
+                want(Mode.FAILSAFE_HOLD, "gcs_lost", "gcs heartbeat lost: holding")
+        if flying and self._held("fence", not inp.inside_geofence, t, 0.0):
+            if self._held("fence_land", not inp.inside_geofence, t, p.fence_land_after):
+                want(Mode.FAILSAFE_LAND, "geofence", "geofence breach: landing")
+            else:
+                want(Mode.FAILSAFE_HOLD, "geofence", "geofence breach: holding")
+        if m == Mode.ARMED:
+            # On the ground, any failsafe simply disarms.
+            if reasons:
+                self._set(t, Mode.DISARMED, "; ".join(reasons))
+            return self.mode
+        if reasons and SEVERITY[wanted] > SEVERITY[self.mode]:
+            self._set(t, wanted, "; ".join(reasons))
+        return self.mode
