@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
 
-class Mode(str, Enum):
+class Mode(StrEnum):
     DISARMED = "disarmed"
     ARMED = "armed"
     TAKEOFF = "takeoff"
@@ -43,7 +43,7 @@ SEVERITY = {Mode.DISARMED: 0, Mode.ARMED: 0, Mode.TAKEOFF: 0, Mode.HOLD: 0, Mode
             Mode.FAILSAFE_HOLD: 2, Mode.FAILSAFE_LAND: 3, Mode.KILLED: 4}
 
 
-class Action(str, Enum):
+class Action(StrEnum):
     OFF = "off"
     """Motors stopped (no commands sent: the FC's 100 ms timeout stops them too)."""
     IDLE = "idle"
@@ -158,13 +158,13 @@ class Supervisor:
         p = self.params
         fails = []
         if not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout):
-            fails.append("fc_link: no FC heartbeat within %.2f s" % p.fc_link_timeout)
+            fails.append(f"fc_link: no FC heartbeat within {p.fc_link_timeout:.2f} s")
         if not self._fresh(t, inp.imu_t, p.imu_timeout):
-            fails.append("imu: no IMU sample within %.3f s" % p.imu_timeout)
+            fails.append(f"imu: no IMU sample within {p.imu_timeout:.3f} s")
         if not self._fresh(t, inp.rpm_t, p.rpm_timeout):
-            fails.append("rpm: no ESC telemetry within %.3f s" % p.rpm_timeout)
+            fails.append(f"rpm: no ESC telemetry within {p.rpm_timeout:.3f} s")
         if not (inp.estimate_valid and self._fresh(t, inp.estimate_t, p.estimate_timeout)):
-            fails.append("estimate: no valid position estimate (mocap) within %.2f s" % p.estimate_timeout)
+            fails.append(f"estimate: no valid position estimate (mocap) within {p.estimate_timeout:.2f} s")
         cell = inp.battery_voltage / max(inp.cells, 1)
         if not (cell >= p.battery_arm_min_cell):
             fails.append(f"battery: {cell:.2f} V per cell, below the arming minimum {p.battery_arm_min_cell:.2f} V")
@@ -175,7 +175,7 @@ class Supervisor:
         if not self.still(inp):
             fails.append("still: vehicle moving")
         if not self._fresh(t, inp.gcs_heartbeat_t, p.gcs_timeout):
-            fails.append("gcs: no ground-station heartbeat within %.1f s" % p.gcs_timeout)
+            fails.append(f"gcs: no ground-station heartbeat within {p.gcs_timeout:.1f} s")
         if self.latched:
             fails.append("failsafe latched: " + ", ".join(sorted(self.latched)))
         if inp.trajectory_loaded and not inp.trajectory_valid:
@@ -293,7 +293,8 @@ class Supervisor:
                 self._set(t, Mode.KILLED, "non-finite controller output on the ground: motors stopped")
                 return self.mode
             want(Mode.FAILSAFE_LAND, "nonfinite", "non-finite controller output: landing")
-        if not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout) or not self._fresh(t, inp.imu_t, p.fc_link_timeout):
+        fc_ok = self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout) and self._fresh(t, inp.imu_t, p.fc_link_timeout)
+        if not fc_ok:
             want(Mode.FAILSAFE_LAND, "fc_link_lost", "FC link lost: the FC's 100 ms timeout stops the motors")
         est_ok = inp.estimate_valid and self._fresh(t, inp.estimate_t, p.estimate_timeout)
         if not est_ok:
