@@ -1,0 +1,188 @@
+"""Every message on the Zenoh bus, one module for flight, sim and gcs (DESIGN section 8).
+
+Key expressions live under ``xwing/<vehicle>/``: ``state``, ``telemetry``, ``status``, ``events``, ``mocap``
+(into flight), ``truth`` (sim only), ``cmd/<verb>`` (queryables answering :class:`CommandReply`),
+``heartbeat/gcs``, ``sim/control`` (sim queryable). Every message carries the vehicle id, a sequence
+number and two times: ``t`` (the sender's monotonic clock) and ``wall`` (UNIX time, for logs). Payloads are
+JSON; a non-finite number or an unknown field is refused with the field named (:func:`decode`).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+VEHICLE_ID = r"^[a-z0-9][a-z0-9_-]{0,31}$"
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Motors = tuple[float, float, float, float]
+COMMAND_VERBS = ("arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "load", "start", "params")
+
+
+class SchemaError(ValueError):
+    """A message that does not match its schema; the message names the field."""
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    vehicle: Annotated[str, Field(pattern=VEHICLE_ID)]
+    seq: int = Field(..., ge=0)
+    t: float = Field(..., description="sender's monotonic time [s]")
+    wall: float = Field(..., description="UNIX time [s]")
+
+
+class State(_Msg):
+    """Estimate, reference and errors: 100 Hz."""
+
+    kind: Literal["state"] = "state"
+    position: Vec3
+    velocity: Vec3
+    q_wxyz: Quat
+    omega_body: Vec3
+    ref_position: Vec3
+    ref_velocity: Vec3
+    ref_yaw: float
+    position_error: float = Field(..., ge=0.0)
+    mode: str
+    traj_time: float | None = None
+
+
+class Telemetry(_Msg):
+    """Motors, battery, energy, aero estimate, INDI health, loop timing: 50 Hz."""
+
+    kind: Literal["telemetry"] = "telemetry"
+    motor_command: Motors
+    motor_rpm: Motors
+    motor_thrust: Motors
+    saturated: tuple[bool, bool, bool, bool]
+    battery_voltage: float
+    battery_current: float
+    power: float
+    energy: float
+    aero_accel: Vec3
+    indi_residual: Vec3
+    wing_lift_share: float | None = None
+    loop_p50_ms: float = Field(..., ge=0.0)
+    loop_p99_ms: float = Field(..., ge=0.0)
+    imu_missed: int = Field(..., ge=0)
+    imu_received: int = Field(..., ge=0)
+
+
+class Status(_Msg):
+    """Mode, arming readiness, failsafes, link ages: 5 Hz and on every change."""
+
+    kind: Literal["status"] = "status"
+    mode: str
+    armed: bool
+    arming_failures: list[str]
+    latched: list[str]
+    fc_link_age: float | None
+    mocap_age: float | None
+    gcs_age: float | None
+    airframe: str
+    controller: str
+    trajectory: str | None = None
+
+
+class Event(_Msg):
+    kind: Literal["event"] = "event"
+    level: Literal["info", "warning", "error"] = "info"
+    topic: str = Field(..., max_length=40)
+    text: str = Field(..., max_length=500)
+
+
+class Mocap(_Msg):
+    """A motion-capture pose (into flight): 200 Hz."""
+
+    kind: Literal["mocap"] = "mocap"
+    t_capture: float
+    position: Vec3
+    q_wxyz: Quat
+
+
+class Truth(_Msg):
+    """Simulator ground truth."""
+
+    kind: Literal["truth"] = "truth"
+    position: Vec3
+    velocity: Vec3
+    q_wxyz: Quat
+    omega_body: Vec3
+    motor_krpm: Motors
+    wing_force_body: Vec3
+    wind: Vec3
+    battery_voltage: float
+    battery_soc: float
+    on_ground: bool
+
+
+class Heartbeat(_Msg):
+    kind: Literal["heartbeat"] = "heartbeat"
+    operator: str = Field("", max_length=64)
+
+
+class CommandRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    verb: Literal["arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "load", "start", "params"]
+    args: dict = Field(default_factory=dict)
+    operator: str = Field("", max_length=64)
+
+
+class CommandReply(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    verb: str
+    accepted: bool
+    reason: str
+    mode: str
+    failing: list[str] = Field(default_factory=list)
+
+
+class SimControl(BaseModel):
+    """Sim queryable ``xwing/<vehicle>/sim/control``: every field optional, applied together or not at all."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    wind: Vec3 | None = None
+    turbulence: float | None = Field(None, ge=0.0, le=10.0)
+    gust: tuple[float, float, float, float] | None = Field(None, description="(duration s, vx, vy, vz) 1-cos gust")
+    gust_step: Vec3 | None = None
+    mocap_lost: bool | None = None
+    motor_loss: tuple[int, float] | None = Field(None, description="(motor 1..4, share of thrust lost 0..1)")
+    link_lost: bool | None = None
+    battery_drain: float | None = Field(None, ge=0.0, le=200.0, description="extra current [A]")
+
+
+def key(vehicle: str, topic: str) -> str:
+    """The key expression of a topic for a vehicle, e.g. key('x1', 'cmd/arm') -> 'xwing/x1/cmd/arm'."""
+    if not re.match(VEHICLE_ID, vehicle):
+        raise SchemaError(f"vehicle id '{vehicle}': lower-case letters, digits, '-' or '_', 1-32 characters")
+    return f"xwing/{vehicle}/{topic}"
+
+
+def encode(msg: BaseModel) -> bytes:
+    return msg.model_dump_json().encode()
+
+
+def decode(model: type[BaseModel], payload: bytes | str, source: str = "message"):
+    """Parse and validate a payload; :class:`SchemaError` names every bad field."""
+    try:
+        data = json.loads(payload)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise SchemaError(f"{source}: not valid JSON ({err})") from None
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        msgs = [f"field '{'.'.join(map(str, e['loc'])) or '(message)'}': {e['msg']}" for e in err.errors()[:8]]
+        raise SchemaError(f"{source}: " + "; ".join(msgs)) from None
+
+
+def json_schemas() -> dict[str, dict]:
+    """JSON Schema of every message, for loggers (MCAP) and other tools."""
+    models = (State, Telemetry, Status, Event, Mocap, Truth, Heartbeat, CommandRequest, CommandReply, SimControl)
+    return {m.__name__: m.model_json_schema() for m in models}
