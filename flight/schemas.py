@@ -10,10 +10,11 @@ JSON; a non-finite number or an unknown field is refused with the field named (:
 from __future__ import annotations
 
 import json
+import math
 import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 VEHICLE_ID = r"^[a-z0-9][a-z0-9_-]{0,31}$"
 Vec3 = tuple[float, float, float]
@@ -131,6 +132,22 @@ class CommandRequest(BaseModel):
     verb: Literal["arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "load", "start", "params"]
     args: dict = Field(default_factory=dict)
     operator: str = Field("", max_length=64)
+
+    @field_validator("args")
+    @classmethod
+    def _finite(cls, v: dict) -> dict:
+        def walk(x, path):
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"{path} must be a finite number")
+            if isinstance(x, dict):
+                for k, y in x.items():
+                    walk(y, f"{path}.{k}")
+            elif isinstance(x, list):
+                for i, y in enumerate(x):
+                    walk(y, f"{path}[{i}]")
+
+        walk(v, "args")
+        return v
 
 
 class CommandReply(BaseModel):
