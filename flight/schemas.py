@@ -114,6 +114,8 @@ class Truth(_Msg):
     q_wxyz: Quat
     omega_body: Vec3
     motor_krpm: Motors
+    motor_command: Motors
+    """What the FC (emulator) applies to the motors."""
     wing_force_body: Vec3
     wind: Vec3
     battery_voltage: float

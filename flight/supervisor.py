@@ -57,10 +57,11 @@ class Action(StrEnum):
 class SupervisorParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    fc_link_timeout: float = Field(0.5, ge=0.05, le=5.0, description="FC heartbeat/IMU silence -> lost [s]")
+    fc_link_timeout: float = Field(0.5, ge=0.05, le=5.0, description="FC IMU stream silent -> link lost [s]")
+    fc_heartbeat_timeout: float = Field(1.5, ge=0.5, le=10.0, description="FC heartbeat (1 Hz) fresh within [s]")
     imu_timeout: float = Field(0.05, ge=0.005, le=1.0, description="IMU fresh within [s]")
     rpm_timeout: float = Field(0.1, ge=0.005, le=2.0, description="ESC telemetry fresh within [s]")
-    estimate_timeout: float = Field(0.1, ge=0.01, le=2.0, description="estimate fresh within [s]")
+    estimate_timeout: float = Field(0.25, ge=0.01, le=2.0, description="mocap-corrected estimate fresh within [s]")
     estimate_divergence: float = Field(0.5, ge=0.05, le=10.0, description="mocap-estimate innovation limit [m]")
     gcs_timeout: float = Field(0.5, ge=0.1, le=10.0, description="gcs heartbeat lost -> hold within [s]")
     gcs_land_after: float = Field(5.0, ge=0.0, le=120.0, description="then land after this much more [s]")
@@ -157,8 +158,8 @@ class Supervisor:
     def arming_failures(self, t: float, inp: SupervisorInputs) -> list[str]:
         p = self.params
         fails = []
-        if not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout):
-            fails.append(f"fc_link: no FC heartbeat within {p.fc_link_timeout:.2f} s")
+        if not self._fresh(t, inp.fc_heartbeat_t, p.fc_heartbeat_timeout):
+            fails.append(f"fc_link: no FC heartbeat within {p.fc_heartbeat_timeout:.2f} s")
         if not self._fresh(t, inp.imu_t, p.imu_timeout):
             fails.append(f"imu: no IMU sample within {p.imu_timeout:.3f} s")
         if not self._fresh(t, inp.rpm_t, p.rpm_timeout):
@@ -253,7 +254,7 @@ class Supervisor:
             keep.add("battery_low")
         if "estimate_lost" in self.latched and not inp.estimate_valid:
             keep.add("estimate_lost")
-        if "fc_link_lost" in self.latched and not self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout):
+        if "fc_link_lost" in self.latched and not self._fresh(t, inp.fc_heartbeat_t, p.fc_heartbeat_timeout):
             keep.add("fc_link_lost")
         self.latched = keep
 
@@ -293,7 +294,8 @@ class Supervisor:
                 self._set(t, Mode.KILLED, "non-finite controller output on the ground: motors stopped")
                 return self.mode
             want(Mode.FAILSAFE_LAND, "nonfinite", "non-finite controller output: landing")
-        fc_ok = self._fresh(t, inp.fc_heartbeat_t, p.fc_link_timeout) and self._fresh(t, inp.imu_t, p.fc_link_timeout)
+        fc_ok = self._fresh(t, inp.fc_heartbeat_t, p.fc_heartbeat_timeout) and self._fresh(t, inp.imu_t,
+                                                                                          p.fc_link_timeout)
         if not fc_ok:
             want(Mode.FAILSAFE_LAND, "fc_link_lost", "FC link lost: the FC's 100 ms timeout stops the motors")
         est_ok = inp.estimate_valid and self._fresh(t, inp.estimate_t, p.estimate_timeout)

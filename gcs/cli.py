@@ -434,7 +434,51 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--param", action="append", metavar="NAME=VALUE", help="controller parameter override")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_experiment)
+
+    def link_args(sp):
+        sp.add_argument("--vehicle", default="x1", help="vehicle id: the key prefix xwing/ID/ (default x1)")
+        sp.add_argument("--airframe", default="xwing-naca0015", help=f"name or TOML path ({names})")
+        sp.add_argument("--fc", default="udp:127.0.0.1:14550", help="flight controller link udp:HOST:PORT")
+        sp.add_argument("--zenoh-mode", default="peer", choices=["peer", "client"])
+        sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+        sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+        sp.add_argument("--signing-key-file", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
+        sp.add_argument("--duration", type=float, help="stop after this many seconds")
+
+    si = sub.add_parser("sim", help="real-time simulator playing the flight controller over MAVLink",
+                        description="The plant at 1 kHz in real time, an FC emulator on --fc (UDP), mocap and "
+                                    "truth on Zenoh, sim control as a Zenoh queryable.")
+    link_args(si)
+    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--noise", choices=["on", "off"], default="on")
+    si.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge 0..1")
+    si.set_defaults(func=cmd_sim)
+
+    fl = sub.add_parser("flight", help="the onboard flight process",
+                        description="Estimator, supervisor and controller driven by the FC's IMU stream; "
+                                    "commands and telemetry on Zenoh under xwing/ID/.")
+    link_args(fl)
+    fl.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
+    fl.set_defaults(func=cmd_flight)
     return p
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from sim.runner import main as sim_main
+
+    try:
+        return sim_main(args)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def cmd_flight(args: argparse.Namespace) -> int:
+    from flight.runtime import main as flight_main
+
+    try:
+        return flight_main(args)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
 
 
 RANGE_OPTIONS = ("--alpha", "--speed", "--heading", "--heading-sweep", "--geofence", "--geofence-polygon",

@@ -72,7 +72,7 @@ def test_estimate_lost_lands_blind():
     t = airborne(sup)
     lost = t
     dt = run_until(sup, t, lambda tt: inputs(tt, position=(0, 0, 1.5), estimate_t=lost), 1.0)
-    assert sup.mode == Mode.FAILSAFE_LAND and dt == pytest.approx(0.1, abs=0.005)
+    assert sup.mode == Mode.FAILSAFE_LAND and dt == pytest.approx(SupervisorParams().estimate_timeout, abs=0.005)
     assert sup.action() == Action.BLIND_DESCENT
 
 

@@ -1,0 +1,87 @@
+"""The Zenoh edge: sessions, publishers, subscribers and queryables, with explicit endpoints.
+
+Defaults for one machine: peer mode, multicast scouting off, the processes find each other through the
+listen/connect endpoints given (``tcp/127.0.0.1:7447`` style). Against a router: mode ``client`` and
+``connect`` to it. Payloads are bytes (JSON from :mod:`flight.schemas`).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable, Sequence
+
+import zenoh
+
+
+def make_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                multicast: bool = False) -> zenoh.Config:
+    if mode not in ("peer", "client", "router"):
+        raise ValueError(f"zenoh mode '{mode}': peer, client or router")
+    for ep in (*listen, *connect):
+        if "/" not in ep:
+            raise ValueError(f"zenoh endpoint '{ep}': expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return cfg
+
+
+class Bus:
+    """One Zenoh session and what this process declared on it."""
+
+    def __init__(self, mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 multicast: bool = False):
+        self.session = zenoh.open(make_config(mode, listen, connect, multicast))
+        self._decl: list = []
+        self._pubs: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key) or self.session.declare_publisher(key)
+                self._pubs[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        def on_sample(sample):
+            try:
+                callback(str(sample.key_expr), bytes(sample.payload.to_bytes()))
+            except Exception:  # noqa: BLE001 - a bad message must not kill the session's thread
+                pass
+
+        self._decl.append(self.session.declare_subscriber(key, on_sample))
+
+    def serve(self, key: str, handler: Callable[[str, bytes], bytes]) -> None:
+        """Answer queries on ``key`` with handler(key, payload) -> reply bytes."""
+
+        def on_query(query):
+            payload = bytes(query.payload.to_bytes()) if query.payload is not None else b""
+            try:
+                reply = handler(str(query.key_expr), payload)
+            except Exception as err:  # noqa: BLE001
+                reply = json.dumps({"accepted": False, "reason": f"internal error: {err}"}).encode()
+            query.reply(query.key_expr, reply)
+
+        self._decl.append(self.session.declare_queryable(key, on_query))
+
+    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+        out = []
+        for reply in self.session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                out.append(bytes(reply.ok.payload.to_bytes()))
+        return out
+
+    def close(self) -> None:
+        for d in self._decl:
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self.session.close()

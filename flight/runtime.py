@@ -1,0 +1,337 @@
+"""``xwing flight``: the onboard process. Each IMU sample from the FC drives estimator -> supervisor ->
+reference -> controller -> motor command; Zenoh carries mocap in and state, telemetry, status and events
+out, and answers commands under ``xwing/<vehicle>/cmd/<verb>``.
+
+Threads: the main loop owns the estimator, controller and supervisor; Zenoh callbacks (mocap, gcs
+heartbeat, commands) only take the lock, record, and (commands) ask the supervisor for a reply.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import signal
+import threading
+import time
+from collections import deque
+
+from flight import schemas as S
+from flight.airframe import Airframe
+from flight.bus import Bus
+from flight.control.controller import Controller
+from flight.control.estimator import Estimator
+from flight.control.params import controller_params
+from flight.mavlink_bridge import (
+    FLIGHT_COMPONENT_ID,
+    FLIGHT_SYSTEM_ID,
+    AckMsg,
+    BatteryMsg,
+    EscMsg,
+    HeartbeatMsg,
+    ImuMsg,
+    MavCodec,
+    UdpLink,
+)
+from flight.supervisor import Action, Mode, Supervisor, SupervisorInputs
+from flight.traj import builtins
+from flight.traj.trajectory import Trajectory, TrajectoryFormatError
+
+TAKEOFF_HEIGHT = 1.0
+"""Takeoff climbs this far above the start [m]."""
+IMU_PERIOD = 0.002
+
+
+class FlightProcess:
+    def __init__(self, airframe: Airframe, vehicle: str, fc: tuple[str, int], bus: Bus, controller: str = "indi",
+                 signing_key: bytes | None = None):
+        self.af = airframe
+        self.vehicle = vehicle
+        self.link = UdpLink(("0.0.0.0", 0), peer=fc)
+        self.codec = MavCodec(FLIGHT_SYSTEM_ID, FLIGHT_COMPONENT_ID, signing_key)
+        self.bus = bus
+        self.est = Estimator()
+        self.ctrl = Controller(airframe, controller_params(variant=controller))
+        self.sup = Supervisor()
+        self.lock = threading.Lock()
+        self.running = True
+        self.seq = 0
+        self.t0 = time.monotonic()
+        # Link and sensor state.
+        self.fc_hb_t = None
+        self.imu_t = None
+        self.rpm_t = None
+        self.gcs_t = None
+        self.krpm = (0.0, 0.0, 0.0, 0.0)
+        self.voltage = 0.0
+        self.current = 0.0
+        self.last_imu = None
+        self.innovation = 0.0
+        self.mocap_t = None
+        self.fc_armed = False
+        # Reference state.
+        self.trajectory: Trajectory | None = None
+        self.ref_traj: Trajectory | None = None
+        self.ref_t0 = 0.0
+        self.ref_mode = None
+        self.commands = (0.0, 0.0, 0.0, 0.0)
+        self.last_out = None
+        # Loop statistics.
+        self.proc_times: deque = deque(maxlen=2500)
+        self.imu_received = 0
+        self.imu_missed = 0
+        self.last_fc_t = None
+        self.energy = 0.0
+        self._last_status = None
+        self._next = {"state": 0.0, "tel": 0.0, "status": 0.0, "hb": 0.0}
+        self.keys = {k: S.key(vehicle, k) for k in ("state", "telemetry", "status", "events")}
+        bus.subscribe(S.key(vehicle, "mocap"), self._on_mocap)
+        bus.subscribe(S.key(vehicle, "heartbeat/gcs"), self._on_gcs)
+        for verb in S.COMMAND_VERBS:
+            bus.serve(S.key(vehicle, f"cmd/{verb}"), self._on_command)
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    # ---- Zenoh callbacks ------------------------------------------------------------------------
+    def _on_mocap(self, _key, payload):
+        m = S.decode(S.Mocap, payload, "mocap")
+        with self.lock:
+            if self.est.initialised:
+                self.innovation = math.dist(m.position, self.est.p)
+            # Sim and FC share a clock (the plant's); a real mocap system's stamps are mapped on arrival.
+            t_cap = m.t_capture if abs(m.t_capture - self.est.t) < 0.5 or not self.est.initialised else self.est.t
+            self.est.correct(t_cap, m.position, m.q_wxyz)
+            self.mocap_t = self.now()
+
+    def _on_gcs(self, _key, payload):
+        S.decode(S.Heartbeat, payload, "heartbeat")
+        with self.lock:
+            self.gcs_t = self.now()
+
+    def _reply(self, verb: str, accepted: bool, reason: str, failing=()) -> bytes:
+        return S.CommandReply(verb=verb, accepted=accepted, reason=reason, mode=self.sup.mode.value,
+                              failing=list(failing)).model_dump_json().encode()
+
+    def _on_command(self, key: str, payload: bytes) -> bytes:
+        verb = key.rsplit("/", 1)[-1]
+        try:
+            req = S.decode(S.CommandRequest, payload or b'{"verb": "%s"}' % verb.encode(), f"cmd/{verb}")
+        except S.SchemaError as err:
+            return self._reply(verb, False, str(err))
+        if req.verb != verb:
+            return self._reply(verb, False, f"verb '{req.verb}' sent to cmd/{verb}")
+        with self.lock:
+            t = self.now()
+            inp = self._inputs(t)
+            if verb == "load":
+                try:
+                    traj = Trajectory.from_dict(req.args.get("trajectory", {}), "load")
+                except TrajectoryFormatError as err:
+                    return self._reply(verb, False, str(err))
+                if self.sup.mode == Mode.TRACKING:
+                    return self._reply(verb, False, "tracking: hold before loading another trajectory")
+                self.trajectory = traj
+                return self._reply(verb, True, f"loaded '{traj.metadata.get('name', 'trajectory')}', "
+                                               f"{traj.duration:.1f} s")
+            if verb == "params":
+                return self._reply(verb, False, "parameter changes in flight are not supported yet")
+            if verb == "start" and self.trajectory is not None:
+                start = self.trajectory.reference(0.0).position
+                d = math.dist(start, self.est.p)
+                if d > 0.5:
+                    return self._reply(verb, False, f"{d:.2f} m from the trajectory start (limit 0.5 m)")
+            before = self.sup.mode
+            r = self.sup.command(t, verb, inp)
+            if r.accepted:
+                self._enter(self.sup.mode, before, t)
+                if verb == "arm":
+                    self.link.send(self.codec.arm(True))
+                elif verb in ("disarm", "kill"):
+                    self._stop_motors()
+            return self._reply(verb, r.accepted, r.reason, r.failing)
+
+    # ---- references -----------------------------------------------------------------------------
+    def _enter(self, mode: Mode, before: Mode, t: float) -> None:
+        p = tuple(self.est.p)
+        if mode == Mode.TAKEOFF:
+            self.ref_traj = builtins.takeoff(height=TAKEOFF_HEIGHT, speed=0.5, position=p)
+        elif mode in (Mode.HOLD, Mode.FAILSAFE_HOLD):
+            self.ref_traj = builtins.hover(p, 3600.0)
+        elif mode == Mode.TRACKING:
+            self.ref_traj = self.trajectory
+        elif mode in (Mode.LANDING, Mode.FAILSAFE_LAND):
+            ground = self.af.params.geometry.chord * 0.75 + 0.02 - 0.05
+            ground = min(ground, p[2] - 0.06)
+            self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4)
+        else:
+            self.ref_traj = None
+        self.ref_t0 = t
+        self.ref_mode = mode
+
+    def _stop_motors(self) -> None:
+        self.commands = (0.0, 0.0, 0.0, 0.0)
+        self.link.send(self.codec.arm(False))
+
+    def _inputs(self, t: float) -> SupervisorInputs:
+        est = self.est
+        traj_done = False
+        if self.ref_traj is not None:
+            traj_done = (t - self.ref_t0) >= self.ref_traj.duration
+        valid = (self.trajectory is not None)
+        out_ok = self.last_out is None or self.last_out.valid
+        return SupervisorInputs(
+            fc_heartbeat_t=self.fc_hb_t, imu_t=self.imu_t, rpm_t=self.rpm_t,
+            estimate_valid=est.initialised and self.mocap_t is not None,
+            estimate_t=self.mocap_t, position=tuple(est.p), velocity=tuple(est.v), omega=tuple(est.w),
+            innovation=self.innovation, battery_voltage=self.voltage, cells=self.af.params.battery.cells,
+            gcs_heartbeat_t=self.gcs_t, inside_geofence=True, trajectory_loaded=self.trajectory is not None,
+            trajectory_valid=valid, controller_finite=out_ok, reference_done=traj_done)
+
+    # ---- the loop -------------------------------------------------------------------------------
+    def _common(self) -> dict:
+        self.seq += 1
+        return {"vehicle": self.vehicle, "seq": self.seq, "t": self.now(), "wall": time.time()}
+
+    def _on_imu(self, msg: ImuMsg) -> None:
+        t0 = time.perf_counter()
+        t = self.now()
+        self.imu_received += 1
+        if self.last_fc_t is not None:
+            gap = msg.t - self.last_fc_t
+            if gap > 1.5 * IMU_PERIOD:
+                self.imu_missed += int(round(gap / IMU_PERIOD)) - 1
+        self.last_fc_t = msg.t
+        self.imu_t = t
+        with self.lock:
+            est = self.est
+            est.predict(msg.t, msg.gyro, msg.accel)
+            before = self.sup.mode
+            mode = self.sup.update(t, self._inputs(t))
+            if mode != before:
+                self._enter(mode, before, t)
+                if mode in (Mode.KILLED, Mode.DISARMED):
+                    self._stop_motors()
+            action = self.sup.action()
+            if action in (Action.FLY, Action.BLIND_DESCENT) and est.initialised and self.ref_traj is not None:
+                ref = self.ref_traj.reference(t - self.ref_t0)
+                if action == Action.BLIND_DESCENT:
+                    ref = ref._replace(position=tuple(est.p), velocity=(0.0, 0.0, -0.3))
+                out = self.ctrl.update(est.p, est.v, est.q, msg.gyro, msg.accel, self.krpm, self.voltage, ref)
+                self.last_out = out
+                self.commands = out.commands if out.valid else (0.0, 0.0, 0.0, 0.0)
+                self.link.send(self.codec.motors(msg.t, self.commands))
+            elif action == Action.IDLE:
+                self.ctrl.reset()
+                self.commands = (0.0, 0.0, 0.0, 0.0)
+                self.link.send(self.codec.motors(msg.t, self.commands))
+        self.proc_times.append(time.perf_counter() - t0)
+        self._publish(t)
+
+    def _publish(self, t: float) -> None:
+        nx = self._next
+        est = self.est
+        bus = self.bus
+        if t >= nx["state"]:
+            nx["state"] = t + 0.01
+            ref = self.ref_traj.reference(t - self.ref_t0) if self.ref_traj else None
+            rp = ref.position if ref else tuple(est.p)
+            bus.publish(self.keys["state"], S.encode(S.State(
+                **self._common(), position=tuple(est.p), velocity=tuple(est.v), q_wxyz=tuple(est.q),
+                omega_body=tuple(est.w), ref_position=rp, ref_velocity=ref.velocity if ref else (0.0, 0.0, 0.0),
+                ref_yaw=ref.yaw if ref else 0.0, position_error=math.dist(rp, est.p), mode=self.sup.mode.value,
+                traj_time=(t - self.ref_t0) if ref else None)))
+        if t >= nx["tel"]:
+            nx["tel"] = t + 0.02
+            o = self.last_out
+            pt = sorted(self.proc_times) or [0.0]
+            bus.publish(self.keys["telemetry"], S.encode(S.Telemetry(
+                **self._common(), motor_command=self.commands, motor_rpm=tuple(k * 1000 for k in self.krpm),
+                motor_thrust=o.thrust if o else (0.0,) * 4, saturated=o.saturated if o else (False,) * 4,
+                battery_voltage=self.voltage, battery_current=self.current, power=self.voltage * self.current,
+                energy=self.energy, aero_accel=o.aero_accel if o else (0.0,) * 3,
+                indi_residual=o.residual if o else (0.0,) * 3, loop_p50_ms=1e3 * pt[len(pt) // 2],
+                loop_p99_ms=1e3 * pt[min(len(pt) - 1, int(0.99 * len(pt)))], imu_missed=self.imu_missed,
+                imu_received=self.imu_received)))
+        status_key = (self.sup.mode, tuple(sorted(self.sup.latched)))
+        if t >= nx["status"] or status_key != self._last_status:
+            nx["status"] = t + 0.2
+            self._last_status = status_key
+            with self.lock:
+                fails = self.sup.arming_failures(t, self._inputs(t)) if self.sup.mode == Mode.DISARMED else []
+            age = lambda s: None if s is None else t - s  # noqa: E731
+            bus.publish(self.keys["status"], S.encode(S.Status(
+                **self._common(), mode=self.sup.mode.value, armed=self.sup.mode not in (Mode.DISARMED, Mode.KILLED),
+                arming_failures=fails, latched=sorted(self.sup.latched), fc_link_age=age(self.fc_hb_t),
+                mocap_age=age(self.mocap_t), gcs_age=age(self.gcs_t), airframe=self.af.name,
+                controller=self.ctrl.p.variant,
+                trajectory=self.trajectory.metadata.get("name") if self.trajectory else None)))
+        for _ev_t, kind, text in self.sup.drain_events():
+            bus.publish(self.keys["events"], S.encode(S.Event(
+                **self._common(), level="warning" if kind == "failsafe" else "info", topic=kind, text=text)))
+        if t >= nx["hb"]:
+            nx["hb"] = t + 1.0
+            self.link.send(self.codec.heartbeat(self.sup.mode not in (Mode.DISARMED, Mode.KILLED)))
+
+    def run(self, duration: float | None = None) -> None:
+        sock = self.link.sock
+        self.link.send(self.codec.heartbeat(False))
+        end = None if duration is None else self.now() + duration
+        last_energy_t = self.now()
+        while self.running and (end is None or self.now() < end):
+            ready, _, _ = select.select([sock], [], [], 0.02)
+            if not ready:
+                # No FC traffic: keep the supervisor ticking (FC link loss) and the status flowing.
+                t = self.now()
+                with self.lock:
+                    before = self.sup.mode
+                    mode = self.sup.update(t, self._inputs(t))
+                    if mode != before:
+                        self._enter(mode, before, t)
+                self._publish(t)
+                continue
+            for pkt in self.link.recv_all():
+                for msg in self.codec.feed(pkt):
+                    if isinstance(msg, ImuMsg):
+                        self._on_imu(msg)
+                    elif isinstance(msg, EscMsg):
+                        self.krpm = tuple(r * 1e-3 for r in msg.rpm)
+                        self.voltage, self.current = msg.voltage, msg.current
+                        self.rpm_t = self.now()
+                        now = self.rpm_t
+                        self.energy += self.voltage * self.current * (now - last_energy_t)
+                        last_energy_t = now
+                    elif isinstance(msg, HeartbeatMsg):
+                        self.fc_hb_t = self.now()
+                        self.fc_armed = msg.armed
+                    elif isinstance(msg, BatteryMsg):
+                        if self.voltage <= 0.0:
+                            self.voltage = msg.voltage
+                    elif isinstance(msg, AckMsg):
+                        pass
+        self.link.close()
+
+
+def main(args) -> int:
+    from flight.airframe import get_airframe
+
+    af = get_airframe(args.airframe)
+    host, port = UdpLink.parse(args.fc)
+    bus = Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or ())
+    key = None
+    if args.signing_key_file:
+        from flight.mavlink_bridge import load_signing_key
+
+        key = load_signing_key(args.signing_key_file)
+    proc = FlightProcess(af, args.vehicle, (host, port), bus, controller=args.controller, signing_key=key)
+
+    def stop(*_):
+        proc.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) FC udp:{host}:{port}", flush=True)
+    try:
+        proc.run(args.duration)
+    finally:
+        bus.close()
+    return 0

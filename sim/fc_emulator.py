@@ -1,0 +1,102 @@
+"""The flight-controller emulator: the simulator's side of the MAVLink contract (docs/fc-contract.md).
+
+It arms and disarms on COMMAND_LONG (answering COMMAND_ACK), takes SET_ACTUATOR_CONTROL_TARGET motor
+commands, stops the motors when none arrived for ``command_timeout`` (100 ms), and produces the FC's
+streams from the plant: HIGHRES_IMU at 500 Hz (the mean of the plant's 1 kHz samples since the last one),
+ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz. Time is an argument; the
+caller owns the socket.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight.mavlink_bridge import ArmCmdMsg, MavCodec, MotorCmdMsg
+
+COMMAND_TIMEOUT = 0.1
+"""Motors stop when no motor command arrived for this long [s] (the contract's 100 ms)."""
+
+
+class FcEmulator:
+    def __init__(self, codec: MavCodec, imu_rate: float = 500.0, esc_rate: float = 500.0,
+                 command_timeout: float = COMMAND_TIMEOUT):
+        self.codec = codec
+        self.armed = False
+        self.commands = (0.0, 0.0, 0.0, 0.0)
+        self.last_command_t = -math.inf
+        self.command_timeout = command_timeout
+        self.imu_period = 1.0 / imu_rate
+        self.esc_period = 1.0 / esc_rate
+        self._next = {"imu": 0.0, "esc": 0.0, "bat": 0.0, "hb": 0.0}
+        self._acc = [0.0] * 6
+        self._n = 0
+        self.timeouts = 0
+        """How many times the command timeout stopped the motors."""
+        self.link_lost = False
+        """Fault: drop everything in both directions."""
+        self._timed_out = False
+
+    def receive(self, data: bytes, now: float) -> list[bytes]:
+        """Handle bytes from the flight process; returns replies (acks) to send."""
+        if self.link_lost:
+            return []
+        out = []
+        for msg in self.codec.feed(data):
+            if isinstance(msg, MotorCmdMsg):
+                if all(math.isfinite(c) for c in msg.controls):
+                    self.commands = tuple(min(1.0, max(0.0, c)) for c in msg.controls)
+                    self.last_command_t = now
+            elif isinstance(msg, ArmCmdMsg):
+                self.armed = msg.arm
+                if not msg.arm:
+                    self.commands = (0.0, 0.0, 0.0, 0.0)
+                out.append(self.codec.ack(400, True))
+        return out
+
+    def motor_output(self, now: float) -> tuple[tuple[float, float, float, float], bool]:
+        """(commands, spinning) for the plant at ``now``: zero and stopped when disarmed or timed out."""
+        fresh = (now - self.last_command_t) <= self.command_timeout
+        if self.armed and not fresh and not self._timed_out and self.last_command_t > -math.inf:
+            self.timeouts += 1
+            self._timed_out = True
+        if fresh:
+            self._timed_out = False
+        if self.armed and fresh:
+            return self.commands, True
+        return (0.0, 0.0, 0.0, 0.0), False
+
+    def sample(self, plant, now: float) -> list[bytes]:
+        """After each plant step: accumulate the IMU and emit whatever stream is due."""
+        imu = plant.sensors.imu
+        a, g = imu.accel, imu.gyro
+        acc = self._acc
+        acc[0] += a[0]
+        acc[1] += a[1]
+        acc[2] += a[2]
+        acc[3] += g[0]
+        acc[4] += g[1]
+        acc[5] += g[2]
+        self._n += 1
+        if self.link_lost:
+            return []
+        out = []
+        nx = self._next
+        c = self.codec
+        if now + 1e-9 >= nx["imu"]:
+            nx["imu"] += self.imu_period
+            k = 1.0 / self._n
+            out.append(c.imu(now, (acc[0] * k, acc[1] * k, acc[2] * k), (acc[3] * k, acc[4] * k, acc[5] * k)))
+            self._acc = [0.0] * 6
+            self._n = 0
+        if now + 1e-9 >= nx["esc"] and plant.sensors.esc is not None:
+            nx["esc"] += self.esc_period
+            e = plant.sensors.esc
+            out.append(c.esc(e.rpm, e.voltage, e.current))
+        if now + 1e-9 >= nx["bat"]:
+            nx["bat"] += 0.1
+            b = plant.battery
+            out.append(c.battery(b.voltage, b.current, b.soc))
+        if now + 1e-9 >= nx["hb"]:
+            nx["hb"] += 1.0
+            out.append(c.heartbeat(self.armed, onboard=False))
+        return out

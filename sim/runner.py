@@ -1,0 +1,155 @@
+"""``xwing sim``: the plant in real time, playing the flight controller over MAVLink/UDP.
+
+Every 2 ms of wall clock the loop advances the 1 kHz plant two steps with the FC emulator's motor output,
+sends the FC's streams to the flight process, publishes mocap poses (200 Hz) and ground truth (100 Hz) on
+Zenoh, and applies sim-control requests (wind, gusts, faults) from its queryable.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+from flight import schemas as S
+from flight.airframe import Airframe
+from flight.bus import Bus
+from flight.mavlink_bridge import FC_COMPONENT_ID, FC_SYSTEM_ID, MavCodec, UdpLink
+from sim.fc_emulator import FcEmulator
+from sim.plant import Plant, PlantConfig
+from sim.sensors import SensorParams
+from sim.wind import Gust, Wind, WindParams
+
+
+def _reply(accepted: bool, reason: str) -> bytes:
+    return S.CommandReply(verb="sim/control", accepted=accepted, reason=reason, mode="sim").model_dump_json().encode()
+
+
+class SimProcess:
+    def __init__(self, airframe: Airframe, vehicle: str, fc_bind: tuple[str, int], bus: Bus, seed: int = 0,
+                 noise: bool = True, signing_key: bytes | None = None, start=(0.0, 0.0), battery_soc: float = 1.0):
+        self.vehicle = vehicle
+        cfg = PlantConfig(seed=seed, sensors=SensorParams() if noise else SensorParams(noise=False),
+                          battery_soc=battery_soc)
+        self.plant = Plant(airframe, cfg)
+        p = self.plant
+        p.set_state(position=(start[0], start[1], p.rest_height))
+        self.link = UdpLink(fc_bind)
+        self.fc = FcEmulator(MavCodec(FC_SYSTEM_ID, FC_COMPONENT_ID, signing_key))
+        self.bus = bus
+        self.lock = threading.Lock()
+        self.running = True
+        self.seq = 0
+        self.overruns = 0
+        self.applied = (0.0, 0.0, 0.0, 0.0)
+        self.keys = {k: S.key(vehicle, k) for k in ("mocap", "truth", "events")}
+        bus.serve(S.key(vehicle, "sim/control"), self._control)
+
+    # ---- sim control (Zenoh thread) -------------------------------------------------------------
+    def _control(self, _key: str, payload: bytes) -> bytes:
+        try:
+            req = S.decode(S.SimControl, payload, "sim/control")
+            if req.motor_loss is not None and not (1 <= req.motor_loss[0] <= 4 and 0 <= req.motor_loss[1] <= 1):
+                raise S.SchemaError("sim/control: field 'motor_loss': motor 1..4 and share 0..1")
+        except S.SchemaError as err:
+            return _reply(False, str(err))
+        with self.lock:
+            p = self.plant
+            now = p.t
+            if req.wind is not None or req.turbulence is not None:
+                old = p.wind.params
+                params = WindParams(constant=req.wind if req.wind is not None else tuple(p.wind.constant),
+                                    turbulence=req.turbulence if req.turbulence is not None else old.turbulence,
+                                    turbulence_time=old.turbulence_time)
+                w = Wind(params, seed=self.seq + 17)
+                for g in p.wind.gusts:
+                    w.add_gust(g)
+                p.wind = w
+            if req.gust is not None:
+                d, gx, gy, gz = req.gust
+                p.wind.add_gust(Gust(now, d, (gx, gy, gz)))
+            if req.gust_step is not None:
+                p.wind.add_gust(Gust(now, 3600.0, tuple(req.gust_step), shape="step"))
+            if req.mocap_lost is not None:
+                p.sensors.mocap_lost = req.mocap_lost
+            if req.motor_loss is not None:
+                p.rotors.thrust_loss[req.motor_loss[0] - 1] = req.motor_loss[1]
+            if req.link_lost is not None:
+                self.fc.link_lost = req.link_lost
+            if req.battery_drain is not None:
+                p.battery.drain_extra = req.battery_drain
+        return _reply(True, "applied")
+
+    # ---- the loop -------------------------------------------------------------------------------
+    def _msg_common(self) -> dict:
+        self.seq += 1
+        return {"vehicle": self.vehicle, "seq": self.seq, "t": self.plant.t, "wall": time.time()}
+
+    def run(self, duration: float | None = None) -> None:
+        p = self.plant
+        fc = self.fc
+        link = self.link
+        bus = self.bus
+        wall0 = time.perf_counter()
+        next_truth = 0.0
+        while self.running:
+            for pkt in link.recv_all():
+                for reply in fc.receive(pkt, p.t):
+                    link.send(reply)
+            with self.lock:
+                for _ in range(2):
+                    u, spinning = fc.motor_output(p.t)
+                    self.applied = u if spinning else (0.0, 0.0, 0.0, 0.0)
+                    p.step(u, armed=spinning)
+                    for out in fc.sample(p, p.t):
+                        link.send(out)
+                    if p.sensors.mocap_new:
+                        m = p.sensors.mocap
+                        bus.publish(self.keys["mocap"], S.encode(S.Mocap(
+                            **self._msg_common(), t_capture=m.t, position=m.position, q_wxyz=m.q_wxyz)))
+                if p.t + 1e-9 >= next_truth:
+                    next_truth += 0.01
+                    tr = p.truth()
+                    bus.publish(self.keys["truth"], S.encode(S.Truth(
+                        **self._msg_common(), position=tr.position, velocity=tr.velocity, q_wxyz=tr.q_wxyz,
+                        omega_body=tr.omega_body, motor_krpm=tr.motor_krpm, motor_command=self.applied,
+                        wing_force_body=tr.wing_force_body,
+                        wind=tr.wind, battery_voltage=tr.battery_voltage, battery_soc=tr.battery_soc,
+                        on_ground=tr.on_ground)))
+            if duration is not None and p.t >= duration:
+                break
+            lag = (time.perf_counter() - wall0) - p.t
+            if lag < 0:
+                time.sleep(-lag)
+            elif lag > 0.05:
+                self.overruns += 1
+                wall0 += lag  # fall behind gracefully: resynchronise instead of racing
+        link.close()
+
+
+def main(args) -> int:
+    """Entry of ``xwing sim`` (arguments parsed in gcs/cli.py)."""
+    from flight.airframe import get_airframe
+
+    af = get_airframe(args.airframe)
+    host, port = UdpLink.parse(args.fc)
+    bus = Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or ())
+    key = None
+    if args.signing_key_file:
+        from flight.mavlink_bridge import load_signing_key
+
+        key = load_signing_key(args.signing_key_file)
+    proc = SimProcess(af, args.vehicle, (host, port), bus, seed=args.seed, noise=args.noise == "on",
+                      signing_key=key, battery_soc=args.battery_soc)
+
+    def stop(*_):
+        proc.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}", flush=True)
+    try:
+        proc.run(args.duration)
+    finally:
+        bus.close()
+    return 0
