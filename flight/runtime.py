@@ -153,16 +153,18 @@ class FlightProcess:
     # ---- references -----------------------------------------------------------------------------
     def _enter(self, mode: Mode, before: Mode, t: float) -> None:
         p = tuple(self.est.p)
+        w, x, y, z = self.est.q
+        yaw_deg = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # keep the heading
         if mode == Mode.TAKEOFF:
-            self.ref_traj = builtins.takeoff(height=TAKEOFF_HEIGHT, speed=0.5, position=p)
+            self.ref_traj = builtins.takeoff(height=TAKEOFF_HEIGHT, speed=0.5, position=p, yaw_deg=yaw_deg)
         elif mode in (Mode.HOLD, Mode.FAILSAFE_HOLD):
-            self.ref_traj = builtins.hover(p, 3600.0)
+            self.ref_traj = builtins.hover(p, 3600.0, yaw_deg=yaw_deg)
         elif mode == Mode.TRACKING:
             self.ref_traj = self.trajectory
         elif mode in (Mode.LANDING, Mode.FAILSAFE_LAND):
             ground = self.af.params.geometry.chord * 0.75 + 0.02 - 0.05
             ground = min(ground, p[2] - 0.06)
-            self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4)
+            self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4, yaw_deg=yaw_deg)
         else:
             self.ref_traj = None
         self.ref_t0 = t

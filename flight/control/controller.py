@@ -88,6 +88,9 @@ def _mat_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):
 
 
 class Controller:
+    FLIP_HYSTERESIS = 0.2
+    """|cos| of the angle past 90 deg by which the other y_d must be better before the flip changes."""
+
     def __init__(self, airframe: Airframe, params: ControllerParams | None = None):
         self.af = airframe
         self.p = params or ControllerParams()
@@ -126,6 +129,7 @@ class Controller:
         self.wdot_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
         self.w_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
         self.omega_ff_prev = None
+        self._flip = False
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
@@ -243,7 +247,16 @@ class Controller:
         ydx, ydy, ydz = zdy * xcz - zdz * xcy, zdz * xcx - zdx * xcz, zdx * xcy - zdy * xcx
         n_y = math.sqrt(ydx * ydx + ydy * ydy + ydz * ydz)
         ydx, ydy, ydz = ydx / n_y, ydy / n_y, ydz / n_y
-        if ydx * r01 + ydy * r11 + ydz * r21 < 0.0:  # y flip: stay on the side the body's y axis is on
+        # y flip (6.4): take -y_d when y_d points against the body's y axis. With hysteresis: near a
+        # 90 deg heading error the sign of that dot product is noise, and flipping every tick would make
+        # the heading command jump by 180 deg back and forth.
+        side = ydx * r01 + ydy * r11 + ydz * r21
+        if self._flip:
+            if side > self.FLIP_HYSTERESIS:
+                self._flip = False
+        elif side < -self.FLIP_HYSTERESIS:
+            self._flip = True
+        if self._flip:
             ydx, ydy, ydz = -ydx, -ydy, -ydz
         xdx, xdy, xdz = ydy * zdz - ydz * zdy, ydz * zdx - ydx * zdz, ydx * zdy - ydy * zdx
         n_x = math.sqrt(xdx * xdx + xdy * xdy + xdz * xdz)

@@ -1,0 +1,223 @@
+"""Software in the loop: `xwing sim` and `xwing flight` as real processes, MAVLink over real UDP, Zenoh
+sessions on loopback (multicast scouting off, explicit endpoints), driven by a test ground station."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from flight import schemas as S
+from flight.bus import Bus
+from flight.traj import builtins
+
+
+def _free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Rig:
+    """One simulated vehicle: sim + flight processes, and a ground-station session that records everything."""
+
+    def __init__(self, sim_args=(), flight_args=()):
+        self.p_sim, self.p_fl = _free_port(), _free_port()
+        fc = f"udp:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
+        py = [sys.executable, "-m", "gcs.cli"]
+        self.sim = subprocess.Popen([*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}",
+                                     *sim_args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.fl = subprocess.Popen([*py, "flight", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_fl}",
+                                    "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *flight_args],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.bus = Bus(connect=[f"tcp/127.0.0.1:{self.p_sim}", f"tcp/127.0.0.1:{self.p_fl}"])
+        self.log = {k: [] for k in ("status", "state", "telemetry", "events", "truth")}
+        for k in self.log:
+            self.bus.subscribe(f"xwing/x1/{k}", lambda _k, p, k=k: self.log[k].append((time.monotonic(), json.loads(p))))
+        self.heartbeat = True
+        self._stop = False
+        self._hb = threading.Thread(target=self._beat, daemon=True)
+        self._hb.start()
+
+    def _beat(self):
+        seq = 0
+        while not self._stop:
+            if self.heartbeat:
+                seq += 1
+                self.bus.publish("xwing/x1/heartbeat/gcs", S.encode(S.Heartbeat(
+                    vehicle="x1", seq=seq, t=time.monotonic(), wall=time.time(), operator="test")))
+            time.sleep(0.1)
+
+    def cmd(self, verb, payload=None, **args):
+        body = payload if payload is not None else json.dumps({"verb": verb, "args": args}).encode()
+        r = self.bus.query(f"xwing/x1/cmd/{verb}", body, timeout=5.0)
+        assert r, f"no reply to {verb}"
+        return json.loads(r[0])
+
+    def sim_control(self, **kw):
+        r = self.bus.query("xwing/x1/sim/control", json.dumps(kw).encode(), timeout=5.0)
+        return json.loads(r[0])
+
+    def last(self, kind):
+        return self.log[kind][-1][1] if self.log[kind] else None
+
+    def wait(self, pred, timeout, step=0.02):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return time.monotonic()
+            time.sleep(step)
+        return None
+
+    def mode(self):
+        s = self.last("status")
+        return s["mode"] if s else None
+
+    def ready(self):
+        return self.wait(lambda: (s := self.last("status")) is not None and s["mode"] == "disarmed"
+                         and not s["arming_failures"], 20.0)
+
+    def airborne(self):
+        assert self.ready(), f"not ready: {self.last('status')}"
+        assert self.cmd("arm")["accepted"]
+        assert self.cmd("takeoff")["accepted"]
+        assert self.wait(lambda: self.mode() == "hold", 15.0), f"no hold: {self.last('status')}"
+
+    def close(self):
+        self._stop = True
+        for p in (self.fl, self.sim):
+            if p.poll() is None:
+                p.terminate()
+        for p in (self.fl, self.sim):
+            try:
+                p.communicate(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.bus.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def test_takeoff_hover_circle_land_disarm(rig):
+    rig.airborne()
+    time.sleep(10.0)  # hover 10 s
+    hover = [m["position_error"] for t, m in rig.log["state"][-500:] if m["mode"] == "hold"]
+    assert len(hover) > 100 and max(hover) < 0.05
+    p = rig.last("state")["position"]
+    circle = builtins.circle(accel_g=1.0, radius=1.5, laps=2, altitude=p[2], center=(p[0] - 1.5, p[1]))
+    r = rig.cmd("load", trajectory=circle.to_dict())
+    assert r["accepted"], r
+    t_start = time.monotonic()
+    assert rig.cmd("start")["accepted"]
+    assert rig.wait(lambda: rig.mode() == "tracking", 2.0)
+    assert rig.wait(lambda: rig.mode() == "hold", circle.duration + 10.0)
+    m = circle.metadata
+    t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
+    errs = [s["position_error"] for t, s in rig.log["state"]
+            if s["mode"] == "tracking" and s["traj_time"] is not None and t_ramp <= s["traj_time"] <= circle.duration - t_ramp]
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    from gcs.experiments import ExperimentSpec, run
+
+    lock = run(ExperimentSpec(name="circle", accel_g=1.0, radius=1.5, laps=2)).rms_position_error
+    assert rms <= 2.0 * lock + 0.005, (rms, lock)  # estimate-based error against the lockstep's truth-based
+    assert time.monotonic() - t_start < circle.duration + 10.0
+    assert rig.cmd("land")["accepted"]
+    assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
+    truth = rig.last("truth")
+    assert truth["on_ground"] and truth["motor_command"] == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_arming_refused_with_every_reason_when_mocap_missing_and_battery_low():
+    r = Rig(sim_args=("--battery-soc", "0.04"))
+    try:
+        r.wait(lambda: r.last("status") is not None, 20.0)
+        assert r.sim_control(mocap_lost=True)["accepted"]
+        time.sleep(1.0)
+        reply = r.cmd("arm")
+        assert not reply["accepted"]
+        names = sorted(f.split(":")[0] for f in reply["failing"])
+        assert names == ["battery", "estimate"], reply["failing"]
+    finally:
+        r.close()
+
+
+def test_gcs_heartbeat_loss_holds_within_half_a_second(rig):
+    rig.airborne()
+    rig.heartbeat = False
+    t_last = time.monotonic()
+    t_hold = rig.wait(lambda: rig.mode() == "failsafe-hold", 3.0, step=0.005)
+    assert t_hold is not None and t_hold - t_last <= 0.5 + 0.25  # threshold + status latency on a busy host
+    rig.heartbeat = True
+    assert rig.cmd("land")["accepted"]
+
+
+def test_mocap_loss_lands(rig):
+    rig.airborne()
+    t0 = time.monotonic()
+    assert rig.sim_control(mocap_lost=True)["accepted"]
+    t_land = rig.wait(lambda: rig.mode() == "failsafe-land", 3.0, step=0.005)
+    assert t_land is not None and t_land - t0 <= 0.25 + 0.25
+    assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)  # blind descent to the floor
+    assert rig.last("truth")["on_ground"]
+
+
+def test_kill_stops_the_motors_within_20_ms(rig):
+    rig.airborne()
+    t0 = time.monotonic()
+    assert rig.cmd("kill")["accepted"]
+    t_reply = time.monotonic()
+    t_zero = rig.wait(lambda: rig.log["truth"] and rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 2.0,
+                      step=0.001)
+    assert t_zero is not None
+    # The reply returns after the disarm went out; truth is published every 10 ms, so allow one period.
+    assert t_zero - t_reply <= 0.020 + 0.010, (t_zero - t0, t_zero - t_reply)
+    assert rig.mode() == "killed"
+
+
+def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig):
+    rig.airborne()
+    os.kill(rig.fl.pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    t_zero = rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 2.0, step=0.001)
+    assert t_zero is not None and t_zero - t0 <= 0.100 + 0.020
+
+
+def test_malformed_commands_are_rejected_with_a_reason(rig):
+    rig.wait(lambda: rig.last("status") is not None, 20.0)
+    for payload, needle in ((b"{not json", "not valid JSON"), (b'{"verb": "arm", "args": {"x": NaN}}', "finite"),
+                            (b'{"verb": "fly"}', "field 'verb'"), (b'{"verb": "takeoff"}', "sent to cmd/arm")):
+        r = rig.cmd("arm", payload=payload)
+        assert not r["accepted"] and needle in r["reason"], r
+    r = rig.cmd("load", trajectory={"format": "nope"})
+    assert not r["accepted"] and "field" in r["reason"]
+
+
+def test_fc_link_loss_is_reported_and_lands(rig):
+    rig.airborne()
+    assert rig.sim_control(link_lost=True)["accepted"]
+    assert rig.wait(lambda: any("FC link lost" in e["text"] for _, e in rig.log["events"]), 3.0)
+    # Without commands the emulator's timeout stops the motors: the vehicle falls from 1.2 m.
+    assert rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 1.0)
+
+
+def test_sixty_seconds_of_real_time_flight_no_missed_imu_p99_under_1_ms(rig):
+    rig.airborne()
+    time.sleep(60.0)
+    tel = rig.last("telemetry")
+    assert tel["imu_received"] > 0.95 * 500 * 60
+    assert tel["imu_missed"] == 0
+    assert tel["loop_p99_ms"] < 1.0
+    assert rig.mode() == "hold"
