@@ -72,6 +72,8 @@ class FlightProcess:
         self.trajectory: Trajectory | None = None
         self.ref_traj: Trajectory | None = None
         self.ref_t0 = 0.0
+        self.fc_now = 0.0
+        """Latest FC timestamp [s]: the clock of the references."""
         self.ref_mode = None
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.last_out = None
@@ -167,7 +169,9 @@ class FlightProcess:
             self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4, yaw_deg=yaw_deg)
         else:
             self.ref_traj = None
-        self.ref_t0 = t
+        # The reference runs on the FC's clock (the vehicle's physical time): a host that falls behind
+        # real time (a busy simulator) then delays the reference with it instead of leaving it behind.
+        self.ref_t0 = self.fc_now
         self.ref_mode = mode
 
     def _stop_motors(self) -> None:
@@ -178,7 +182,7 @@ class FlightProcess:
         est = self.est
         traj_done = False
         if self.ref_traj is not None:
-            traj_done = (t - self.ref_t0) >= self.ref_traj.duration
+            traj_done = (self.fc_now - self.ref_t0) >= self.ref_traj.duration
         valid = (self.trajectory is not None)
         out_ok = self.last_out is None or self.last_out.valid
         return SupervisorInputs(
@@ -203,6 +207,7 @@ class FlightProcess:
             if gap > 1.5 * IMU_PERIOD:
                 self.imu_missed += int(round(gap / IMU_PERIOD)) - 1
         self.last_fc_t = msg.t
+        self.fc_now = msg.t
         self.imu_t = t
         with self.lock:
             est = self.est
@@ -215,7 +220,7 @@ class FlightProcess:
                     self._stop_motors()
             action = self.sup.action()
             if action in (Action.FLY, Action.BLIND_DESCENT) and est.initialised and self.ref_traj is not None:
-                ref = self.ref_traj.reference(t - self.ref_t0)
+                ref = self.ref_traj.reference(msg.t - self.ref_t0)
                 if action == Action.BLIND_DESCENT:
                     ref = ref._replace(position=tuple(est.p), velocity=(0.0, 0.0, -0.3))
                 out = self.ctrl.update(est.p, est.v, est.q, msg.gyro, msg.accel, self.krpm, self.voltage, ref)
@@ -235,13 +240,13 @@ class FlightProcess:
         bus = self.bus
         if t >= nx["state"]:
             nx["state"] = t + 0.01
-            ref = self.ref_traj.reference(t - self.ref_t0) if self.ref_traj else None
+            ref = self.ref_traj.reference(self.fc_now - self.ref_t0) if self.ref_traj else None
             rp = ref.position if ref else tuple(est.p)
             bus.publish(self.keys["state"], S.encode(S.State(
                 **self._common(), position=tuple(est.p), velocity=tuple(est.v), q_wxyz=tuple(est.q),
                 omega_body=tuple(est.w), ref_position=rp, ref_velocity=ref.velocity if ref else (0.0, 0.0, 0.0),
                 ref_yaw=ref.yaw if ref else 0.0, position_error=math.dist(rp, est.p), mode=self.sup.mode.value,
-                traj_time=(t - self.ref_t0) if ref else None)))
+                traj_time=(self.fc_now - self.ref_t0) if ref else None)))
         if t >= nx["tel"]:
             nx["tel"] = t + 0.02
             o = self.last_out

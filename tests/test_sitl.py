@@ -41,7 +41,8 @@ class Rig:
         self.bus = Bus(connect=[f"tcp/127.0.0.1:{self.p_sim}", f"tcp/127.0.0.1:{self.p_fl}"])
         self.log = {k: [] for k in ("status", "state", "telemetry", "events", "truth")}
         for k in self.log:
-            self.bus.subscribe(f"xwing/x1/{k}", lambda _k, p, k=k: self.log[k].append((time.monotonic(), json.loads(p))))
+            self.bus.subscribe(f"xwing/x1/{k}",
+                               lambda _k, p, k=k: self.log[k].append((time.monotonic(), json.loads(p))))
         self.heartbeat = True
         self._stop = False
         self._hb = threading.Thread(target=self._beat, daemon=True)
@@ -123,11 +124,11 @@ def test_takeoff_hover_circle_land_disarm(rig):
     t_start = time.monotonic()
     assert rig.cmd("start")["accepted"]
     assert rig.wait(lambda: rig.mode() == "tracking", 2.0)
-    assert rig.wait(lambda: rig.mode() == "hold", circle.duration + 10.0)
+    assert rig.wait(lambda: rig.mode() == "hold", circle.duration + 10.0), [e["text"] for _, e in rig.log["events"]]
     m = circle.metadata
     t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
-    errs = [s["position_error"] for t, s in rig.log["state"]
-            if s["mode"] == "tracking" and s["traj_time"] is not None and t_ramp <= s["traj_time"] <= circle.duration - t_ramp]
+    errs = [s["position_error"] for t, s in rig.log["state"] if s["mode"] == "tracking"
+            and s["traj_time"] is not None and t_ramp <= s["traj_time"] <= circle.duration - t_ramp]
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))
     from gcs.experiments import ExperimentSpec, run
 
