@@ -45,7 +45,10 @@ class Bus:
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
-                pub = self._pubs.get(key) or self.session.declare_publisher(key)
+                # Drop rather than block when a subscriber is slow: a real-time loop must never wait on
+                # a consumer (a console tab, a logger) that cannot keep up; express: no batching delay.
+                pub = self._pubs.get(key) or self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP, express=True)
                 self._pubs[key] = pub
         pub.put(payload)
 

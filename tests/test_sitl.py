@@ -158,9 +158,10 @@ def test_arming_refused_with_every_reason_when_mocap_missing_and_battery_low():
 def test_gcs_heartbeat_loss_holds_within_half_a_second(rig):
     rig.airborne()
     rig.heartbeat = False
-    t_last = time.monotonic()
-    t_hold = rig.wait(lambda: rig.mode() == "failsafe-hold", 3.0, step=0.005)
-    assert t_hold is not None and t_hold - t_last <= 0.5 + 0.25  # threshold + status latency on a busy host
+    assert rig.wait(lambda: rig.mode() == "failsafe-hold", 3.0, step=0.005)
+    # The status message of the switch carries how long the gcs had been silent on the vehicle's clock.
+    first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-hold")
+    assert first["gcs_age"] <= 0.5 + 0.01
     rig.heartbeat = True
     assert rig.cmd("land")["accepted"]
 
@@ -175,25 +176,34 @@ def test_mocap_loss_lands(rig):
     assert rig.last("truth")["on_ground"]
 
 
+def _sim_time_of_zero_motors(rig, after_index):
+    """Plant time of the first truth message after ``after_index`` with the FC's motor output at zero."""
+    for _, m in rig.log["truth"][after_index:]:
+        if m["motor_command"] == [0.0, 0.0, 0.0, 0.0]:
+            return m["t"]
+    return None
+
+
 def test_kill_stops_the_motors_within_20_ms(rig):
     rig.airborne()
-    t0 = time.monotonic()
+    i0 = len(rig.log["truth"])
+    t_before = rig.log["truth"][-1][1]["t"]  # plant time just before the command
     assert rig.cmd("kill")["accepted"]
-    t_reply = time.monotonic()
-    t_zero = rig.wait(lambda: rig.log["truth"] and rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 2.0,
-                      step=0.001)
-    assert t_zero is not None
-    # The reply returns after the disarm went out; truth is published every 10 ms, so allow one period.
-    assert t_zero - t_reply <= 0.020 + 0.010, (t_zero - t0, t_zero - t_reply)
+    assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
+    # Measured on the plant's clock: from the last truth before the command to the first at zero. Truth
+    # comes every 10 ms, so the bound includes one period.
+    assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.020 + 0.010
     assert rig.mode() == "killed"
 
 
 def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig):
     rig.airborne()
+    i0 = len(rig.log["truth"])
+    t_before = rig.log["truth"][-1][1]["t"]
     os.kill(rig.fl.pid, signal.SIGKILL)
-    t0 = time.monotonic()
-    t_zero = rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 2.0, step=0.001)
-    assert t_zero is not None and t_zero - t0 <= 0.100 + 0.020
+    assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
+    # On the plant's clock: the FC emulator's 100 ms timeout plus one truth period.
+    assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.100 + 0.010 + 0.005
 
 
 def test_malformed_commands_are_rejected_with_a_reason(rig):
