@@ -43,7 +43,7 @@ IMU_PERIOD = 0.002
 
 class FlightProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc: tuple[str, int], bus: Bus, controller: str = "indi",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, geofence=None):
         self.af = airframe
         self.vehicle = vehicle
         self.link = UdpLink(("0.0.0.0", 0), peer=fc)
@@ -52,6 +52,8 @@ class FlightProcess:
         self.est = Estimator()
         self.ctrl = Controller(airframe, controller_params(variant=controller))
         self.sup = Supervisor()
+        self.geofence = geofence
+        """flight.traj.feasibility.Geofence or None (no fence: always inside)."""
         self.lock = threading.Lock()
         self.running = True
         self.seq = 0
@@ -178,6 +180,13 @@ class FlightProcess:
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.link.send(self.codec.arm(False))
 
+    def _inside(self) -> bool:
+        if self.geofence is None or not self.est.initialised:
+            return True
+        import numpy as np
+
+        return bool(self.geofence.margin(np.array([self.est.p]))[0] >= 0.0)
+
     def _inputs(self, t: float) -> SupervisorInputs:
         est = self.est
         traj_done = False
@@ -190,7 +199,7 @@ class FlightProcess:
             estimate_valid=est.initialised and self.mocap_t is not None,
             estimate_t=self.mocap_t, position=tuple(est.p), velocity=tuple(est.v), omega=tuple(est.w),
             innovation=self.innovation, battery_voltage=self.voltage, cells=self.af.params.battery.cells,
-            gcs_heartbeat_t=self.gcs_t, inside_geofence=True, trajectory_loaded=self.trajectory is not None,
+            gcs_heartbeat_t=self.gcs_t, inside_geofence=self._inside(), trajectory_loaded=self.trajectory is not None,
             trajectory_valid=valid, controller_finite=out_ok, reference_done=traj_done)
 
     # ---- the loop -------------------------------------------------------------------------------
@@ -329,7 +338,16 @@ def main(args) -> int:
         from flight.mavlink_bridge import load_signing_key
 
         key = load_signing_key(args.signing_key_file)
-    proc = FlightProcess(af, args.vehicle, (host, port), bus, controller=args.controller, signing_key=key)
+    fence = None
+    if args.geofence:
+        from flight.traj.feasibility import Geofence
+
+        vals = [float(x) for x in args.geofence.split(",")]
+        if len(vals) != 6:
+            raise ValueError(f"--geofence: expected X0,Y0,Z0,X1,Y1,Z1 (got {args.geofence})")
+        fence = Geofence.box(*vals)
+    proc = FlightProcess(af, args.vehicle, (host, port), bus, controller=args.controller, signing_key=key,
+                         geofence=fence)
 
     def stop(*_):
         proc.running = False

@@ -172,6 +172,7 @@ class SimControl(BaseModel):
     gust: tuple[float, float, float, float] | None = Field(None, description="(duration s, vx, vy, vz) 1-cos gust")
     gust_step: Vec3 | None = None
     mocap_lost: bool | None = None
+    mocap_offset: Vec3 | None = Field(None, description="offset added to every mocap position [m]")
     motor_loss: tuple[int, float] | None = Field(None, description="(motor 1..4, share of thrust lost 0..1)")
     link_lost: bool | None = None
     battery_drain: float | None = Field(None, ge=0.0, le=200.0, description="extra current [A]")

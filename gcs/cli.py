@@ -459,6 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "commands and telemetry on Zenoh under xwing/ID/.")
     link_args(fl)
     fl.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
+    fl.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1", help="box geofence [m]: breach -> hold, then land")
     fl.set_defaults(func=cmd_flight)
     return p
 

@@ -72,6 +72,8 @@ class SimProcess:
                 p.wind.add_gust(Gust(now, 3600.0, tuple(req.gust_step), shape="step"))
             if req.mocap_lost is not None:
                 p.sensors.mocap_lost = req.mocap_lost
+            if req.mocap_offset is not None:
+                p.sensors.mocap_offset = tuple(req.mocap_offset)
             if req.motor_loss is not None:
                 p.rotors.thrust_loss[req.motor_loss[0] - 1] = req.motor_loss[1]
             if req.link_lost is not None:

@@ -114,6 +114,8 @@ class Sensors:
         self.next_mocap = 0.0
         self.mocap_lost = False
         """Fault: no mocap samples while set."""
+        self.mocap_offset = (0.0, 0.0, 0.0)
+        """Fault: a position offset on every mocap sample (a bumped marker, a recalibrated room) [m]."""
         self.imu: ImuSample | None = None
         self.esc: EscSample | None = None
         self.mocap: MocapSample | None = None
@@ -207,6 +209,9 @@ class Sensors:
                     quat = (qn[0] * n, qn[1] * n, qn[2] * n, qn[3] * n)
                 else:
                     pos, quat = tuple(position), tuple(q_wxyz)
+                off = self.mocap_offset
+                if off[0] or off[1] or off[2]:
+                    pos = (pos[0] + off[0], pos[1] + off[1], pos[2] + off[2])
                 self.mocap_queue.append(MocapSample(t, pos, quat))  # type: ignore[arg-type]
         q = self.mocap_queue
         while q and q[0].t <= t - p.mocap_latency + 1e-9:

@@ -232,3 +232,60 @@ def test_sixty_seconds_of_real_time_flight_no_missed_imu_p99_under_1_ms(rig):
     assert tel["imu_missed"] == 0
     assert tel["loop_p99_ms"] < 1.0
     assert rig.mode() == "hold"
+
+
+def _first_status_time(rig, mode):
+    """The vehicle-clock time (status t) of the first status in ``mode``."""
+    for _, m in rig.log["status"]:
+        if m["mode"] == mode:
+            return m["t"]
+    return None
+
+
+def test_battery_low_in_flight_lands():
+    r = Rig(sim_args=("--battery-soc", "0.22"))
+    try:
+        r.airborne()
+        assert r.sim_control(battery_drain=120.0)["accepted"]  # a failing pack: the voltage sags under 3.5 V/cell
+        assert r.wait(lambda: r.mode() == "failsafe-land", 10.0), r.last("status")
+        assert "battery_low" in r.last("status")["latched"] or "battery_critical" in r.last("status")["latched"]
+        assert any("battery" in e["text"] for _, e in r.log["events"])
+    finally:
+        r.close()
+
+
+def test_geofence_breach_holds_then_lands_after_2_s():
+    r = Rig(flight_args=("--geofence", "-1,-1,0,1,1,3"))
+    try:
+        r.airborne()
+        p = r.last("state")["position"]
+        line = builtins.line(start=p, end=(p[0] + 2.0, p[1], p[2]), v_max=1.0, a_max=1.0)
+        assert r.cmd("load", trajectory=line.to_dict())["accepted"]
+        assert r.cmd("start")["accepted"]
+        assert r.wait(lambda: r.mode() == "failsafe-hold", 10.0), r.last("status")
+        assert r.wait(lambda: r.mode() == "failsafe-land", 5.0)
+        dt = _first_status_time(r, "failsafe-land") - _first_status_time(r, "failsafe-hold")
+        assert dt == pytest.approx(2.0, abs=0.05)
+    finally:
+        r.close()
+
+
+def test_non_finite_controller_output_lands(rig):
+    rig.airborne()
+    p = rig.last("state")["position"]
+    bad = builtins.hover(p, 1.0).to_dict()
+    for j in range(1, 8):  # finite in the file, their sum overflows to infinity within the first second
+        bad["position"]["coefficients"][0][j] = [1.7e308, 0.0, 0.0]
+    assert rig.cmd("load", trajectory=bad)["accepted"]
+    assert rig.cmd("start")["accepted"]
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), rig.last("status")
+    assert "nonfinite" in rig.last("status")["latched"]
+    assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
+    assert rig.last("truth")["on_ground"]
+
+
+def test_estimate_divergence_lands(rig):
+    rig.airborne()
+    assert rig.sim_control(mocap_offset=(0.0, 0.8, 0.0))["accepted"]  # the mocap jumps 0.8 m sideways
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), rig.last("status")
+    assert any("diverging" in e["text"] for _, e in rig.log["events"])
