@@ -277,6 +277,78 @@ class MavCodec:
         return None
 
 
+class SerialLink:
+    """A serial port (``serial:DEVICE:BAUD``), raw 8N1 through termios: the FC's UART on the vehicle."""
+
+    BAUDS = {9600: "B9600", 57600: "B57600", 115200: "B115200", 230400: "B230400", 460800: "B460800",
+             500000: "B500000", 921600: "B921600", 1000000: "B1000000", 1500000: "B1500000", 2000000: "B2000000"}
+
+    def __init__(self, device: str, baud: int):
+        import termios
+        import tty
+
+        if baud not in self.BAUDS or not hasattr(termios, self.BAUDS[baud]):
+            raise ValueError(f"serial: unsupported baud rate {baud} (use one of {sorted(self.BAUDS)})")
+        try:
+            self.fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as err:
+            raise ValueError(f"serial: cannot open {device}: {err.strerror}") from None
+        tty.setraw(self.fd)
+        attrs = termios.tcgetattr(self.fd)
+        speed = getattr(termios, self.BAUDS[baud])
+        attrs[4] = attrs[5] = speed
+        termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
+        self.sock = self  # select() works on the object through fileno()
+        self.peer = device
+
+    @staticmethod
+    def parse(url: str) -> tuple[str, int]:
+        """'serial:DEVICE:BAUD' -> (device, baud)."""
+        parts = url.split(":")
+        if len(parts) != 3 or parts[0] != "serial":
+            raise ValueError(f"link '{url}': expected serial:DEVICE:BAUD")
+        try:
+            return parts[1], int(parts[2])
+        except ValueError:
+            raise ValueError(f"link '{url}': baud '{parts[2]}' is not a number") from None
+
+    def send(self, data: bytes) -> None:
+        try:
+            os.write(self.fd, data)
+        except (BlockingIOError, OSError):
+            pass  # a full UART buffer drops the packet: the next tick sends a fresh one
+
+    def recv_all(self, max_packets: int = 64) -> list[bytes]:
+        out = []
+        for _ in range(max_packets):
+            try:
+                data = os.read(self.fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if not data:
+                break
+            out.append(data)
+        return out
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def close(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
+def open_link(url: str):
+    """The FC link for ``udp:HOST:PORT`` (sending to the FC there) or ``serial:DEVICE:BAUD``."""
+    if url.startswith("serial:"):
+        return SerialLink(*SerialLink.parse(url))
+    return UdpLink(("0.0.0.0", 0), peer=UdpLink.parse(url))
+
+
 class UdpLink:
     """A UDP endpoint: ``udp:HOST:PORT`` to listen on, sending to the last peer heard (or a given one)."""
 

@@ -30,7 +30,7 @@ from flight.mavlink_bridge import (
     HeartbeatMsg,
     ImuMsg,
     MavCodec,
-    UdpLink,
+    open_link,
 )
 from flight.supervisor import Action, Mode, Supervisor, SupervisorInputs
 from flight.traj import builtins
@@ -42,11 +42,12 @@ IMU_PERIOD = 0.002
 
 
 class FlightProcess:
-    def __init__(self, airframe: Airframe, vehicle: str, fc: tuple[str, int], bus: Bus, controller: str = "indi",
+    def __init__(self, airframe: Airframe, vehicle: str, fc: str, bus: Bus, controller: str = "indi",
                  signing_key: bytes | None = None, geofence=None):
+        """``fc``: the FC link, ``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``."""
         self.af = airframe
         self.vehicle = vehicle
-        self.link = UdpLink(("0.0.0.0", 0), peer=fc)
+        self.link = open_link(fc)
         self.codec = MavCodec(FLIGHT_SYSTEM_ID, FLIGHT_COMPONENT_ID, signing_key)
         self.bus = bus
         self.est = Estimator()
@@ -138,7 +139,7 @@ class FlightProcess:
                 return self._reply(verb, True, f"loaded '{traj.metadata.get('name', 'trajectory')}', "
                                                f"{traj.duration:.1f} s")
             if verb == "params":
-                return self._reply(verb, False, "parameter changes in flight are not supported yet")
+                return self._set_params(req.args)
             if verb == "start" and self.trajectory is not None:
                 start = self.trajectory.reference(0.0).position
                 d = math.dist(start, self.est.p)
@@ -153,6 +154,27 @@ class FlightProcess:
                 elif verb in ("disarm", "kill"):
                     self._stop_motors()
             return self._reply(verb, r.accepted, r.reason, r.failing)
+
+    def _set_params(self, args: dict) -> bytes:
+        """Controller and supervisor parameters: validated together, applied together, on the ground only."""
+        from flight.control.params import ControllerParamsError
+        from flight.supervisor import SupervisorParams
+
+        if self.sup.mode not in (Mode.DISARMED, Mode.ARMED):
+            return self._reply("params", False, f"parameters change only on the ground (mode {self.sup.mode.value})")
+        unknown = sorted(set(args) - {"controller", "supervisor"})
+        if unknown or not args:
+            return self._reply("params", False, f"args must hold 'controller' and/or 'supervisor' (got {unknown})")
+        try:
+            cp = controller_params(**{**self.ctrl.p.model_dump(), **args.get("controller", {})})
+            sp = SupervisorParams(**{**self.sup.params.model_dump(), **args.get("supervisor", {})})
+        except (ControllerParamsError, ValueError) as err:
+            return self._reply("params", False, str(err).splitlines()[0][:400])
+        self.ctrl = Controller(self.af, cp)
+        self.sup.params = sp
+        changed = [f"controller.{k}" for k in args.get("controller", {})] + \
+                  [f"supervisor.{k}" for k in args.get("supervisor", {})]
+        return self._reply("params", True, "set " + ", ".join(changed))
 
     # ---- references -----------------------------------------------------------------------------
     def _enter(self, mode: Mode, before: Mode, t: float) -> None:
@@ -331,7 +353,8 @@ def main(args) -> int:
     from flight.airframe import get_airframe
 
     af = get_airframe(args.airframe)
-    host, port = UdpLink.parse(args.fc)
+    link = open_link(args.fc)  # validates the URL before anything else starts
+    link.close()
     bus = Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or ())
     key = None
     if args.signing_key_file:
@@ -346,7 +369,7 @@ def main(args) -> int:
         if len(vals) != 6:
             raise ValueError(f"--geofence: expected X0,Y0,Z0,X1,Y1,Z1 (got {args.geofence})")
         fence = Geofence.box(*vals)
-    proc = FlightProcess(af, args.vehicle, (host, port), bus, controller=args.controller, signing_key=key,
+    proc = FlightProcess(af, args.vehicle, args.fc, bus, controller=args.controller, signing_key=key,
                          geofence=fence)
 
     def stop(*_):
@@ -354,7 +377,7 @@ def main(args) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) FC udp:{host}:{port}", flush=True)
+    print(f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) FC {args.fc}", flush=True)
     try:
         proc.run(args.duration)
     finally:

@@ -438,7 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     def link_args(sp):
         sp.add_argument("--vehicle", default="x1", help="vehicle id: the key prefix xwing/ID/ (default x1)")
         sp.add_argument("--airframe", default="xwing-naca0015", help=f"name or TOML path ({names})")
-        sp.add_argument("--fc", default="udp:127.0.0.1:14550", help="flight controller link udp:HOST:PORT")
+        sp.add_argument("--fc", default="udp:127.0.0.1:14550",
+                        help="flight controller link udp:HOST:PORT (flight also serial:DEVICE:BAUD)")
         sp.add_argument("--zenoh-mode", default="peer", choices=["peer", "client"])
         sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
         sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")

@@ -107,3 +107,33 @@ def test_udp_link_real_sockets_on_loopback():
     with pytest.raises(ValueError, match="outside 1..65535"):
         UdpLink.parse("udp:127.0.0.1:70000")
     assert socket is not None
+
+
+def test_serial_link_on_a_real_pty():
+    from flight.mavlink_bridge import SerialLink, open_link
+
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    link = open_link(f"serial:{name}:921600")
+    assert isinstance(link, SerialLink)
+    fc, fl = MavCodec(1, 1), MavCodec(1, 191)
+    os.write(master, fc.imu(0.25, (0.0, 0.0, 9.81), (0.1, 0.0, 0.0)))
+    got = []
+    deadline = time.monotonic() + 1.0
+    while not got and time.monotonic() < deadline:
+        for chunk in link.recv_all():
+            got += fl.feed(chunk)
+    assert got and got[0].t == 0.25 and got[0].gyro[0] == pytest.approx(0.1)
+    link.send(fl.motors(0.3, (0.1, 0.2, 0.3, 0.4)))
+    time.sleep(0.05)
+    cmds = fc.feed(os.read(master, 4096))
+    assert isinstance(cmds[0], MotorCmdMsg) and cmds[0].controls == pytest.approx((0.1, 0.2, 0.3, 0.4), abs=1e-6)
+    link.close()
+    os.close(master)
+    os.close(slave)
+    with pytest.raises(ValueError, match="unsupported baud rate 12345"):
+        SerialLink(name, 12345)
+    with pytest.raises(ValueError, match="cannot open /nonexistent"):
+        SerialLink("/nonexistent", 115200)
+    with pytest.raises(ValueError, match="expected serial:DEVICE:BAUD"):
+        SerialLink.parse("serial:/dev/ttyS0")

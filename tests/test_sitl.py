@@ -32,6 +32,7 @@ class Rig:
     def __init__(self, sim_args=(), flight_args=()):
         self.p_sim, self.p_fl = _free_port(), _free_port()
         fc = f"udp:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
+        self.fc_port = int(fc.rsplit(":", 1)[1])
         py = [sys.executable, "-m", "gcs.cli"]
         self.sim = subprocess.Popen([*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}",
                                      *sim_args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -289,3 +290,41 @@ def test_estimate_divergence_lands(rig):
     assert rig.sim_control(mocap_offset=(0.0, 0.8, 0.0))["accepted"]  # the mocap jumps 0.8 m sideways
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), rig.last("status")
     assert any("diverging" in e["text"] for _, e in rig.log["events"])
+
+
+def test_parameters_validated_applied_on_the_ground_refused_in_flight(rig):
+    assert rig.ready()
+    r = rig.cmd("params", controller={"kp_xy": 20.0}, supervisor={"gcs_land_after": 3.0})
+    assert r["accepted"] and "controller.kp_xy" in r["reason"], r
+    r = rig.cmd("params", controller={"kp_xy": 1e4})
+    assert not r["accepted"] and "kp_xy" in r["reason"] and "400" in r["reason"], r
+    r = rig.cmd("params", bogus={})
+    assert not r["accepted"] and "bogus" in r["reason"]
+    rig.airborne()
+    r = rig.cmd("params", controller={"kp_xy": 22.0})
+    assert not r["accepted"] and "only on the ground" in r["reason"]
+
+
+def test_signing_on_both_ends_flies_and_drops_forged_commands(tmp_path):
+    from flight.mavlink_bridge import MavCodec
+
+    key = os.urandom(32)
+    kf = tmp_path / "mav.key"
+    kf.write_text(key.hex())
+    r = Rig(sim_args=("--signing-key-file", str(kf)), flight_args=("--signing-key-file", str(kf)))
+    try:
+        assert r.ready(), r.last("status")  # signed IMU, ESC and heartbeats get through
+        # A stranger on the link, unsigned, tries to arm the FC and spin the motors.
+        forger = MavCodec(1, 191)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i in range(50):
+            s.sendto(forger.arm(True) + forger.motors(i * 0.002, (0.6, 0.6, 0.6, 0.6)), ("127.0.0.1", r.fc_port))
+            time.sleep(0.002)
+        s.close()
+        time.sleep(0.1)
+        assert all(m["motor_command"] == [0.0, 0.0, 0.0, 0.0] for _, m in r.log["truth"][-20:])
+        # The genuine, signed path still works.
+        assert r.cmd("arm")["accepted"] and r.cmd("takeoff")["accepted"]
+        assert r.wait(lambda: r.mode() == "hold", 15.0)
+    finally:
+        r.close()
