@@ -300,6 +300,7 @@ class FlightProcess:
             bus.publish(self.keys["status"], S.encode(S.Status(
                 **self._common(), mode=self.sup.mode.value, armed=self.sup.mode not in (Mode.DISARMED, Mode.KILLED),
                 arming_failures=fails, latched=sorted(self.sup.latched), fc_link_age=age(self.fc_hb_t),
+                imu_age=age(self.imu_t),
                 mocap_age=age(self.mocap_t), gcs_age=age(self.gcs_t), airframe=self.af.name,
                 controller=self.ctrl.p.variant,
                 trajectory=self.trajectory.metadata.get("name") if self.trajectory else None)))

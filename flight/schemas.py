@@ -82,6 +82,7 @@ class Status(_Msg):
     arming_failures: list[str]
     latched: list[str]
     fc_link_age: float | None
+    imu_age: float | None = None
     mocap_age: float | None
     gcs_age: float | None
     airframe: str

@@ -169,10 +169,10 @@ def test_gcs_heartbeat_loss_holds_within_half_a_second(rig):
 
 def test_mocap_loss_lands(rig):
     rig.airborne()
-    t0 = time.monotonic()
     assert rig.sim_control(mocap_lost=True)["accepted"]
-    t_land = rig.wait(lambda: rig.mode() == "failsafe-land", 3.0, step=0.005)
-    assert t_land is not None and t_land - t0 <= 0.25 + 0.25
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0, step=0.005)
+    first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
+    assert 0.25 <= first["mocap_age"] <= 0.25 + 0.03  # the 250 ms threshold + loop jitter, vehicle clock
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)  # blind descent to the floor
     assert rig.last("truth")["on_ground"]
 
@@ -221,6 +221,11 @@ def test_fc_link_loss_is_reported_and_lands(rig):
     rig.airborne()
     assert rig.sim_control(link_lost=True)["accepted"]
     assert rig.wait(lambda: any("FC link lost" in e["text"] for _, e in rig.log["events"]), 3.0)
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 1.0)
+    first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
+    # Never later than the IMU threshold (plus the 20 ms idle tick); often earlier: without motor commands
+    # the vehicle drops and the mocap-estimate divergence (0.5 m) may fire first.
+    assert first["imu_age"] <= 0.5 + 0.03
     # Without commands the emulator's timeout stops the motors: the vehicle falls from 1.2 m.
     assert rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 1.0)
 
@@ -250,7 +255,9 @@ def test_battery_low_in_flight_lands():
         assert r.sim_control(battery_drain=120.0)["accepted"]  # a failing pack: the voltage sags under 3.5 V/cell
         assert r.wait(lambda: r.mode() == "failsafe-land", 10.0), r.last("status")
         assert "battery_low" in r.last("status")["latched"] or "battery_critical" in r.last("status")["latched"]
-        assert any("battery" in e["text"] for _, e in r.log["events"])
+        text = next(e["text"] for _, e in r.log["events"] if e["text"].startswith("battery"))
+        cell = float(text.split("(")[1].split(" V/cell")[0])
+        assert cell < 3.5  # triggered below the 3.5 V/cell threshold (after its 1 s filter)
     finally:
         r.close()
 
