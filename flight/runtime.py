@@ -86,6 +86,7 @@ class FlightProcess:
         self.imu_missed = 0
         self.last_fc_t = None
         self.energy = 0.0
+        self.publish_errors = 0
         self._last_status = None
         self._next = {"state": 0.0, "tel": 0.0, "status": 0.0, "hb": 0.0}
         self.keys = {k: S.key(vehicle, k) for k in ("state", "telemetry", "status", "events")}
@@ -263,7 +264,16 @@ class FlightProcess:
                 self.commands = (0.0, 0.0, 0.0, 0.0)
                 self.link.send(self.codec.motors(msg.t, self.commands))
         self.proc_times.append(time.perf_counter() - t0)
-        self._publish(t)
+        self._safe_publish(t)
+
+    def _safe_publish(self, t: float) -> None:
+        """Publishing must never stop the control loop: a failure is counted and reported once."""
+        try:
+            self._publish(t)
+        except Exception as err:  # noqa: BLE001
+            self.publish_errors += 1
+            if self.publish_errors == 1:
+                print(f"xwing flight: publishing failed ({err}); flying on", flush=True)
 
     def _publish(self, t: float) -> None:
         nx = self._next
@@ -272,6 +282,8 @@ class FlightProcess:
         if t >= nx["state"]:
             nx["state"] = t + 0.01
             ref = self.ref_traj.reference(self.fc_now - self.ref_t0) if self.ref_traj else None
+            if ref is not None and not all(map(math.isfinite, (*ref.position, *ref.velocity, ref.yaw))):
+                ref = None  # a broken reference is the supervisor's business; the wire carries finite numbers
             rp = ref.position if ref else tuple(est.p)
             bus.publish(self.keys["state"], S.encode(S.State(
                 **self._common(), position=tuple(est.p), velocity=tuple(est.v), q_wxyz=tuple(est.q),
@@ -280,7 +292,7 @@ class FlightProcess:
                 traj_time=(self.fc_now - self.ref_t0) if ref else None)))
         if t >= nx["tel"]:
             nx["tel"] = t + 0.02
-            o = self.last_out
+            o = self.last_out if (self.last_out is not None and self.last_out.valid) else None
             pt = sorted(self.proc_times) or [0.0]
             bus.publish(self.keys["telemetry"], S.encode(S.Telemetry(
                 **self._common(), motor_command=self.commands, motor_rpm=tuple(k * 1000 for k in self.krpm),
@@ -326,7 +338,7 @@ class FlightProcess:
                     mode = self.sup.update(t, self._inputs(t))
                     if mode != before:
                         self._enter(mode, before, t)
-                self._publish(t)
+                self._safe_publish(t)
                 continue
             for pkt in self.link.recv_all():
                 for msg in self.codec.feed(pkt):

@@ -163,8 +163,10 @@ def test_gcs_heartbeat_loss_holds_within_half_a_second(rig):
     # The status message of the switch carries how long the gcs had been silent on the vehicle's clock.
     first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-hold")
     assert first["gcs_age"] <= 0.5 + 0.01
-    rig.heartbeat = True
-    assert rig.cmd("land")["accepted"]
+    # Still silent: land 5 s after the hold.
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 7.0)
+    land = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
+    assert 5.5 <= land["gcs_age"] <= 5.5 + 0.03
 
 
 def test_mocap_loss_lands(rig):
@@ -286,7 +288,7 @@ def test_non_finite_controller_output_lands(rig):
         bad["position"]["coefficients"][0][j] = [1.7e308, 0.0, 0.0]
     assert rig.cmd("load", trajectory=bad)["accepted"]
     assert rig.cmd("start")["accepted"]
-    assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), rig.last("status")
+    assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), (rig.mode(), [e["text"] for _, e in rig.log["events"]])
     assert "nonfinite" in rig.last("status")["latched"]
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
     assert rig.last("truth")["on_ground"]
