@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import select
-import signal
 import threading
 import time
 from collections import deque
@@ -364,16 +363,11 @@ class FlightProcess:
 
 def main(args) -> int:
     from flight.airframe import get_airframe
+    from flight.process import bus_from_args, run_until_signalled, signing_key_from_args
 
     af = get_airframe(args.airframe)
     link = open_link(args.fc)  # validates the URL before anything else starts
     link.close()
-    bus = Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or ())
-    key = None
-    if args.signing_key_file:
-        from flight.mavlink_bridge import load_signing_key
-
-        key = load_signing_key(args.signing_key_file)
     fence = None
     if args.geofence:
         from flight.traj.feasibility import Geofence
@@ -382,17 +376,9 @@ def main(args) -> int:
         if len(vals) != 6:
             raise ValueError(f"--geofence: expected X0,Y0,Z0,X1,Y1,Z1 (got {args.geofence})")
         fence = Geofence.box(*vals)
+    key = signing_key_from_args(args)
+    bus = bus_from_args(args)
     proc = FlightProcess(af, args.vehicle, args.fc, bus, controller=args.controller, signing_key=key,
                          geofence=fence)
-
-    def stop(*_):
-        proc.running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    print(f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) FC {args.fc}", flush=True)
-    try:
-        proc.run(args.duration)
-    finally:
-        bus.close()
-    return 0
+    return run_until_signalled(proc, bus, f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) "
+                                          f"FC {args.fc}", args.duration)

@@ -7,7 +7,6 @@ Zenoh, and applies sim-control requests (wind, gusts, faults) from its queryable
 
 from __future__ import annotations
 
-import signal
 import threading
 import time
 
@@ -132,26 +131,13 @@ class SimProcess:
 def main(args) -> int:
     """Entry of ``xwing sim`` (arguments parsed in gcs/cli.py)."""
     from flight.airframe import get_airframe
+    from flight.process import bus_from_args, run_until_signalled, signing_key_from_args
 
     af = get_airframe(args.airframe)
     host, port = UdpLink.parse(args.fc)
-    bus = Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or ())
-    key = None
-    if args.signing_key_file:
-        from flight.mavlink_bridge import load_signing_key
-
-        key = load_signing_key(args.signing_key_file)
+    key = signing_key_from_args(args)
+    bus = bus_from_args(args)
     proc = SimProcess(af, args.vehicle, (host, port), bus, seed=args.seed, noise=args.noise == "on",
                       signing_key=key, battery_soc=args.battery_soc)
-
-    def stop(*_):
-        proc.running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    print(f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}", flush=True)
-    try:
-        proc.run(args.duration)
-    finally:
-        bus.close()
-    return 0
+    return run_until_signalled(proc, bus, f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}",
+                               args.duration)

@@ -20,6 +20,16 @@ from dataclasses import dataclass
 from flight.airframe import GRAVITY
 
 
+def _turned(qw, qx, qy, qz, hx, hy, hz) -> list[float]:
+    """q (x) (1, h) normalised: q turned by the small body-frame rotation vector 2 h."""
+    nw = qw - qx * hx - qy * hy - qz * hz
+    nx = qx + qw * hx + qy * hz - qz * hy
+    ny = qy + qw * hy + qz * hx - qx * hz
+    nz = qz + qw * hz + qx * hy - qy * hx
+    inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return [nw * inv, nx * inv, ny * inv, nz * inv]
+
+
 @dataclass(frozen=True)
 class EstimatorParams:
     pos_bandwidth_hz: float = 6.0
@@ -88,13 +98,7 @@ class Estimator:
         v[0] += awx * dt
         v[1] += awy * dt
         v[2] += awz * dt
-        hx, hy, hz = 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt
-        nw = qw - qx * hx - qy * hy - qz * hz
-        nx = qx + qw * hx + qy * hz - qz * hy
-        ny = qy + qw * hy + qz * hx - qx * hz
-        nz = qz + qw * hz + qx * hy - qy * hx
-        inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = [nw * inv, nx * inv, ny * inv, nz * inv]
+        self.q = _turned(qw, qx, qy, qz, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
         hist = self.hist
         hist.append((t, p[0], p[1], p[2], self.q[0], self.q[1], self.q[2], self.q[3]))
         while hist and hist[0][0] < t - self.prm.history:
@@ -153,13 +157,7 @@ class Estimator:
             exq, eyq, ezq = -exq, -eyq, -ezq
         dx, dy, dz = 2.0 * exq, 2.0 * eyq, 2.0 * ezq  # rotation vector (small)
         ka = min(1.0, self.prm.att_gain * dt)
-        hx, hy, hz = 0.5 * ka * dx, 0.5 * ka * dy, 0.5 * ka * dz
-        nw = qw - qx * hx - qy * hy - qz * hz
-        nx = qx + qw * hx + qy * hz - qz * hy
-        ny = qy + qw * hy + qz * hx - qx * hz
-        nz = qz + qw * hz + qx * hy - qy * hx
-        inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = [nw * inv, nx * inv, ny * inv, nz * inv]
+        self.q = _turned(qw, qx, qy, qz, 0.5 * ka * dx, 0.5 * ka * dy, 0.5 * ka * dz)
         kg = self.prm.gyro_bias_gain * dt
         self.bg[0] -= kg * dx
         self.bg[1] -= kg * dy

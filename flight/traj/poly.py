@@ -109,16 +109,19 @@ class Piecewise:
             cache[key] = M
         return M
 
-    def eval_flat(self, t: float, derivatives: int) -> list[float]:
-        """Like :meth:`eval_scalar` but one flat list, derivative-major: [d0 axes..., d1 axes..., ...]."""
+    def _locate(self, t: float) -> tuple[int, float]:
+        """Segment index and normalised time of ``t`` (clamped to the trajectory)."""
         starts = self._starts_list
         if t <= 0.0:
-            i, tau = 0, 0.0
-        elif t >= starts[-1]:
-            i, tau = len(self._t_list) - 1, 1.0
-        else:
-            i = bisect_right(starts, t) - 1
-            tau = (t - starts[i]) / self._t_list[i]
+            return 0, 0.0
+        if t >= starts[-1]:
+            return len(self._t_list) - 1, 1.0
+        i = bisect_right(starts, t) - 1
+        return i, (t - starts[i]) / self._t_list[i]
+
+    def eval_flat(self, t: float, derivatives: int) -> list[float]:
+        """Like :meth:`eval_scalar` but one flat list, derivative-major: [d0 axes..., d1 axes..., ...]."""
+        i, tau = self._locate(t)
         M = self._cache.get((i, derivatives))
         if M is None:
             M = self._scalar_matrix(i, derivatives)
@@ -132,20 +135,7 @@ class Piecewise:
 
     def eval_scalar(self, t: float, derivatives: int) -> list[list[float]]:
         """Plain-float sample at one time (clamped): out[d][axis] for d = 0..derivatives."""
-        starts = self._starts_list
-        if t <= 0.0:
-            i, tau = 0, 0.0
-        elif t >= starts[-1]:
-            i, tau = len(self._t_list) - 1, 1.0
-        else:
-            i = bisect_right(starts, t) - 1
-            tau = (t - starts[i]) / self._t_list[i]
-        M = self._scalar_matrix(i, derivatives)
-        m = M.shape[1]
-        pw = [1.0] * m
-        for j in range(1, m):
-            pw[j] = pw[j - 1] * tau
-        vals = (M @ np.array(pw)).tolist()
+        vals = self.eval_flat(t, derivatives)
         D = self.coeffs.shape[2]
         return [vals[d * D:(d + 1) * D] for d in range(derivatives + 1)]
 
