@@ -101,11 +101,9 @@ class FlightProcess:
     def _on_mocap(self, _key, payload):
         m = S.decode(S.Mocap, payload, "mocap")
         with self.lock:
-            if self.est.initialised:
-                self.innovation = math.dist(m.position, self.est.p)
             # Sim and FC share a clock (the plant's); a real mocap system's stamps are mapped on arrival.
             t_cap = m.t_capture if abs(m.t_capture - self.est.t) < 0.5 or not self.est.initialised else self.est.t
-            self.est.correct(t_cap, m.position, m.q_wxyz)
+            self.est.correct(t_cap, m.position, m.q_wxyz)  # held if it overtook the IMU stream
             self.mocap_t = self.now()
 
     def _on_gcs(self, _key, payload):
@@ -220,7 +218,7 @@ class FlightProcess:
             fc_heartbeat_t=self.fc_hb_t, imu_t=self.imu_t, rpm_t=self.rpm_t,
             estimate_valid=est.initialised and self.mocap_t is not None,
             estimate_t=self.mocap_t, position=tuple(est.p), velocity=tuple(est.v), omega=tuple(est.w),
-            innovation=self.innovation, battery_voltage=self.voltage, cells=self.af.params.battery.cells,
+            innovation=est.last_innovation, battery_voltage=self.voltage, cells=self.af.params.battery.cells,
             gcs_heartbeat_t=self.gcs_t, inside_geofence=self._inside(), trajectory_loaded=self.trajectory is not None,
             trajectory_valid=valid, controller_finite=out_ok, reference_done=traj_done)
 

@@ -134,7 +134,12 @@ def test_takeoff_hover_circle_land_disarm(rig):
     from gcs.experiments import ExperimentSpec, run
 
     lock = run(ExperimentSpec(name="circle", accel_g=1.0, radius=1.5, laps=2)).rms_position_error
-    assert rms <= 2.0 * lock + 0.005, (rms, lock)  # estimate-based error against the lockstep's truth-based
+    tel = rig.last("telemetry")
+    diag = {"rms": rms, "lockstep": lock, "events": [e["text"] for _, e in rig.log["events"]],
+            "imu_missed": tel["imu_missed"], "p99_ms": tel["loop_p99_ms"],
+            "err_profile": [round(s["position_error"], 3) for _, s in rig.log["state"]
+                            if s["mode"] == "tracking"][::50]}
+    assert rms <= 2.0 * lock + 0.005, diag  # estimate-based error against the lockstep's truth-based
     assert time.monotonic() - t_start < circle.duration + 10.0
     assert rig.cmd("land")["accepted"]
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)

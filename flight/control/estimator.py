@@ -43,8 +43,8 @@ class EstimatorParams:
     """[1/s^3]."""
     mocap_timeout: float = 0.1
     """Estimate invalid after this long without mocap [s]."""
-    history: float = 0.05
-    """How far back the estimate is kept for delayed samples [s]."""
+    history: float = 0.25
+    """How far back the estimate is kept for delayed samples [s]; older samples are dropped."""
 
     def __post_init__(self):
         for k, v in self.__dict__.items():
@@ -68,6 +68,10 @@ class Estimator:
         self.t_mocap = -math.inf
         self.initialised = False
         self.hist: deque = deque()
+        self.pending: deque = deque()
+        """Mocap poses that arrived before the IMU stream reached their capture time."""
+        self.last_innovation = 0.0
+        """Distance of the last fused pose from the estimate at its capture time [m]."""
 
     @property
     def valid(self) -> bool:
@@ -103,9 +107,21 @@ class Estimator:
         hist.append((t, p[0], p[1], p[2], self.q[0], self.q[1], self.q[2], self.q[3]))
         while hist and hist[0][0] < t - self.prm.history:
             hist.popleft()
+        pending = self.pending
+        while pending and pending[0][0] <= t + 1e-9:
+            self.correct(*pending.popleft())
 
-    def correct(self, t_capture: float, position, q_wxyz) -> None:
-        """Fuse a mocap pose captured at ``t_capture`` (world ENU position, body->world attitude)."""
+    def correct(self, t_capture: float, position, q_wxyz) -> float | None:
+        """Fuse a mocap pose captured at ``t_capture`` (world ENU position, body->world attitude).
+
+        Returns the innovation (distance from the estimate at the capture time) [m], or None when the pose
+        is older than the kept history (too late to use: dropped, not mistaken for a divergence) or newer
+        than the IMU propagation (it is held and fused once the IMU stream has caught up: over separate
+        links, mocap can overtake a delayed IMU burst).
+        """
+        if self.initialised and t_capture > self.t + 1e-6:
+            self.pending.append((t_capture, tuple(position), tuple(q_wxyz)))
+            return None
         if not self.initialised:
             self.p = list(position)
             self.v = [0.0, 0.0, 0.0]
@@ -113,7 +129,7 @@ class Estimator:
             self.initialised = True
             self.t_mocap = t_capture
             self.hist.clear()
-            return
+            return 0.0
         dt = t_capture - self.t_mocap if self.t_mocap > -math.inf else 0.005
         dt = min(max(dt, 1e-4), 0.05)
         self.t_mocap = t_capture
@@ -124,6 +140,8 @@ class Estimator:
                 ref = h
                 break
         if ref is None:
+            if self.hist and t_capture < self.hist[0][0]:
+                return None  # older than the history: too late
             ref = (self.t, *self.p, *self.q)
         ex, ey, ez = position[0] - ref[1], position[1] - ref[2], position[2] - ref[3]
         k1, k2 = self.l1 * dt, self.l2 * dt
@@ -162,3 +180,5 @@ class Estimator:
         self.bg[0] -= kg * dx
         self.bg[1] -= kg * dy
         self.bg[2] -= kg * dz
+        self.last_innovation = math.sqrt(ex * ex + ey * ey + ez * ez)
+        return self.last_innovation
