@@ -41,14 +41,15 @@ class Bus:
         self._pubs: dict[str, object] = {}
         self._lock = threading.Lock()
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, reliable: bool = False) -> None:
+        """Publish; streams drop under congestion, ``reliable`` messages (events, status: rare) wait."""
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
-                # Drop rather than block when a subscriber is slow: a real-time loop must never wait on
-                # a consumer (a console tab, a logger) that cannot keep up; express: no batching delay.
-                pub = self._pubs.get(key) or self.session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                # Streams drop rather than block when a subscriber is slow: a real-time loop must never wait
+                # on a consumer that cannot keep up; express: no batching delay.
+                cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+                pub = self._pubs.get(key) or self.session.declare_publisher(key, congestion_control=cc, express=True)
                 self._pubs[key] = pub
         pub.put(payload)
 

@@ -306,15 +306,17 @@ class FlightProcess:
             with self.lock:
                 fails = self.sup.arming_failures(t, self._inputs(t)) if self.sup.mode == Mode.DISARMED else []
             age = lambda s: None if s is None else t - s  # noqa: E731
-            bus.publish(self.keys["status"], S.encode(S.Status(
+            bus.publish(self.keys["status"], reliable=True, payload=S.encode(S.Status(
                 **self._common(), mode=self.sup.mode.value, armed=self.sup.mode not in (Mode.DISARMED, Mode.KILLED),
                 arming_failures=fails, latched=sorted(self.sup.latched), fc_link_age=age(self.fc_hb_t),
                 imu_age=age(self.imu_t),
                 mocap_age=age(self.mocap_t), gcs_age=age(self.gcs_t), airframe=self.af.name,
                 controller=self.ctrl.p.variant,
                 trajectory=self.trajectory.metadata.get("name") if self.trajectory else None)))
-        for _ev_t, kind, text in self.sup.drain_events():
-            bus.publish(self.keys["events"], S.encode(S.Event(
+        with self.lock:
+            events = self.sup.drain_events()
+        for _ev_t, kind, text in events:
+            bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
                 **self._common(), level="warning" if kind == "failsafe" else "info", topic=kind, text=text)))
         if t >= nx["hb"]:
             nx["hb"] = t + 1.0

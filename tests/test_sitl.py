@@ -262,8 +262,9 @@ def test_battery_low_in_flight_lands():
         assert r.sim_control(battery_drain=120.0)["accepted"]  # a failing pack: the voltage sags under 3.5 V/cell
         assert r.wait(lambda: r.mode() == "failsafe-land", 10.0), r.last("status")
         assert "battery_low" in r.last("status")["latched"] or "battery_critical" in r.last("status")["latched"]
-        text = next(e["text"] for _, e in r.log["events"] if e["text"].startswith("battery"))
-        cell = float(text.split("(")[1].split(" V/cell")[0])
+        text = next(e["text"] for _, e in r.log["events"] if "battery low (" in e["text"]
+                    or "battery critical (" in e["text"])
+        cell = float(text.split("battery ")[1].split("(")[1].split(" V/cell")[0])
         assert cell < 3.5  # triggered below the 3.5 V/cell threshold (after its 1 s filter)
     finally:
         r.close()
