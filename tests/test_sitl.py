@@ -255,17 +255,18 @@ def _first_status_time(rig, mode):
     return None
 
 
-def test_battery_low_in_flight_lands():
+@pytest.mark.parametrize(("drain", "latch", "below"), [(60.0, "battery_low", 3.5), (180.0, "battery_critical", 3.3)])
+def test_battery_low_and_critical_in_flight_land(drain, latch, below):
     r = Rig(sim_args=("--battery-soc", "0.22"))
     try:
         r.airborne()
-        assert r.sim_control(battery_drain=120.0)["accepted"]  # a failing pack: the voltage sags under 3.5 V/cell
+        assert r.sim_control(battery_drain=drain)["accepted"]  # a failing pack: the voltage sags
         assert r.wait(lambda: r.mode() == "failsafe-land", 10.0), r.last("status")
-        assert "battery_low" in r.last("status")["latched"] or "battery_critical" in r.last("status")["latched"]
-        text = next(e["text"] for _, e in r.log["events"] if "battery low (" in e["text"]
-                    or "battery critical (" in e["text"])
-        cell = float(text.split("battery ")[1].split("(")[1].split(" V/cell")[0])
-        assert cell < 3.5  # triggered below the 3.5 V/cell threshold (after its 1 s filter)
+        assert latch in r.last("status")["latched"], r.last("status")
+        word = latch.split("_")[1]
+        text = next(e["text"] for _, e in r.log["events"] if f"battery {word} (" in e["text"])
+        cell = float(text.split(f"battery {word} (")[1].split(" V/cell")[0])
+        assert cell < below  # triggered below its threshold (after the 1 s filter)
     finally:
         r.close()
 
