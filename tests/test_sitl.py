@@ -143,8 +143,9 @@ def test_takeoff_hover_circle_land_disarm(rig):
     assert time.monotonic() - t_start < circle.duration + 10.0
     assert rig.cmd("land")["accepted"]
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
-    truth = rig.last("truth")
-    assert truth["on_ground"] and truth["motor_command"] == [0.0, 0.0, 0.0, 0.0]
+    # The disarm reaches the FC within a few ms; truth comes every 10 ms.
+    assert rig.wait(lambda: rig.last("truth")["motor_command"] == [0.0, 0.0, 0.0, 0.0], 1.0)
+    assert rig.wait(lambda: rig.last("truth")["on_ground"], 1.0)
 
 
 def test_arming_refused_with_every_reason_when_mocap_missing_and_battery_low():
@@ -181,7 +182,7 @@ def test_mocap_loss_lands(rig):
     first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
     assert 0.25 <= first["mocap_age"] <= 0.25 + 0.03  # the 250 ms threshold + loop jitter, vehicle clock
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)  # blind descent to the floor
-    assert rig.last("truth")["on_ground"]
+    assert rig.wait(lambda: rig.last("truth")["on_ground"], 1.0)
 
 
 def _sim_time_of_zero_motors(rig, after_index):
@@ -298,7 +299,7 @@ def test_non_finite_controller_output_lands(rig):
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), (rig.mode(), [e["text"] for _, e in rig.log["events"]])
     assert "nonfinite" in rig.last("status")["latched"]
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
-    assert rig.last("truth")["on_ground"]
+    assert rig.wait(lambda: rig.last("truth")["on_ground"], 1.0)
 
 
 def test_estimate_divergence_lands(rig):
