@@ -67,7 +67,6 @@ class FlightProcess:
         self.voltage = 0.0
         self.current = 0.0
         self.last_imu = None
-        self.innovation = 0.0
         self.mocap_t = None
         self.fc_armed = False
         # Reference state.

@@ -236,7 +236,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         elif args.waypoints:
             wps = waypoints.load(args.waypoints)
             if fence is not None:
-                pts = __import__("numpy").array([w.position for w in wps.waypoints])
+                import numpy as np
+
+                pts = np.array([w.position for w in wps.waypoints])
                 outside = (fence.margin(pts) < 0).nonzero()[0]
                 if len(outside):
                     i = int(outside[0])

@@ -53,7 +53,6 @@ class Rotors:
 
     def __init__(self, airframe: Airframe):
         rp = airframe.params.rotor
-        self.af = airframe
         self.tm = airframe.thrust_map
         self.k0 = self.tm.krpm_zero_thrust
         self.tau = rp.time_constant

@@ -31,7 +31,7 @@ def _ginv(naca):
 def test_allocation_is_exact_when_unsaturated(naca, fT, tx, ty, tz):
     ginv = _ginv(naca)
     assume(min(np.array(ginv) @ np.array([fT, tx, ty, tz])) > 0.0)  # a request the motors can meet
-    r = allocate((fT, tx, ty, tz), ginv, 0.0, 1e6, 1.0)
+    r = allocate((fT, tx, ty, tz), ginv, 0.0, 1e6)
     mu = np.array(naca.allocation_matrix()) @ np.array(r.thrust)
     assert np.allclose(mu, [fT, tx, ty, tz], atol=1e-9)
     assert r.rp_scale == 1.0 and r.yaw_scale == 1.0 and not any(r.saturated)
@@ -42,7 +42,7 @@ def test_allocation_is_exact_when_unsaturated(naca, fT, tx, ty, tz):
 def test_allocation_respects_bounds_and_priorities_when_saturated(naca, fT, tx, ty, tz):
     ginv = _ginv(naca)
     f_min, f_max = 0.3, 23.0
-    r = allocate((fT, tx, ty, tz), ginv, f_min, f_max, 1.0)
+    r = allocate((fT, tx, ty, tz), ginv, f_min, f_max)
     u = np.array(r.thrust)
     assert np.all(u >= f_min - 1e-9) and np.all(u <= f_max + 1e-9)
     mu = np.array(naca.allocation_matrix()) @ u

@@ -28,7 +28,7 @@ class AllocationResult(NamedTuple):
     """Share of the requested yaw torque delivered."""
 
 
-def allocate(mu, ginv, f_min: float, f_max: float, cos_tilt: float) -> AllocationResult:
+def allocate(mu, ginv, f_min: float, f_max: float) -> AllocationResult:
     """mu = (f_T, tau_x, tau_y, tau_z) [N, N m]; ginv: 4x4 rows (motor) x cols (mu component)."""
     fT, tx, ty, tz = mu
     g0, g1, g2, g3 = ginv

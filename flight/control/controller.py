@@ -104,7 +104,6 @@ class Controller:
         if np.ptp(ginv[:, 0]) > 1e-9 * abs(ginv[0, 0]):
             raise ValueError("allocation: the collective column of G^-1 must be uniform (symmetric airframe)")
         self.ginv = ginv.tolist()
-        self.cos_tilt = math.cos(math.radians(airframe.params.geometry.motor_tilt_deg))
         self.axes = tuple(m.thrust_axis for m in airframe.motors)
         self.tm = airframe.thrust_map
         tm = self.tm
@@ -331,7 +330,7 @@ class Controller:
                tau_f[1] - (j10 * wdot_s[0] + j11 * wdot_s[1] + j12 * wdot_s[2]) - (ws2 * jws[0] - ws0 * jws[2]),
                tau_f[2] - (j20 * wdot_s[0] + j21 * wdot_s[1] + j22 * wdot_s[2]) - (ws0 * jws[1] - ws1 * jws[0]))
         # ---- allocation and the thrust map.
-        alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max, self.cos_tilt)
+        alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max)
         v = voltage if voltage > 1.0 else self.tm.v_ref
         th = alloc.thrust
         # Thrust -> speed (inverse of the static map, 6.17) -> command at the measured voltage, clipped.

@@ -268,8 +268,6 @@ def allocate(points, v_max: float, a_max: float, k: int = 4, constraints: Constr
     T0 = initial_times(points, v_max, a_max)
     _validate(points, T0, k)
     cons = constraints or Constraints()
-    if cons.fixed and any(q for f in cons.fixed.values() for q in f):
-        pass  # fixed interior derivatives are not homogeneous under scaling: handled by the final check
     J0, _ = cost_and_gradient(points, T0, k, cons)
     scale_j = J0 if J0 > 0 else 1.0
     total0 = float(np.sum(T0))

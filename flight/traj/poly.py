@@ -46,7 +46,6 @@ class Piecewise:
         object.__setattr__(self, "coeffs", c)
         object.__setattr__(self, "_starts", np.concatenate([[0.0], np.cumsum(d)]))
         object.__setattr__(self, "_starts_list", self._starts.tolist())
-        object.__setattr__(self, "_c_list", c.tolist())
         object.__setattr__(self, "_t_list", d.tolist())
         object.__setattr__(self, "_cache", {})
 
