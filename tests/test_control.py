@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from flight.airframe import derive, load_airframe
@@ -39,6 +39,7 @@ def test_allocation_is_exact_when_unsaturated(naca, fT, tx, ty, tz):
 
 @settings(max_examples=300, deadline=None)
 @given(st.floats(0, 120), st.floats(-8, 8), st.floats(-8, 8), st.floats(-3, 3))
+@example(fT=92.0, tx=0.0, ty=0.0, tz=0.0)  # 4 f_max: just beyond what four tilted motors give (CI found it)
 def test_allocation_respects_bounds_and_priorities_when_saturated(naca, fT, tx, ty, tz):
     ginv = _ginv(naca)
     f_min, f_max = 0.3, 23.0
@@ -56,7 +57,9 @@ def test_allocation_respects_bounds_and_priorities_when_saturated(naca, fT, tx, 
     # Thrust before yaw: when the collective was cut, there was no room for the roll/pitch spread.
     if abs(r.thrust_delivered - fT) > 1e-6:
         spread = max(u) - min(u)
-        assert spread > 0 or fT < f_min * 4 or fT > f_max * 4
+        # The collective each motor gives is its thrust times the z of its tilted axis (cos 5 deg), not f itself.
+        per_motor = np.array(naca.allocation_matrix())[0]
+        assert spread > 0 or fT < f_min * per_motor.sum() or fT > f_max * per_motor.sum()
 
 
 def test_tilt_raises_yaw_authority_by_the_lever_factor(naca):
