@@ -464,7 +464,78 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
     fl.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1", help="box geofence [m]: breach -> hold, then land")
     fl.set_defaults(func=cmd_flight)
+
+    def gcs_args(sp, vehicles_default: int):
+        sp.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
+        sp.add_argument("--port", type=int, default=8000, help="HTTP port of the console and API (default 8000)")
+        sp.add_argument("--vehicles", type=int, default=vehicles_default,
+                        help=f"simulated vehicles to start (default {vehicles_default})")
+        sp.add_argument("--airframe", default="xwing-naca0015", help=f"airframe of the simulated vehicles ({names})")
+        sp.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
+        sp.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1",
+                        help="box geofence of the simulated vehicles [m] (default -10,-10,-1,10,10,8; 'none': off)")
+        sp.add_argument("--zenoh-mode", default="peer", choices=["peer", "client"])
+        sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                        help="where vehicles reach the gcs (default tcp/127.0.0.1:7447)")
+        sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. a router")
+        sp.add_argument("--home", help="tokens, runs and logs (default $XWING_HOME or ~/.xwing)")
+        sp.add_argument("--no-3d", action="store_true", help="no viser 3D view")
+        sp.add_argument("--no-browser", action="store_true", help="do not open a browser")
+        sp.add_argument("--origin", action="append", metavar="URL", help="another allowed browser origin")
+
+    up = sub.add_parser("up", help="the ground server with simulated vehicles: the console at http://127.0.0.1:8000",
+                        description="Starts the gcs and, per vehicle, an `xwing sim` and an `xwing flight` process; "
+                                    "supervises them and stops them on Ctrl-C. Prints the console URL with the "
+                                    "operator token.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  xwing up\n  xwing up --vehicles 3 --airframe xwing-ag25 --no-browser")
+    gcs_args(up, 1)
+    up.set_defaults(func=cmd_up)
+    gc = sub.add_parser("gcs", help="only the ground server (real vehicles on the Zenoh network)",
+                        description="The gcs without simulated vehicles: flight processes anywhere on the Zenoh "
+                                    "network appear as they publish their status.")
+    gcs_args(gc, 0)
+    gc.set_defaults(func=cmd_up)
     return p
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from gcs.auth import TokenFileError
+    from gcs.up import GcsSettings, GroundStation
+
+    kw: dict = {"host": args.host, "port": args.port, "vehicles": args.vehicles, "airframe": args.airframe,
+                "controller": args.controller, "zenoh_mode": args.zenoh_mode, "scene": not args.no_3d,
+                "origins": args.origin or []}
+    if args.vehicles:
+        _airframe(args.airframe)
+    if args.geofence:
+        kw["geofence"] = None if args.geofence == "none" else tuple(_floats(args.geofence, "--geofence", 6))
+    if args.zenoh_listen:
+        kw["zenoh_listen"] = args.zenoh_listen
+    if args.zenoh_connect:
+        kw["zenoh_connect"] = args.zenoh_connect
+    if args.home:
+        kw["home"] = args.home
+    try:
+        settings = GcsSettings(**kw)
+    except ValidationError as err:
+        e = err.errors()[0]
+        raise UsageError(f"--{'-'.join(str(x) for x in e['loc'])}: {e['msg']}") from None
+    try:
+        station = GroundStation(settings)
+    except TokenFileError as err:
+        raise UsageError(str(err)) from None
+    try:
+        station.start()
+    except (ValueError, OSError) as err:
+        station.close()
+        raise UsageError(str(err)) from None
+    except BaseException:
+        station.close()
+        raise
+    return station.serve(open_browser=not args.no_browser)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:

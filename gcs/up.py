@@ -1,0 +1,164 @@
+"""``xwing up`` and ``xwing gcs``: bring the ground server (and, for ``up``, simulated vehicles) up.
+
+The pieces: one Zenoh session (the gcs listens, vehicles connect to it), the fleet on it, the launcher for
+local sim + flight processes, the viser scene on 127.0.0.1 behind the gcs's /viser, and uvicorn serving the
+FastAPI app. Ctrl-C (or SIGTERM) stops uvicorn, then the vehicles' processes, then the rest.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from flight.airframe import get_airframe
+from flight.bus import Bus
+from gcs.auth import load_tokens
+from gcs.fleet import Fleet
+from gcs.launcher import Launcher, VehicleSpec
+from gcs.server import Gcs, create_app
+
+log = logging.getLogger("xwing.gcs")
+DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
+
+
+class GcsSettings(BaseModel):
+    """Settings of the ground server, validated at start (``xwing up --help`` lists them)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    host: str = Field("127.0.0.1", description="HTTP bind address (the console and API)")
+    port: int = Field(8000, ge=0, le=65535)
+    vehicles: int = Field(1, ge=0, le=16, description="simulated vehicles to start")
+    airframe: str = "xwing-naca0015"
+    controller: str = "indi"
+    geofence: tuple[float, float, float, float, float, float] | None = DEFAULT_FENCE
+    zenoh_mode: str = "peer"
+    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_connect: list[str] = Field(default_factory=list)
+    home: Path = Field(default_factory=lambda: Path(os.environ.get("XWING_HOME", Path.home() / ".xwing")))
+    scene: bool = Field(True, description="the viser 3D view under /viser")
+    origins: list[str] = Field(default_factory=list, description="extra allowed browser origins")
+
+    @field_validator("geofence")
+    @classmethod
+    def _fence(cls, v):
+        if v is not None and not all(math.isfinite(x) for x in v):
+            raise ValueError("geofence: finite numbers only")
+        if v is not None and not (v[0] < v[3] and v[1] < v[4] and v[2] < v[5]):
+            raise ValueError("geofence: each minimum must be below its maximum (x0,y0,z0,x1,y1,z1)")
+        return v
+
+
+class GroundStation:
+    """The running pieces; ``start()`` then ``serve()`` (blocking) or ``close()``."""
+
+    def __init__(self, settings: GcsSettings):
+        self.settings = settings
+        self.tokens = load_tokens(settings.home)
+        self.run_dir = settings.home / "runs" / time.strftime("%Y%m%d-%H%M%S")
+        self.bus: Bus | None = None
+        self.fleet: Fleet | None = None
+        self.launcher: Launcher | None = None
+        self.scene = None
+        self.app = None
+        self._telemetry: dict[str, dict] = {}
+        self._known: set[str] = set()
+
+    def start(self) -> None:
+        s = self.settings
+        self.bus = Bus(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect)
+        self.fleet = Fleet(self.bus, operator="gcs")
+        if s.scene:
+            try:
+                from gcs.scene import Scene
+
+                self.scene = Scene()
+                if s.geofence is not None and s.vehicles:
+                    self.scene.set_geofence(s.geofence)
+            except Exception as err:  # noqa: BLE001 - the console works without the 3D view
+                print(f"xwing gcs: 3D view off: {err}", file=sys.stderr)
+                self.scene = None
+        gcs_endpoint = (s.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
+        self.launcher = Launcher(gcs_endpoint, self.run_dir, on_event=self._process_event)
+        port = s.port
+        origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
+        gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins, log_dirs=[self.run_dir])
+        self.gcs = gcs
+        self.app = create_app(gcs)
+        if self.scene is not None:
+            from gcs.viser_proxy import mount_viser
+
+            mount_viser(self.app, self.scene.port, "/viser", allowed_origins=origins)
+            self.fleet.add_listener(self._to_scene)
+        for i in range(s.vehicles):
+            self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i))
+
+    def _process_event(self, vid: str, level: str, text: str) -> None:
+        print(f"xwing gcs: {vid}: {text}", file=sys.stderr)
+        v = self.fleet.get(vid) if self.fleet else None
+        if v is not None:
+            v.events.append({"kind": "event", "vehicle": vid, "level": level, "topic": "process", "text": text,
+                             "wall": time.time(), "seq": 0, "t": time.monotonic()})
+
+    def _to_scene(self, vid: str, kind: str, payload: bytes) -> None:
+        import json
+
+        if kind == "status" and vid not in self._known:
+            self._known.add(vid)
+            try:
+                self.scene.add_vehicle(vid, get_airframe(json.loads(payload).get("airframe", "xwing-naca0015")))
+            except Exception:  # noqa: BLE001 - an unknown airframe name draws nothing, the rest still works
+                self._known.discard(vid)
+        elif kind == "telemetry":
+            self._telemetry[vid] = json.loads(payload)
+        elif kind == "state" and vid in self._known:
+            st = json.loads(payload)
+            tel = self._telemetry.get(vid, {})
+            rpm = tel.get("motor_rpm")
+            self.scene.update_state(vid, st["position"], st["q_wxyz"],
+                                    motor_krpm=[r * 1e-3 for r in rpm] if rpm else None,
+                                    motor_thrust=tel.get("motor_thrust"), aero_accel=tel.get("aero_accel"))
+
+    def console_url(self) -> str:
+        host = "127.0.0.1" if self.settings.host in ("0.0.0.0", "") else self.settings.host
+        return f"http://{host}:{self.settings.port}/?token={self.tokens.operator}"
+
+    def serve(self, open_browser: bool = False) -> int:
+        import uvicorn
+
+        config = uvicorn.Config(self.app, host=self.settings.host, port=self.settings.port, log_level="warning",
+                                ws_ping_interval=20.0)
+        server = uvicorn.Server(config)
+        print(f"xwing gcs: console at {self.console_url()}", flush=True)
+        print(f"xwing gcs: viewer link  http://127.0.0.1:{self.settings.port}/?token={self.tokens.viewer}")
+        print(f"xwing gcs: API docs at http://127.0.0.1:{self.settings.port}/docs; "
+              f"process logs in {self.run_dir}", flush=True)
+        if open_browser:
+            import webbrowser
+
+            threading.Timer(1.5, webbrowser.open, args=(self.console_url(),)).start()
+        try:
+            server.run()
+        finally:
+            self.close()
+        return 0
+
+    def close(self) -> None:
+        if self.launcher is not None:
+            self.launcher.close()
+            self.launcher = None
+        if self.fleet is not None:
+            self.fleet.close()
+            self.fleet = None
+        if self.scene is not None:
+            self.scene.close()
+            self.scene = None
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
