@@ -1,0 +1,87 @@
+"""A real `xwing up` (gcs + sim + flight processes) on free ports, for the API, browser and bench runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class GcsRig:
+    def __init__(self, home: Path, vehicles: int = 1, scene: bool = False, extra=()):
+        self.home = Path(home)
+        self.port = free_port()
+        self.zenoh = f"tcp/127.0.0.1:{free_port()}"
+        argv = [sys.executable, "-m", "gcs.cli", "up", "--no-browser", "--home", str(self.home), "--port",
+                str(self.port), "--vehicles", str(vehicles), "--zenoh-listen", self.zenoh, *extra]
+        if not scene:
+            argv.append("--no-3d")
+        env = {k: v for k, v in os.environ.items() if k not in ("XWING_TOKEN", "XWING_VIEWER_TOKEN")}
+        self.log_path = self.home / "gcs.out"
+        self.home.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - the child's for its lifetime
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=env)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self._wait_up()
+        tokens = json.loads((self.home / "tokens.json").read_text())
+        self.operator, self.viewer = tokens["operator"], tokens["viewer"]
+
+    def _wait_up(self, timeout: float = 30.0) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"xwing up exited {self.proc.returncode}: {self.output()}")
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError(f"xwing up did not serve within {timeout} s: {self.output()}")
+
+    def output(self) -> str:
+        try:
+            return self.log_path.read_text()[-3000:]
+        except OSError:
+            return ""
+
+    def http(self, token: str | None = None, console: str = "test") -> httpx.Client:
+        headers = {"X-Xwing-Console": console}
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
+        return httpx.Client(base_url=self.url, headers=headers, timeout=30.0)
+
+    def wait_vehicle(self, vid: str = "x1", timeout: float = 40.0, ready: bool = True) -> dict:
+        end = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < end:
+            r = httpx.get(f"{self.url}/api/vehicles/{vid}", timeout=5.0)
+            if r.status_code == 200:
+                last = r.json()
+                if last["online"] and (not ready or not last["arming_failures"]):
+                    return last
+            time.sleep(0.2)
+        raise AssertionError(f"vehicle {vid} not ready in {timeout} s: {last}; gcs: {self.output()}")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(20.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self._log.close()

@@ -1,0 +1,186 @@
+"""The ground server against real processes: `xwing up` (gcs + sim + flight), REST over real HTTP, the
+WebSocket stream, the Python client, security and bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import httpx
+import pytest
+import websockets
+from gcs_rig import GcsRig
+
+from gcs.client import Client, GcsError
+
+CIRCLE = {"builtin": "circle", "params": {"accel_g": 1.0, "radius": 1.5, "laps": 1.0, "altitude": 1.2}}
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    r = GcsRig(tmp_path_factory.mktemp("gcs"))
+    try:
+        r.wait_vehicle("x1")
+        yield r
+    finally:
+        r.close()
+
+
+def _wait_mode(c: httpx.Client, modes, timeout: float) -> dict:
+    end = time.monotonic() + timeout
+    v = None
+    while time.monotonic() < end:
+        v = c.get("/api/vehicles/x1").json()
+        if v["mode"] in modes:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"not in {modes} within {timeout} s: {v and v['mode']}; events {v and v['events'][-5:]}")
+
+
+def _wait_ready(c: httpx.Client, timeout: float = 30.0) -> dict:
+    end = time.monotonic() + timeout
+    v = None
+    while time.monotonic() < end:
+        v = c.get("/api/vehicles/x1").json()
+        if v["mode"] == "disarmed" and not v["arming_failures"]:
+            return v
+        time.sleep(0.2)
+    raise AssertionError(f"not ready to arm: {v}")
+
+
+def test_security_every_state_changing_route_needs_the_operator(rig):
+    spec = httpx.get(f"{rig.url}/openapi.json").json()
+    changing = [(m.upper(), p.replace("{vid}", "x1")) for p, ops in spec["paths"].items() for m in ops
+                if m in ("post", "delete", "put", "patch") and p != "/api/plan"]
+    assert len(changing) >= 15, changing  # arm .. start, trajectory, params, sim, source, control, heartbeat
+    anon, viewer = rig.http(), rig.http(rig.viewer)
+    for method, path in changing:
+        assert anon.request(method, path, json={}).status_code == 401, (method, path)
+        assert viewer.request(method, path, json={}).status_code == 403, (method, path)
+    # Nothing happened to the vehicle.
+    v = anon.get("/api/vehicles/x1").json()
+    assert v["mode"] == "disarmed" and v["controlled_by"] is None
+    # Reads are open.
+    assert anon.get("/api/vehicles").status_code == 200 and anon.get("/api/builtins").status_code == 200
+
+
+def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one(rig):
+    ws_url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream"
+
+    async def refused(url, **kw):
+        try:
+            async with websockets.connect(url, open_timeout=5, **kw) as ws:
+                await asyncio.wait_for(ws.recv(), 3)
+        except (websockets.exceptions.InvalidStatus, websockets.exceptions.ConnectionClosed) as err:
+            return err
+        return None
+
+    async def receive(n):
+        kinds = {}
+        async with websockets.connect(f"{ws_url}?token={rig.viewer}", origin=rig.url, open_timeout=5) as ws:
+            t0 = time.monotonic()
+            for _ in range(n):
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 3))
+                kinds[msg["kind"]] = kinds.get(msg["kind"], 0) + 1
+            return kinds, time.monotonic() - t0
+
+    assert asyncio.run(refused(ws_url)) is not None  # no token
+    assert asyncio.run(refused(f"{ws_url}?token=not-a-token-at-all")) is not None
+    assert asyncio.run(refused(f"{ws_url}?token={rig.viewer}", origin="http://evil.example")) is not None
+    kinds, dt = asyncio.run(receive(200))
+    assert kinds.get("state", 0) > 50 and kinds.get("telemetry", 0) > 50 and kinds.get("status", 0) >= 1, kinds
+    # 100 Hz state + 50 Hz telemetry capped at 50 Hz each: 200 frames take about 2 s (not 1.3 s).
+    assert 1.6 < dt < 4.0, dt
+
+
+def test_bad_input_gets_4xx_and_nothing_reaches_the_vehicle(rig):
+    c = rig.http(rig.operator, "bad-input")
+    before = c.get("/api/vehicles/x1").json()
+    seq_before = before["status"]["seq"]
+    r = c.post("/api/vehicles/x1/trajectory", json={"text": "waypoints:\n  - position: [0, 0]\n", "format": "yaml"})
+    assert r.status_code == 422 and "position" in json.dumps(r.json()["detail"]), r.text
+    r = c.post("/api/vehicles/x1/trajectory", json={"text": "x,y\n1,2\n", "format": "csv"})
+    assert r.status_code == 422, r.text
+    r = c.post("/api/vehicles/x1/trajectory",
+               json={"builtin": "circle", "params": {"accel_g": 3.0, "radius": 2.5, "laps": 3}})
+    assert r.status_code == 422
+    d = r.json()["detail"]
+    assert "nothing was sent" in d["reason"] and d["violations"][0]["check"].startswith("thrust per motor"), d
+    assert c.post("/api/vehicles/x1/trajectory", json={"builtin": "circle", "params": {"radius": -1}}) \
+        .status_code == 422
+    assert c.post("/api/plan", json={"builtin": "nope"}).status_code == 422
+    assert c.post("/api/vehicles/x1/params", json={"controller": {"kp_xy": 1e6}}).status_code == 422
+    assert c.post("/api/vehicles/x1/sim", json={"turbulence": 99}).status_code == 422
+    # A command in the wrong mode: refused by the vehicle with its reason.
+    r = c.post("/api/vehicles/x1/start")
+    assert r.status_code == 409 and "disarmed" in r.json()["detail"]["reason"], r.text
+    time.sleep(0.5)
+    after = c.get("/api/vehicles/x1").json()
+    assert after["status"]["trajectory"] is None and after["mode"] == "disarmed"
+    assert after["status"]["seq"] > seq_before  # the vehicle kept talking
+    c.delete("/api/vehicles/x1/control")
+
+
+def test_one_operator_at_a_time_and_explicit_takeover(rig):
+    a, b = rig.http(rig.operator, "console-a"), rig.http(rig.operator, "console-b")
+    assert a.post("/api/vehicles/x1/control").status_code == 200
+    r = b.post("/api/vehicles/x1/hold")
+    assert r.status_code == 409 and "console-a" in r.json()["detail"]["reason"]
+    assert b.post("/api/vehicles/x1/control", json={"takeover": False}).status_code == 409
+    assert b.post("/api/vehicles/x1/control", json={"takeover": True}).json()["controlled_by"] == "console-b"
+    assert a.post("/api/vehicles/x1/hold").status_code == 409
+    assert b.get("/api/vehicles/x1").json()["controlled_by"] == "console-b"
+    assert b.delete("/api/vehicles/x1/control").json()["released"] is True
+
+
+def test_whole_mission_by_rest(rig):
+    c = rig.http(rig.operator, "rest-mission")
+    _wait_ready(c)
+    assert c.post("/api/vehicles/x1/arm").json()["mode"] == "armed"
+    assert c.post("/api/vehicles/x1/takeoff").status_code == 200
+    v = _wait_mode(c, ("hold",), 15.0)
+    plan = c.post("/api/plan", json={**CIRCLE, "start_at": v["state"]["position"]}).json()
+    assert plan["report"]["feasible"] and abs(plan["report"]["peak_accel_g"] - 1.0) < 0.02
+    assert len(plan["preview"]["position"]) == 400
+    up = c.post("/api/vehicles/x1/trajectory", json={**CIRCLE, "start_at": v["state"]["position"]})
+    assert up.status_code == 200 and up.json()["accepted"], up.text
+    time.sleep(0.4)  # status comes at 5 Hz
+    assert c.get("/api/vehicles/x1").json()["status"]["trajectory"] == "circle"
+    assert c.post("/api/vehicles/x1/start").json()["mode"] == "tracking"
+    errors = []
+    end = time.monotonic() + plan["duration"] + 10
+    while time.monotonic() < end:
+        v = c.get("/api/vehicles/x1").json()
+        if v["mode"] == "tracking":
+            errors.append(v["state"]["position_error"])
+        elif errors:
+            break
+        time.sleep(0.05)
+    assert v["mode"] == "hold", v["mode"]
+    assert len(errors) > 50 and max(errors) < 0.15, (len(errors), max(errors) if errors else None)
+    assert c.post("/api/vehicles/x1/land").status_code == 200
+    _wait_mode(c, ("disarmed",), 25.0)
+    assert c.delete("/api/vehicles/x1/control").json()["released"]
+
+
+def test_whole_mission_by_the_python_client(rig):
+    with Client(rig.url, token=rig.operator) as c:
+        c.wait_ready("x1", timeout=30)
+        c.arm("x1")
+        c.takeoff("x1")
+        c.wait_mode("x1", "hold", timeout=15)
+        with pytest.raises(GcsError) as err:
+            c.upload("x1", builtin="circle", params={"accel_g": 3.0, "radius": 2.5, "laps": 3}, start_here=True)
+        assert err.value.status == 422
+        up = c.fly("x1", builtin="lemniscate", params={"size": 1.5, "speed": 1.5, "laps": 1.0})
+        assert up["report"]["feasible"]
+        assert c.mode("x1") == "hold"
+        m = c.metrics("x1")
+        assert m["position_error"] < 0.1 and m["battery_voltage"] > 20.0 and m["energy"] > 0
+        c.land("x1")
+        c.wait_mode("x1", "disarmed", timeout=25)
+        kinds = {e["topic"] for e in c.events("x1")}
+        assert {"arm", "mode"} & kinds or len(kinds) >= 2, kinds
+        logs = c.logs()
+        assert {"x1-sim.log", "x1-flight.log"} <= {entry["name"] for entry in logs}
