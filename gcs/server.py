@@ -447,6 +447,14 @@ def create_app(gcs: Gcs) -> FastAPI:
             receiver.cancel()
 
     # ---- the console --------------------------------------------------------------------------------
+    @app.get("/vendor/plotly.min.js", include_in_schema=False)
+    def plotly_js():
+        # Served from the installed plotly package: no CDN at run time, no third-party code in the repo.
+        import plotly
+
+        return FileResponse(Path(plotly.__file__).parent / "package_data" / "plotly.min.js",
+                            media_type="application/javascript", headers={"Cache-Control": "max-age=86400"})
+
     if (WEB_DIR / "index.html").exists():
         app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 
