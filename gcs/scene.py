@@ -1,0 +1,432 @@
+"""The live 3D scene: vehicles, their flown trails, planned paths, thrust and aero vectors, the geofence.
+
+A :class:`Scene` owns a viser server bound to 127.0.0.1 on its own port; the gcs serves it to browsers
+through :func:`gcs.viser_proxy.mount_viser` under ``/viser``. Every method is thread-safe and cheap enough
+to call from telemetry threads at ~30 Hz: the pose goes out on every call, the heavier parts (thrust and
+aero vectors, prop spin, trail) are rate-limited here.
+
+Frames: world ENU (z up), positions [m]; quaternions (w, x, y, z) rotate body FLU vectors into the world.
+Scene tree: ``/vehicles/<id>`` is the body frame (everything on the airframe hangs under it), and the
+world-frame overlays are ``/trails/<id>``, ``/aero/<id>``, ``/paths/<id>`` and ``/geofence``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import viser
+
+from flight.airframe import Airframe
+from flight.rotation import quat_from_axis_angle, quat_multiply
+
+THRUST_SCALE = 0.02
+"""Drawn length of a force [m/N]: motor thrusts and the aero force share it (22 N full thrust: 0.44 m)."""
+TRAIL_SECONDS = 60.0
+"""How far back the flown trail reaches [s]."""
+TRAIL_SAMPLE_INTERVAL = 0.1
+"""Spacing of trail points [s]; the trail holds at most 601 points."""
+DETAIL_INTERVAL = 1.0 / 15.0
+"""Spacing of updates of the thrust and aero vectors and the prop spin [s] (15 Hz at most)."""
+PROP_VISUAL_REV_PER_KRPM = 0.1
+"""Drawn prop speed per thousand RPM [rev/s]; a true 20 000 RPM cannot be shown at display rates."""
+PROP_MAX_STEP = math.radians(40.0)
+"""Largest prop turn between two drawn frames [rad]: a third of the 120 deg blade spacing, so the
+three-bladed prop never appears to turn backwards, whatever the update rate."""
+CAMERA_POSITION = (-4.8, -3.4, 2.2)
+"""Default eye point [m], about 6 m from the origin, looking at it from behind-left and above."""
+CAMERA_FOV_DEG = 40.0
+"""Vertical field of view [deg]: narrow enough that a 1.1 m vehicle near the origin fills a fair part."""
+
+_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+_HUB_COLOR = (60, 64, 72)
+_NOSE_COLOR = (220, 40, 40)
+_WING_COLOR = (235, 235, 230)
+_ARM_COLOR = (40, 40, 40)
+_MOTOR_COLOR = (30, 30, 34)
+_PROP_FRONT_COLOR = (230, 60, 50)
+_PROP_REAR_COLOR = (70, 70, 80)
+_THRUST_COLOR = (20, 170, 60)
+_AERO_COLOR = (200, 40, 200)
+_TRAIL_COLOR = (255, 140, 0)
+_PATH_COLOR = (30, 100, 255)
+_FENCE_COLOR = (220, 30, 30)
+
+# Display-only sections (thickness and camber as fractions of the chord, camber position); the physics
+# uses the polars in sim/airfoils, not this shape.
+_SECTIONS = {"naca0015": (0.15, 0.0, 0.4), "ag25": (0.08, 0.025, 0.4)}
+
+Vec3 = tuple[float, float, float]
+
+
+def _check_id(vehicle_id: str) -> None:
+    # The id becomes part of scene-tree paths: a "/" would graft one vehicle's nodes under another's.
+    if not _ID.fullmatch(vehicle_id):
+        raise ValueError(f"vehicle_id {vehicle_id!r}: use 1-64 of A-Z a-z 0-9 _ . -")
+
+
+def _refuse_share(verbose: bool = True) -> None:
+    return None
+
+
+def _next_slot(slot: float, now: float, interval: float) -> float:
+    """The earliest time of the next rate-limited update after one at ``now`` that was due at ``slot``.
+
+    Slots advance on a fixed grid, so 30 Hz calls give exactly 10 Hz of 0.1 s slots rather than 7.5 Hz
+    (three 1/30 s steps sum to just under 0.1 in floating point); after a pause the grid restarts at ``now``.
+    """
+    return max(slot + interval, now + 0.5 * interval)
+
+
+def _finite_vector(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+    if len(value) != n:
+        raise ValueError(f"{name}: expected {n} numbers, got {len(value)}")
+    out = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name}: non-finite value {out}")
+    return out
+
+
+def _unit_quat(q: Sequence[float]) -> tuple[float, float, float, float]:
+    w, x, y, z = _finite_vector("q_wxyz", q, 4)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n < 1e-9:
+        raise ValueError("q_wxyz: zero quaternion")
+    return (w / n, x / n, y / n, z / n)
+
+
+def _quat_z_to(axis: Vec3) -> tuple[float, float, float, float]:
+    """Shortest rotation taking body z onto the unit vector ``axis``."""
+    cross = (-axis[1], axis[0], 0.0)
+    s = math.hypot(cross[0], cross[1])
+    if s < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0) if axis[2] > 0.0 else (0.0, 1.0, 0.0, 0.0)
+    return quat_from_axis_angle(cross, math.atan2(s, axis[2]))
+
+
+def section_ring(airfoil: str, stations: int = 12) -> list[tuple[float, float]]:
+    """Closed outline of a wing or arm section: (x along the chord from the leading edge, y along the
+    upper-side normal), both as fractions of the chord; convex enough for a fan cap.
+
+    Airfoils use the NACA four-digit thickness and camber forms; ``rod`` (the quad's arms) is a circle
+    whose diameter is the chord.
+    """
+    if airfoil not in _SECTIONS:
+        ring = []
+        for i in range(16):
+            a = 2.0 * math.pi * i / 16
+            ring.append((0.5 - 0.5 * math.cos(a), 0.5 * math.sin(a)))
+        return ring
+    t, m, p = _SECTIONS[airfoil]
+    # Cosine spacing puts the stations where the nose curves.
+    xs = [0.5 * (1.0 - math.cos(math.pi * i / stations)) for i in range(stations + 1)]
+    upper, lower = [], []
+    for x in xs:
+        yt = 5.0 * t * (0.2969 * math.sqrt(x) - 0.1260 * x - 0.3516 * x**2 + 0.2843 * x**3 - 0.1036 * x**4)
+        if m == 0.0:
+            yc = 0.0
+        elif x < p:
+            yc = m / p**2 * (2.0 * p * x - x * x)
+        else:
+            yc = m / (1.0 - p) ** 2 * (1.0 - 2.0 * p + 2.0 * p * x - x * x)
+        upper.append((x, yc + yt))
+        lower.append((x, yc - yt))
+    # The closed (-0.1036) trailing edge makes upper and lower meet at both ends: keep each point once.
+    return upper + lower[-2:0:-1]
+
+
+def wing_mesh(airframe: Airframe, motor_index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) [m, body frame about the CG] and faces (F, 3) of one wing (or the quad's arm).
+
+    The wing spans its arm from the hub radius to the motor radius; its chord runs along body z from the
+    leading edge at quarter_chord_z + c/4 down to the trailing edge 3c/4 below the quarter chord; its
+    thickness lies along the wing normal, the upper side towards body -x (as in sim/aero.py).
+    """
+    g = airframe.params.geometry
+    motor = airframe.motors[motor_index - 1]
+    airfoil = airframe.params.wing.airfoil if airframe.params.wing is not None else "rod"
+    ring = section_ring(airfoil)
+    sigma = 1.0 if motor.normal[0] <= 0.0 else -1.0
+    z_le = airframe.quarter_chord_z + 0.25 * g.chord
+    ax, ay, _ = motor.arm
+    nx, ny, _ = motor.normal
+    verts = []
+    for r in (g.hub_radius, g.hub_radius + g.wing_length):
+        for x, y in ring:
+            d = sigma * y * g.chord
+            verts.append((r * ax + d * nx, r * ay + d * ny, z_le - x * g.chord))
+    k = len(ring)
+    faces = []
+    for i in range(k):
+        j = (i + 1) % k
+        faces += [(i, j, k + j), (i, k + j, k + i)]
+    for i in range(1, k - 1):
+        faces += [(0, i + 1, i), (k, k + i, k + i + 1)]
+    return np.asarray(verts, dtype=np.float32), np.asarray(faces, dtype=np.uint32)
+
+
+@dataclass
+class _Vehicle:
+    frame: viser.FrameHandle
+    props: list[viser.FrameHandle]
+    thrust: viser.LineSegmentsHandle
+    mass: float
+    motor_positions: list[Vec3]
+    thrust_axes: list[Vec3]
+    prop_tilts: list[tuple[float, float, float, float]]
+    spins: list[float]
+    phases: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    trail: deque = field(default_factory=deque)
+    trail_handle: viser.LineSegmentsHandle | None = None
+    aero: viser.ArrowsHandle | None = None
+    last_detail: float = -math.inf
+    next_detail: float = -math.inf
+    next_trail: float = -math.inf
+
+
+class Scene:
+    """The gcs's 3D view, served by a viser server on 127.0.0.1 (``port=0``: the OS picks a free port).
+
+    ``clock`` [s] drives the rate limits and the trail's age; tests pass a fake one.
+    """
+
+    def __init__(self, port: int = 0, *, clock: Callable[[], float] = time.monotonic):
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._vehicles: dict[str, _Vehicle] = {}
+        self._closed = False
+        self._server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        s = self._server
+        # viser's share feature tunnels the scene through a relay outside this machine, and any viewer can
+        # ask for it over the WebSocket: the gcs proxy must stay the only way in, so the request is refused.
+        s.gui.configure_theme(show_share_button=False)
+        s.request_share_url = _refuse_share  # type: ignore[method-assign]
+        s.scene.set_up_direction("+z")
+        s.initial_camera.position = CAMERA_POSITION
+        s.initial_camera.look_at = (0.0, 0.0, 0.0)
+        s.initial_camera.up = (0.0, 0.0, 1.0)
+        s.initial_camera.fov = math.radians(CAMERA_FOV_DEG)
+        s.scene.configure_default_lights(enabled=True, cast_shadow=True)
+        s.scene.add_grid(
+            "/ground", width=20.0, height=20.0, plane="xy", cell_size=0.5, section_size=1.0,
+            cell_color=(190, 190, 190), section_color=(120, 120, 120), shadow_opacity=0.2,
+        )
+        s.scene.add_frame("/origin", axes_length=0.3, axes_radius=0.01)
+
+    @property
+    def port(self) -> int:
+        """TCP port of the viser server on 127.0.0.1."""
+        return self._server.get_port()
+
+    @property
+    def server(self) -> viser.ViserServer:
+        """The underlying viser server (read its scene handles in tests; do not re-bind it)."""
+        return self._server
+
+    def add_vehicle(self, vehicle_id: str, airframe: Airframe) -> None:
+        """Draw a vehicle at the origin, level; replaces a vehicle of the same id."""
+        _check_id(vehicle_id)
+        g = airframe.params.geometry
+        root = f"/vehicles/{vehicle_id}"
+        with self._lock:
+            self._check_open()
+            self._remove_locked(vehicle_id)
+            sc = self._server.scene
+            frame = sc.add_frame(root, show_axes=False)
+            hub_z = airframe.hub_z + airframe.quarter_chord_z
+            sc.add_box(f"{root}/hub", color=_HUB_COLOR, dimensions=g.hub_size, position=(0.0, 0.0, hub_z))
+            # Shows which way body x points: the pose is otherwise nearly symmetric.
+            sc.add_box(f"{root}/nose", color=_NOSE_COLOR, dimensions=(0.04, 0.03, 0.03),
+                       position=(0.5 * g.hub_size[0] + 0.02, 0.0, hub_z))
+            color = _WING_COLOR if airframe.has_wings else _ARM_COLOR
+            props, tilts = [], []
+            prop_r = 0.5 * airframe.params.rotor.prop_diameter
+            for m in airframe.motors:
+                verts, faces = wing_mesh(airframe, m.index)
+                sc.add_mesh_simple(f"{root}/wing{m.index}", verts, faces, color=color, side="double")
+                tilt = _quat_z_to(m.thrust_axis)
+                tilts.append(tilt)
+                h = max(g.motor_gap, 0.01)
+                centre = tuple(p - 0.5 * h * a for p, a in zip(m.position, m.thrust_axis, strict=True))
+                sc.add_cylinder(f"{root}/motor{m.index}", radius=0.017, height=h, color=_MOTOR_COLOR,
+                                wxyz=tilt, position=centre)
+                prop = sc.add_frame(f"{root}/prop{m.index}", show_axes=False, wxyz=tilt, position=m.position)
+                prop_color = _PROP_FRONT_COLOR if m.position[0] > 0.0 else _PROP_REAR_COLOR
+                sc.add_cylinder(f"{root}/prop{m.index}/disc", radius=prop_r, height=0.002, color=prop_color,
+                                opacity=0.25, cast_shadow=False, radial_segments=40)
+                for b in range(3):
+                    a = 2.0 * math.pi * b / 3.0
+                    sc.add_box(f"{root}/prop{m.index}/blade{b}", color=prop_color,
+                               dimensions=(prop_r, 0.016, 0.004),
+                               wxyz=quat_from_axis_angle((0.0, 0.0, 1.0), a),
+                               position=(0.5 * prop_r * math.cos(a), 0.5 * prop_r * math.sin(a), 0.004))
+                props.append(prop)
+            positions = [m.position for m in airframe.motors]
+            axes = [m.thrust_axis for m in airframe.motors]
+            zero = np.asarray([[p, p] for p in positions], dtype=np.float32)
+            thrust = sc.add_line_segments(f"{root}/thrust", zero, _THRUST_COLOR, thickness=0.012)
+            self._vehicles[vehicle_id] = _Vehicle(
+                frame=frame, props=props, thrust=thrust, mass=airframe.mass, motor_positions=positions,
+                thrust_axes=axes, prop_tilts=tilts, spins=[m.spin for m in airframe.motors],
+            )
+
+    def remove_vehicle(self, vehicle_id: str) -> None:
+        """Remove a vehicle with its trail, aero vector and planned path; unknown ids are ignored."""
+        with self._lock:
+            self._check_open()
+            self._remove_locked(vehicle_id)
+
+    def update_state(
+        self,
+        vehicle_id: str,
+        position: Sequence[float],
+        q_wxyz: Sequence[float],
+        motor_krpm: Sequence[float] | None = None,
+        motor_thrust: Sequence[float] | None = None,
+        aero_accel: Sequence[float] | None = None,
+    ) -> None:
+        """Move a vehicle: position [m] and attitude (body FLU to world ENU), motor speeds [kRPM, motors
+        1..4], motor thrusts [N], aerodynamic acceleration [m/s^2, world]. Raises KeyError for an unknown
+        vehicle and ValueError for a wrong length or a non-finite number."""
+        p = _finite_vector("position", position, 3)
+        q = _unit_quat(q_wxyz)
+        krpm = None if motor_krpm is None else _finite_vector("motor_krpm", motor_krpm, 4)
+        thrust = None if motor_thrust is None else _finite_vector("motor_thrust", motor_thrust, 4)
+        aero = None if aero_accel is None else _finite_vector("aero_accel", aero_accel, 3)
+        with self._lock:
+            self._check_open()
+            v = self._vehicles.get(vehicle_id)
+            if v is None:
+                raise KeyError(f"unknown vehicle {vehicle_id!r}; call add_vehicle first")
+            now = self._clock()
+            with self._server.atomic():
+                v.frame.position = p
+                v.frame.wxyz = q
+                if now >= v.next_detail:
+                    v.next_detail = _next_slot(v.next_detail, now, DETAIL_INTERVAL)
+                    self._draw_details(vehicle_id, v, now, p, krpm, thrust, aero)
+                    v.last_detail = now
+                self._extend_trail(vehicle_id, v, now, p)
+
+    def set_path(self, vehicle_id: str, points: np.ndarray | None) -> None:
+        """Draw the planned path of a vehicle, an (N, 3) polyline [m, world], N >= 2; None clears it."""
+        name = f"/paths/{vehicle_id}"
+        _check_id(vehicle_id)
+        if points is not None:
+            pts = np.asarray(points, dtype=np.float32)
+            if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
+                raise ValueError(f"points: expected shape (N >= 2, 3), got {pts.shape}")
+            if not np.isfinite(pts).all():
+                raise ValueError("points: non-finite value")
+            segments = np.stack([pts[:-1], pts[1:]], axis=1)
+        with self._lock:
+            self._check_open()
+            if points is None:
+                self._server.scene.remove_by_name(name)
+            else:
+                self._server.scene.add_line_segments(
+                    name, segments, _PATH_COLOR, thickness=3.0, thickness_units="screen"
+                )
+
+    def set_geofence(self, box: Sequence[float] | None) -> None:
+        """Draw the geofence, box = (x0, y0, z0, x1, y1, z1) [m, world], as a wireframe; None clears it."""
+        with self._lock:
+            self._check_open()
+            if box is None:
+                self._server.scene.remove_by_name("/geofence")
+                return
+            b = _finite_vector("box", box, 6)
+            lo, hi = b[:3], b[3:]
+            if not all(h > low for low, h in zip(lo, hi, strict=True)):
+                raise ValueError(f"box: need x0 < x1, y0 < y1, z0 < z1, got {b}")
+            corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+            # Corners i and j share an edge when their indices differ in exactly one bit (x, y or z).
+            edges = [(corners[i], corners[i | bit]) for i in range(8) for bit in (1, 2, 4) if not i & bit]
+            self._server.scene.add_line_segments(
+                "/geofence", np.asarray(edges, dtype=np.float32), _FENCE_COLOR, thickness=2.0,
+                thickness_units="screen",
+            )
+
+    def close(self) -> None:
+        """Stop the viser server; further calls raise RuntimeError. Safe to call twice."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._vehicles.clear()
+        self._server.stop()
+
+    def __enter__(self) -> Scene:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals (called with self._lock held) --------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("scene is closed")
+
+    def _remove_locked(self, vehicle_id: str) -> None:
+        if self._vehicles.pop(vehicle_id, None) is None:
+            return
+        for name in (f"/vehicles/{vehicle_id}", f"/trails/{vehicle_id}", f"/aero/{vehicle_id}",
+                     f"/paths/{vehicle_id}"):
+            self._server.scene.remove_by_name(name)
+
+    def _draw_details(self, vehicle_id, v: _Vehicle, now, p, krpm, thrust, aero) -> None:
+        if thrust is not None:
+            segs = []
+            for pos, axis, t in zip(v.motor_positions, v.thrust_axes, thrust, strict=True):
+                s = max(t, 0.0) * THRUST_SCALE
+                segs.append((pos, (pos[0] + s * axis[0], pos[1] + s * axis[1], pos[2] + s * axis[2])))
+            v.thrust.points = np.asarray(segs, dtype=np.float32)
+        if krpm is not None:
+            dt = 0.0 if math.isinf(v.last_detail) else now - v.last_detail
+            for i, (k, spin) in enumerate(zip(krpm, v.spins, strict=True)):
+                step = min(abs(k) * PROP_VISUAL_REV_PER_KRPM * 2.0 * math.pi * dt, PROP_MAX_STEP)
+                # spin +1 turns clockwise seen from above: negative about the thrust axis.
+                v.phases[i] = (v.phases[i] - spin * step) % (2.0 * math.pi)
+                v.props[i].wxyz = quat_multiply(v.prop_tilts[i], quat_from_axis_angle((0.0, 0.0, 1.0), v.phases[i]))
+        if aero is not None:
+            s = v.mass * THRUST_SCALE
+            tip = (p[0] + s * aero[0], p[1] + s * aero[1], p[2] + s * aero[2])
+            pts = np.asarray([[p, tip]], dtype=np.float32)
+            # Below the head's length an arrow would be all head, pointing nowhere in particular.
+            visible = math.dist(p, tip) > 0.04
+            if v.aero is None:
+                v.aero = self._server.scene.add_arrows(
+                    f"/aero/{vehicle_id}", pts, _AERO_COLOR, shaft_radius=0.012, head_radius=0.03,
+                    head_length=0.04, visible=visible,
+                )
+            else:
+                v.aero.points = pts
+                if v.aero.visible != visible:
+                    v.aero.visible = visible
+
+    def _extend_trail(self, vehicle_id: str, v: _Vehicle, now: float, p: Vec3) -> None:
+        if now < v.next_trail:
+            return
+        v.next_trail = _next_slot(v.next_trail, now, TRAIL_SAMPLE_INTERVAL)
+        v.trail.append((now, p))
+        while now - v.trail[0][0] > TRAIL_SECONDS:
+            v.trail.popleft()
+        if len(v.trail) < 2:
+            return
+        pts = [q for _, q in v.trail]
+        segments = np.asarray(list(zip(pts[:-1], pts[1:], strict=True)), dtype=np.float32)
+        if v.trail_handle is None:
+            v.trail_handle = self._server.scene.add_line_segments(
+                f"/trails/{vehicle_id}", segments, _TRAIL_COLOR, thickness=2.5, thickness_units="screen"
+            )
+        else:
+            v.trail_handle.points = segments
+
