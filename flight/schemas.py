@@ -163,18 +163,26 @@ class CommandReply(BaseModel):
     failing: list[str] = Field(default_factory=list)
 
 
+AirSpeed = Annotated[float, Field(ge=-30.0, le=30.0)]
+"""A wind or gust component [m/s]: beyond 30 m/s the vehicle cannot fly and the plant leaves its model."""
+Offset = Annotated[float, Field(ge=-10.0, le=10.0)]
+
+
 class SimControl(BaseModel):
     """Sim queryable ``xwing/<vehicle>/sim/control``: every field optional, applied together or not at all."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
-    wind: Vec3 | None = None
-    turbulence: float | None = Field(None, ge=0.0, le=10.0)
-    gust: tuple[float, float, float, float] | None = Field(None, description="(duration s, vx, vy, vz) 1-cos gust")
-    gust_step: Vec3 | None = None
+    wind: tuple[AirSpeed, AirSpeed, AirSpeed] | None = Field(None, description="mean wind, world ENU [m/s]")
+    turbulence: float | None = Field(None, ge=0.0, le=10.0, description="turbulence intensity (std) [m/s]")
+    gust: tuple[Annotated[float, Field(ge=0.05, le=600.0)], AirSpeed, AirSpeed, AirSpeed] | None = Field(
+        None, description="(duration s, vx, vy, vz) 1-cos gust")
+    gust_step: tuple[AirSpeed, AirSpeed, AirSpeed] | None = Field(None, description="step gust from now [m/s]")
     mocap_lost: bool | None = None
-    mocap_offset: Vec3 | None = Field(None, description="offset added to every mocap position [m]")
-    motor_loss: tuple[int, float] | None = Field(None, description="(motor 1..4, share of thrust lost 0..1)")
+    mocap_offset: tuple[Offset, Offset, Offset] | None = Field(
+        None, description="offset added to every mocap position [m]")
+    motor_loss: tuple[Annotated[int, Field(ge=1, le=4)], Annotated[float, Field(ge=0.0, le=1.0)]] | None = Field(
+        None, description="(motor 1..4, share of thrust lost 0..1)")
     link_lost: bool | None = None
     battery_drain: float | None = Field(None, ge=0.0, le=200.0, description="extra current [A]")
 
