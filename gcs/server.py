@@ -420,7 +420,7 @@ def create_app(gcs: Gcs) -> FastAPI:
                 return
             if kind in last:
                 now = time.monotonic()
-                if now - last[kind] < period:
+                if now - last[kind] < 0.8 * period:  # 0.8: a jittery 100 Hz source still gives the full rate
                     return
                 last[kind] = now
             loop.call_soon_threadsafe(put, payload)
