@@ -40,6 +40,7 @@ class Client:
         if self.token:
             headers["Authorization"] = f"Bearer {self.token}"
         self.http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
+        self._controlled: set[str] = set()
 
     def __enter__(self) -> Client:
         return self
@@ -48,10 +49,18 @@ class Client:
         self.close()
 
     def close(self) -> None:
+        """Hand back control of every vehicle this client commanded, then close the connection."""
+        for vid in sorted(self._controlled):
+            try:
+                self.http.delete(f"/api/vehicles/{vid}/control")
+            except httpx.HTTPError:
+                pass
         self.http.close()
 
     # ---- plumbing ----------------------------------------------------------------------------------
     def _call(self, method: str, path: str, body: dict | None = None):
+        if method != "GET" and path.startswith("/vehicles/"):
+            self._controlled.add(path.split("/")[2])
         r = self.http.request(method, f"/api{path}", json=body)
         if r.status_code >= 400:
             try:

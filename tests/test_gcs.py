@@ -184,3 +184,19 @@ def test_whole_mission_by_the_python_client(rig):
         assert {"arm", "mode"} & kinds or len(kinds) >= 2, kinds
         logs = c.logs()
         assert {"x1-sim.log", "x1-flight.log"} <= {entry["name"] for entry in logs}
+
+
+def test_the_documented_mission_script_flies(rig):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "docs" / "examples" / "mission.py"
+    run = subprocess.run([sys.executable, str(script), "--url", rig.url, "--size", "1.2", "--speed", "1.2"],
+                         capture_output=True, text=True, timeout=120, env={**os.environ, "XWING_TOKEN": rig.operator})
+    events = [e.get("text") for e in httpx.get(f"{rig.url}/api/vehicles/x1/events?limit=12").json()]
+    assert run.returncode == 0, (run.stdout + run.stderr, events)
+    max_err_cm = float(run.stdout.split("max position error ")[1].split(" cm")[0])
+    assert max_err_cm < 10.0, (run.stdout, events)
+    assert "landed: battery" in run.stdout
