@@ -200,3 +200,41 @@ def test_the_documented_mission_script_flies(rig):
     max_err_cm = float(run.stdout.split("max position error ")[1].split(" cm")[0])
     assert max_err_cm < 10.0, (run.stdout, events)
     assert "landed: battery" in run.stdout
+
+
+def test_parameters_sim_controls_and_log_download(rig, tmp_path):
+    c = rig.http(rig.operator, "params")
+    _wait_ready(c)
+    schema = c.get("/api/params/schema").json()
+    kp = schema["controller"]["properties"]["kp_xy"]
+    assert kp["maximum"] >= 24.0 >= kp["minimum"]
+    r = c.post("/api/vehicles/x1/params", json={"controller": {"kp_xy": 20.0}, "supervisor": {"gcs_timeout": 0.6}})
+    assert r.status_code == 200 and r.json()["accepted"], r.text
+    got = c.get("/api/vehicles/x1/params").json()
+    assert got["controller"]["kp_xy"] == 20.0 and got["supervisor"]["gcs_timeout"] == 0.6
+    # Mocap lost in the simulator: the arming checks say so, and arming is refused naming it.
+    assert c.post("/api/vehicles/x1/sim", json={"mocap_lost": True}).json()["accepted"]
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and "estimate" not in " ".join(c.get("/api/vehicles/x1").json()["arming_failures"]):
+        time.sleep(0.1)
+    r = c.post("/api/vehicles/x1/arm")
+    assert r.status_code == 409 and any("estimate" in f for f in r.json()["detail"]["failing"]), r.text
+    assert c.post("/api/vehicles/x1/sim", json={"mocap_lost": False}).json()["accepted"]
+    _wait_ready(c)
+    r = c.get("/api/logs/x1-flight.log")
+    assert r.status_code == 200 and b"xwing flight: vehicle x1" in r.content
+    assert c.get("/api/logs/..%2Ftokens.json").status_code == 404
+    c.post("/api/vehicles/x1/params", json={"controller": {"kp_xy": 24.0}, "supervisor": {"gcs_timeout": 0.5}})
+    c.delete("/api/vehicles/x1/control")
+
+
+def test_switch_the_simulated_airframe(rig):
+    c = rig.http(rig.operator, "switch")
+    assert c.post("/api/vehicles/x1/source", json={"airframe": "no-such-frame"}).status_code == 422
+    r = c.post("/api/vehicles/x1/source", json={"airframe": "xwing-ag25"})
+    assert r.status_code == 200, r.text
+    v = rig.wait_vehicle("x1", ready=False)
+    assert v["airframe"] == "xwing-ag25" and v["processes"]["airframe"] == "xwing-ag25"
+    assert c.post("/api/vehicles/x1/source", json={"airframe": "xwing-naca0015"}).status_code == 200
+    assert rig.wait_vehicle("x1", ready=False)["airframe"] == "xwing-naca0015"
+    c.delete("/api/vehicles/x1/control")
