@@ -51,6 +51,8 @@ class Gcs:
     params: dict[str, dict] = field(default_factory=dict)
     """Per vehicle: the parameters set through the gcs ({'controller': {...}, 'supervisor': {...}})."""
     log_dirs: list[Path] = field(default_factory=list)
+    recorder: Any = None
+    """gcs.recorder.Recorder, or None."""
     started: float = field(default_factory=time.time)
 
 
@@ -145,10 +147,17 @@ def create_app(gcs: Gcs) -> FastAPI:
     def command(vid: str, verb: str, console: str, args: dict | None = None) -> dict:
         vehicle(vid)
         control(vid, console)
+        reply = None
         try:
-            return gcs.fleet.command(vid, verb, args, operator=console)
+            reply = gcs.fleet.command(vid, verb, args, operator=console)
+            return reply
         except CommandTimeout as err:
             raise HTTPException(504, detail=str(err)) from None
+        finally:
+            if gcs.recorder is not None:
+                logged = {"verb": verb, "operator": console,
+                          "args": {k: ("<trajectory>" if k == "trajectory" else a) for k, a in (args or {}).items()}}
+                gcs.recorder.on_command(vid, logged, reply)
 
     # ---- read-only --------------------------------------------------------------------------------
     @app.get("/api/health", tags=["server"])
@@ -280,6 +289,8 @@ def create_app(gcs: Gcs) -> FastAPI:
                                              "violations": resp["report"]["violations"], "report": resp["report"]})
         reply = _reply_or_raise(command(vid, "load", console, {"trajectory": traj.to_dict()}))
         gcs.trajectories[vid] = resp
+        if gcs.recorder is not None:
+            gcs.recorder.on_trajectory(vid, resp["trajectory"])
         if gcs.scene is not None:
             gcs.scene.set_path(vid, resp["preview"]["position"])
         return {**reply, "name": resp["name"], "duration": resp["duration"], "report": resp["report"],

@@ -22,6 +22,7 @@ from flight.bus import Bus
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
 from gcs.launcher import Launcher, VehicleSpec
+from gcs.recorder import Recorder
 from gcs.server import Gcs, create_app
 
 log = logging.getLogger("xwing.gcs")
@@ -68,6 +69,8 @@ class GroundStation:
         self.scene = None
         self.app = None
         self._telemetry: dict[str, dict] = {}
+        self.recorder: Recorder | None = None
+        self._closing = threading.Event()
         self._known: set[str] = set()
 
     def start(self) -> None:
@@ -88,8 +91,13 @@ class GroundStation:
         self.launcher = Launcher(gcs_endpoint, self.run_dir, on_event=self._process_event)
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
-        gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins, log_dirs=[self.run_dir])
+        self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)
+        gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins,
+                  log_dirs=[s.home / "logs", self.run_dir], recorder=self.recorder)
         self.gcs = gcs
+        self.fleet.add_listener(self.recorder.on_message)
+        self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)
+        self._flusher.start()
         self.app = create_app(gcs)
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
@@ -98,6 +106,24 @@ class GroundStation:
             self.fleet.add_listener(self._to_scene)
         for i in range(s.vehicles):
             self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i))
+
+    def _flight_meta(self, vid: str) -> dict:
+        import json
+
+        v = self.fleet.get(vid)
+        st = (v.status if v else None) or {}
+        spec = self.launcher.spec(vid) if self.launcher else None
+        meta = {"airframe": st.get("airframe"), "controller": st.get("controller"),
+                "simulated": spec.simulated if spec else "unknown",
+                "parameters": json.dumps(self.gcs.params.get(vid, {}))}
+        traj = self.gcs.trajectories.get(vid)
+        if traj is not None:
+            meta["trajectory"] = traj["trajectory"]
+        return meta
+
+    def _flush_logs(self) -> None:
+        while self.recorder is not None and not self._closing.wait(0.25):
+            self.recorder.flush()
 
     def _process_event(self, vid: str, level: str, text: str) -> None:
         print(f"xwing gcs: {vid}: {text}", file=sys.stderr)
@@ -150,6 +176,7 @@ class GroundStation:
         return 0
 
     def close(self) -> None:
+        self._closing.set()
         if self.launcher is not None:
             self.launcher.close()
             self.launcher = None
@@ -159,6 +186,8 @@ class GroundStation:
         if self.scene is not None:
             self.scene.close()
             self.scene = None
+        if self.recorder is not None:
+            self.recorder.close()
         if self.bus is not None:
             self.bus.close()
             self.bus = None
