@@ -496,7 +496,79 @@ def build_parser() -> argparse.ArgumentParser:
                                     "network appear as they publish their status.")
     gcs_args(gc, 0)
     gc.set_defaults(func=cmd_up)
+
+    lg = sub.add_parser("logs", help="list the recorded flights (MCAP)",
+                        description="Flights recorded by the gcs, arm to disarm, in HOME/logs.")
+    lg.add_argument("--home", help="gcs home (default $XWING_HOME or ~/.xwing)")
+    lg.add_argument("--json", action="store_true")
+    lg.set_defaults(func=cmd_logs)
+    an = sub.add_parser("analyze", help="a flight's numbers from its log; a self-contained HTML report",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  xwing analyze ~/.xwing/logs/x1-20261215-101500.mcap\n"
+                               "  xwing analyze flight.mcap --html report.html --json")
+    an.add_argument("log", help="an MCAP flight log")
+    an.add_argument("--html", metavar="FILE", help="write the report here")
+    an.add_argument("--json", action="store_true")
+    an.set_defaults(func=cmd_analyze)
     return p
+
+
+def _home(arg: str | None):
+    import os
+    from pathlib import Path
+
+    return Path(arg) if arg else Path(os.environ.get("XWING_HOME", Path.home() / ".xwing"))
+
+
+def cmd_logs(args: argparse.Namespace) -> int:
+    from gcs.analyze import list_logs
+
+    logs = list_logs(_home(args.home) / "logs")
+    if args.json:
+        print(json.dumps(logs, indent=2))
+        return EXIT_OK
+    if not logs:
+        print(f"no flights in {_home(args.home) / 'logs'}")
+        return EXIT_OK
+    rows = [[e["name"], e.get("vehicle", "?"), str(e.get("airframe")), f"{e.get('duration', 0):.1f}",
+             f"{e['size'] / 1e6:.2f}", "yes" if e.get("complete") else "cut"] for e in logs]
+    print(_table(["log", "vehicle", "airframe", "duration s", "MB", "complete"], rows))
+    return EXIT_OK
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from gcs.analyze import LogError, analyze, read_log, report_html
+
+    try:
+        log = read_log(args.log)
+        res = analyze(log)
+    except LogError as err:
+        raise UsageError(str(err)) from None
+    if args.html:
+        try:
+            with open(args.html, "w") as fh:
+                fh.write(report_html(log, res))
+        except OSError as err:
+            raise UsageError(f"--html: cannot write '{args.html}': {err.strerror}") from None
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return EXIT_OK
+    tr = res["tracking"]
+    print(f"{res['file']}: vehicle {res['vehicle']}, {res['airframe']}, {res['controller']}, "
+          f"{res['duration']:.1f} s, {res['distance']:.1f} m" + ("" if res["complete"] else " (cut by a crash)"))
+    if tr["rms_position_error"] is not None:
+        print(f"tracking: RMS {100 * tr['rms_position_error']:.2f} cm, max {100 * tr['max_position_error']:.2f} cm, "
+              f"altitude RMS {100 * tr['rms_altitude_error']:.2f} cm over {len(tr['segments'])} segment(s)")
+    b = res.get("battery")
+    if b:
+        jm = f", {b['energy_per_metre']:.0f} J/m" if b["energy_per_metre"] else ""
+        print(f"battery: {b['start_voltage']:.2f} -> {b['min_voltage']:.2f} V, mean {b['mean_power']:.0f} W, "
+              f"energy {b['energy'] / 1000:.2f} kJ{jm}")
+        print(f"motors: saturated {', '.join(f'{100 * x:.1f} %' for x in res['motors']['saturation_share'])}; "
+              f"INDI residual RMS {res['indi_residual_rms']:.3f} N m")
+    if args.html:
+        print(f"report: {args.html}")
+    return EXIT_OK
 
 
 def cmd_up(args: argparse.Namespace) -> int:

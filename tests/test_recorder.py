@@ -3,13 +3,19 @@ REST, and a `kill -9` of the gcs losing at most the last second."""
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
+import math
 import os
 import signal
+import subprocess
+import sys
+import threading
 import time
 
 import httpx
+import websockets
 from gcs_rig import GcsRig
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
@@ -36,13 +42,45 @@ def _fly_hold(c: httpx.Client, hold_s: float) -> None:
     time.sleep(hold_s)
 
 
-def test_flight_recorded_arm_to_disarm_with_schemas(tmp_path):
+def _live_states(rig: GcsRig, seconds_max: float, out: list) -> None:
+    """Every state frame of the WebSocket stream while the vehicle tracks (the live view of the flight)."""
+    async def run():
+        url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?token={rig.viewer}&rate=200"
+        async with websockets.connect(url, origin=rig.url) as ws:
+            end = time.monotonic() + seconds_max
+            seen = False
+            while time.monotonic() < end:
+                m = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                if m["kind"] == "state":
+                    if m["mode"] == "tracking":
+                        seen = True
+                        out.append(m)
+                    elif seen:
+                        return
+
+    asyncio.run(run())
+
+
+def test_flight_recorded_arm_to_disarm_with_schemas_and_analyzed(tmp_path):
     rig = GcsRig(tmp_path / "home")
     try:
         rig.wait_vehicle("x1")
         c = rig.http(rig.operator, "rec")
         t_arm = time.time()
-        _fly_hold(c, 5.0)
+        _fly_hold(c, 0.0)
+        end = time.monotonic() + 20
+        while time.monotonic() < end and c.get("/api/vehicles/x1").json()["mode"] != "hold":
+            time.sleep(0.1)
+        here = c.get("/api/vehicles/x1").json()["state"]["position"]
+        r = c.post("/api/vehicles/x1/trajectory", json={"builtin": "circle", "start_at": here, "params": {
+            "accel_g": 1.0, "radius": 1.2, "laps": 1.0, "altitude": 1.2}})
+        assert r.status_code == 200, r.text
+        live: list = []
+        th = threading.Thread(target=_live_states, args=(rig, 40.0, live))
+        th.start()
+        time.sleep(0.5)
+        assert c.post("/api/vehicles/x1/start").status_code == 200
+        th.join()
         assert c.post("/api/vehicles/x1/land").status_code == 200
         end = time.monotonic() + 30
         while time.monotonic() < end and c.get("/api/vehicles/x1").json()["mode"] != "disarmed":
@@ -54,6 +92,18 @@ def test_flight_recorded_arm_to_disarm_with_schemas(tmp_path):
         data = c.get(f"/api/logs/{logs[0]}").content
     finally:
         rig.close()
+    path = tmp_path / logs[0]
+    path.write_bytes(data)
+    # xwing analyze: the tracking RMS of the log equals the live stream's to 1 %.
+    run = subprocess.run([sys.executable, "-m", "gcs.cli", "analyze", str(path), "--json", "--html",
+                          str(tmp_path / "report.html")], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    res = json.loads(run.stdout)
+    live_rms = math.sqrt(sum(m["position_error"] ** 2 for m in live) / len(live))
+    assert len(live) > 500 and len(res["tracking"]["segments"]) == 1
+    assert abs(res["tracking"]["rms_position_error"] - live_rms) <= 0.01 * live_rms, (res["tracking"], live_rms)
+    assert res["battery"]["energy"] > 0 and res["distance"] > 7.0 and res["complete"]
+    assert (tmp_path / "report.html").stat().st_size > 1_000_000  # plotly inlined: opens offline
     recs = _records(data)
     schemas = {r.id: r for r in recs if isinstance(r, Schema)}
     channels = {r.id: r for r in recs if isinstance(r, Channel)}
@@ -73,7 +123,7 @@ def test_flight_recorded_arm_to_disarm_with_schemas(tmp_path):
     # State at 100 Hz nominal (85-100 Hz seen under load) over the flight.
     assert 0.7 * 100 * flight_s < n_state < 1.2 * 100 * (flight_s + 1.5), (n_state, flight_s)
     verbs = [json.loads(m.data)["request"]["verb"] for m in by_topic["xwing/x1/cmd"]]
-    assert verbs == ["arm", "takeoff", "land"], verbs
+    assert verbs == ["arm", "takeoff", "load", "start", "land"], verbs
     states = [json.loads(m.data) for m in by_topic["xwing/x1/status"]]
     assert states[-1]["armed"] is False and any(st["armed"] for st in states)
     # The summary of a cleanly closed file: the footer magic is there.
