@@ -510,7 +510,47 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--html", metavar="FILE", help="write the report here")
     an.add_argument("--json", action="store_true")
     an.set_defaults(func=cmd_analyze)
+
+    es = sub.add_parser("experiments", help="the thesis's chapter 8 experiments as reports (HTML + JSON)",
+                        description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2). "
+                                    "Each writes DIR/NAME.html (self-contained) and DIR/NAME.json; 'all' also an "
+                                    "index page.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  xwing experiments all --out reports/\n"
+                               "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
+    es.add_argument("name", nargs="?", default="all", help="thrust-map, agility or all (default all)")
+    es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
+    es.add_argument("--seed", type=int, default=0)
+    es.add_argument("--airframe", default="xwing-naca0015")
+    es.add_argument("--bench-csv", metavar="FILE", help="real bench data to fit too: command, rpm|krpm, thrust "
+                                                         "[, voltage]")
+    es.add_argument("--json", action="store_true", help="print the numbers")
+    es.set_defaults(func=cmd_experiments)
     return p
+
+
+def cmd_experiments(args: argparse.Namespace) -> int:
+    from gcs.studies import STUDIES, StudyError, run_study, write_index
+
+    _airframe(args.airframe)
+    names = list(STUDIES) if args.name == "all" else [args.name]
+    if any(n not in STUDIES for n in names):
+        raise UsageError(f"unknown experiment '{args.name}' ({', '.join(STUDIES)}, all)")
+    results = {}
+    for n in names:
+        print(f"xwing experiments: {n} ...", file=sys.stderr, flush=True)
+        try:
+            results[n] = run_study(n, args.out, args.seed, args.airframe, args.bench_csv)
+        except StudyError as err:
+            raise UsageError(str(err)) from None
+        except OSError as err:
+            raise UsageError(f"--out: {err}") from None
+        print(f"xwing experiments: {n}: {args.out}/{n}.html", file=sys.stderr)
+    if args.name == "all":
+        print(f"xwing experiments: index {write_index(args.out, results)}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(results, indent=1))
+    return EXIT_OK
 
 
 def _home(arg: str | None):

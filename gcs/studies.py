@@ -1,0 +1,272 @@
+"""The thesis's chapter 8 experiments as reproducible reports: ``xwing experiments [NAME|all] --out DIR``.
+
+Each study runs in lockstep simulation, deterministic for a seed, and writes ``DIR/NAME.json`` (the numbers)
+and ``DIR/NAME.html`` (table and plots, self-contained: plotly inlined, opens offline).
+
+- ``thrust-map`` (thesis 8.1): a simulated bench sweep of one rotor on a load cell, and the fits of the
+  thesis (thrust vs RPM quadratic, RPM vs command linear) against the airframe's true map.
+- ``agility`` (8.2): 3 g circles, RMS position and altitude error and control effort, ``indi`` vs ``ndi``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flight.airframe import Airframe, get_airframe
+from sim.battery import Battery
+from sim.rotor import Rotors
+
+STUDIES = ("thrust-map", "agility")
+
+
+class StudyError(ValueError):
+    pass
+
+
+# ---- thrust map (8.1) ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BenchConfig:
+    commands: tuple[float, ...] = tuple(round(0.1 + 0.05 * i, 2) for i in range(19))
+    """Command steps, normalised [0, 1] (0.1 .. 1.0)."""
+    step_seconds: float = 2.0
+    """Each command is held this long [s]."""
+    average_seconds: float = 1.5
+    """Averaged over the last part of each step, after the speed settled [s]."""
+    force_noise: float = 0.08
+    """Load-cell noise, standard deviation per 1 kHz sample [N] (vibration included)."""
+    rpm_noise: float = 0.005
+    """ESC RPM telemetry noise, relative standard deviation [-]."""
+    powered: int = 1
+    """Motors running at the same command: 1 (one on the bench) or 4 (all four, more battery sag)."""
+    dt: float = 1e-3
+
+
+def fit_quadratic(x: np.ndarray, y: np.ndarray) -> tuple[tuple[float, float, float], float]:
+    coef = np.polyfit(x, y, 2)
+    return (float(coef[0]), float(coef[1]), float(coef[2])), r_squared(y, np.polyval(coef, x))
+
+
+def fit_linear(x: np.ndarray, y: np.ndarray) -> tuple[tuple[float, float], float]:
+    coef = np.polyfit(x, y, 1)
+    return (float(coef[0]), float(coef[1])), r_squared(y, np.polyval(coef, x))
+
+
+def r_squared(y: np.ndarray, y_fit: np.ndarray) -> float:
+    ss_res = float(np.sum((y - y_fit) ** 2))
+    ss_tot = float(np.sum((y - np.mean(y)) ** 2))
+    return 1.0 - ss_res / ss_tot if ss_tot > 0 else 0.0
+
+
+def bench_sweep(af: Airframe, cfg: BenchConfig, seed: int = 0) -> dict[str, np.ndarray]:
+    """Per command step: mean command, RPM [kRPM], thrust [N], battery voltage [V] of the simulated bench."""
+    if cfg.powered not in (1, 4):
+        raise StudyError(f"powered: 1 or 4 motors (got {cfg.powered})")
+    rng = np.random.default_rng(seed)
+    rot = Rotors(af)
+    bp = af.params.battery
+    bat = Battery(bp.cells, bp.capacity_mah, bp.internal_resistance)
+    n_step = int(round(cfg.step_seconds / cfg.dt))
+    n_avg = int(round(cfg.average_seconds / cfg.dt))
+    rows = {"command": [], "krpm": [], "thrust": [], "voltage": []}
+    volt = bat.voltage
+    for u in cfg.commands:
+        cmds = [u if i < cfg.powered else 0.0 for i in range(4)]
+        f_noise = rng.normal(0.0, cfg.force_noise, n_avg)
+        r_noise = rng.normal(0.0, cfg.rpm_noise, n_avg)
+        k_sum = t_sum = v_sum = 0.0
+        for j in range(n_step):
+            *_, p_el = rot.step(cmds, True, volt, cfg.dt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            volt = bat.step(p_el + bp.avionics_power, cfg.dt)
+            i = j - (n_step - n_avg)
+            if i >= 0:
+                k_sum += rot.krpm[0] * (1.0 + r_noise[i])
+                t_sum += rot.thrust[0] + f_noise[i]
+                v_sum += volt
+        rows["command"].append(u)
+        rows["krpm"].append(k_sum / n_avg)
+        rows["thrust"].append(t_sum / n_avg)
+        rows["voltage"].append(v_sum / n_avg)
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def read_bench_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Real bench data: columns ``command``, ``rpm`` (RPM, or ``krpm``), ``thrust`` [N]; ``voltage`` optional."""
+    p = Path(path)
+    try:
+        with p.open() as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as err:
+        raise StudyError(f"{p}: {err.strerror}") from None
+    if not rows:
+        raise StudyError(f"{p}: no data rows")
+    cols = set(rows[0])
+    need = {"command", "thrust"}
+    if not need <= cols or not ({"rpm", "krpm"} & cols):
+        raise StudyError(f"{p}: needs columns command, rpm (or krpm), thrust (has {sorted(cols)})")
+    out: dict[str, list[float]] = {"command": [], "krpm": [], "thrust": [], "voltage": []}
+    for n, r in enumerate(rows, start=2):
+        try:
+            u, th = float(r["command"]), float(r["thrust"])
+            k = float(r["krpm"]) if "krpm" in r and r["krpm"] else float(r["rpm"]) / 1000.0
+            v = float(r["voltage"]) if r.get("voltage") else float("nan")
+        except ValueError:
+            raise StudyError(f"{p}: line {n}: not a number") from None
+        if not all(math.isfinite(x) for x in (u, th, k)):
+            raise StudyError(f"{p}: line {n}: non-finite value")
+        out["command"].append(u)
+        out["krpm"].append(k)
+        out["thrust"].append(th)
+        out["voltage"].append(v)
+    if len(out["command"]) < 4:
+        raise StudyError(f"{p}: at least 4 rows are needed for the fits (got {len(out['command'])})")
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def fit_thrust_map(data: dict[str, np.ndarray], v_ref: float | None = None) -> dict:
+    (a, b, c), r2_t = fit_quadratic(data["krpm"], data["thrust"])
+    (s, o), r2_k = fit_linear(data["command"], data["krpm"])
+    out = {"thrust_vs_krpm": {"a": a, "b": b, "c": c, "r2": r2_t},
+           "krpm_vs_command": {"slope": s, "offset": o, "r2": r2_k}}
+    v = data.get("voltage")
+    if v_ref and v is not None and np.all(np.isfinite(v)):
+        (sn, on), r2_n = fit_linear(data["command"], data["krpm"] * v_ref / v)
+        out["krpm_vs_command_at_v_ref"] = {"slope": sn, "offset": on, "r2": r2_n, "v_ref": v_ref}
+    return out
+
+
+def thrust_map_study(airframe: str = "xwing-naca0015", seed: int = 0, bench_csv: str | None = None) -> dict:
+    af = get_airframe(airframe)
+    tm = af.thrust_map
+    truth = {"a": tm.a, "b": tm.b, "c": tm.c, "slope": tm.rpm_slope, "offset": tm.rpm_offset, "v_ref": tm.v_ref}
+    runs = {}
+    for powered in (1, 4):
+        data = bench_sweep(af, BenchConfig(powered=powered), seed)
+        fit = fit_thrust_map(data, tm.v_ref)
+        k = data["krpm"]
+        t_true = np.array([tm.thrust(x) for x in k])
+        q = fit["thrust_vs_krpm"]
+        t_fit = (q["a"] * k + q["b"]) * k + q["c"]
+        fit["max_thrust_curve_error"] = float(np.max(np.abs(t_fit - t_true)))
+        fit["max_thrust_curve_error_share"] = float(np.max(np.abs(t_fit - t_true)) / np.max(t_true))
+        runs[f"{powered}_powered"] = {"fit": fit, "data": {k_: v.round(5).tolist() for k_, v in data.items()}}
+    out = {"study": "thrust-map", "airframe": af.name, "seed": seed, "truth": truth, "runs": runs,
+           "bench": {"step_seconds": BenchConfig.step_seconds, "average_seconds": BenchConfig.average_seconds,
+                     "force_noise_N": BenchConfig.force_noise, "rpm_noise": BenchConfig.rpm_noise}}
+    if bench_csv:
+        data = read_bench_csv(bench_csv)
+        out["user_bench"] = {"file": str(bench_csv), "fit": fit_thrust_map(data, tm.v_ref),
+                             "data": {k_: v.tolist() for k_, v in data.items()}}
+    return out
+
+
+def thrust_map_html(res: dict) -> str:
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=1, cols=3, subplot_titles=("thrust vs speed", "speed vs command", "thrust vs command"))
+    tr = res["truth"]
+    for name, run in res["runs"].items():
+        d, f = run["data"], run["fit"]
+        k = np.array(d["krpm"])
+        q = f["thrust_vs_krpm"]
+        fig.add_trace(go.Scatter(x=k, y=d["thrust"], mode="markers", name=f"bench, {name}"), 1, 1)
+        fig.add_trace(go.Scatter(x=k, y=(q["a"] * k + q["b"]) * k + q["c"], name=f"fit, {name}"), 1, 1)
+        fig.add_trace(go.Scatter(x=d["command"], y=d["krpm"], mode="markers", name=f"speed, {name}"), 1, 2)
+        fig.add_trace(go.Scatter(x=d["command"], y=d["thrust"], mode="lines+markers", name=f"thrust, {name}"), 1, 3)
+    kk = np.linspace(4, 24, 50)
+    fig.add_trace(go.Scatter(x=kk, y=(tr["a"] * kk + tr["b"]) * kk + tr["c"], name="true map",
+                             line={"dash": "dot"}), 1, 1)
+    fig.update_xaxes(title_text="kRPM", row=1, col=1)
+    fig.update_xaxes(title_text="command", row=1, col=2)
+    fig.update_xaxes(title_text="command", row=1, col=3)
+    fig.update_layout(height=450)
+    rows = []
+    for name, run in res["runs"].items():
+        q, s = run["fit"]["thrust_vs_krpm"], run["fit"]["krpm_vs_command"]
+        rows.append(f"<tr><td>{name}</td><td>{q['a']:.4f}</td><td>{q['b']:.4f}</td><td>{q['c']:.3f}</td>"
+                    f"<td>{q['r2']:.4f}</td><td>{s['slope']:.3f}</td><td>{s['offset']:.3f}</td><td>{s['r2']:.4f}</td>"
+                    f"<td>{100 * run['fit']['max_thrust_curve_error_share']:.2f} %</td></tr>")
+    rows.append(f"<tr><td>true map</td><td>{tr['a']:.4f}</td><td>{tr['b']:.4f}</td><td>{tr['c']:.3f}</td><td></td>"
+                f"<td>{tr['slope']:.3f}</td><td>{tr['offset']:.3f}</td><td>at {tr['v_ref']:.0f} V</td><td></td></tr>")
+    table = ("<table><tr><th></th><th>a</th><th>b</th><th>c</th><th>R<sup>2</sup></th><th>slope</th><th>offset</th>"
+             "<th>R<sup>2</sup></th><th>max curve error</th></tr>" + "".join(rows) + "</table>")
+    note = ("<p>T = a k<sup>2</sup> + b k + c (k in kRPM, T in N) and k = slope &middot; command + offset, as in "
+            "thesis 8.1 (figures 8.1, 8.2: a = 0.0515, b = -0.0902, c = -0.996, R<sup>2</sup> 0.997; slope 19.26, "
+            "offset 3.65, R<sup>2</sup> 0.991). The speed map depends on the battery voltage: with four motors "
+            "powered the pack sags more and the same command gives a lower speed.</p>")
+    return _page("thrust map (thesis 8.1)", note + table, [fig])
+
+
+# ---- agility (8.2) ----------------------------------------------------------------------------------
+def agility_study(airframe: str = "xwing-naca0015", seed: int = 0, laps: float = 3.0) -> dict:
+    from gcs.experiments import ExperimentSpec, run
+
+    rows = []
+    for ctrl in ("indi", "ndi"):
+        r = run(ExperimentSpec(name="circle", airframe=airframe, controller=ctrl, accel_g=3.0, radius=2.5,
+                               laps=laps, seed=seed))
+        rows.append({"controller": ctrl, "rms_position_error": r.rms_position_error,
+                     "max_position_error": r.max_position_error, "rms_altitude_error": r.rms_altitude_error,
+                     "max_accel_g": r.max_accel_g, "saturation_share": r.saturation_share,
+                     "mean_power": r.mean_power, "energy": r.energy, "window": list(r.window)})
+    cut = 1.0 - rows[0]["rms_position_error"] / rows[1]["rms_position_error"]
+    return {"study": "agility", "airframe": airframe, "seed": seed, "circle": {"accel_g": 3.0, "radius": 2.5,
+                                                                               "laps": laps},
+            "rows": rows, "indi_error_cut": cut}
+
+
+def agility_html(res: dict) -> str:
+    import plotly.graph_objects as go
+
+    rows = "".join(f"<tr><td>{r['controller']}</td><td>{100 * r['rms_position_error']:.2f}</td>"
+                   f"<td>{100 * r['max_position_error']:.2f}</td><td>{100 * r['rms_altitude_error']:.2f}</td>"
+                   f"<td>{r['max_accel_g']:.2f}</td><td>{100 * r['saturation_share']:.0f} %</td>"
+                   f"<td>{r['mean_power']:.0f}</td></tr>" for r in res["rows"])
+    table = ("<table><tr><th>controller</th><th>RMS cm</th><th>max cm</th><th>RMS altitude cm</th><th>max g</th>"
+             f"<th>saturated</th><th>mean power W</th></tr>{rows}</table><p>INDI cuts the RMS position error by "
+             f"{100 * res['indi_error_cut']:.0f} % (Sun et al.: more than 78 % from INDI and a drag model).</p>")
+    fig = go.Figure([go.Bar(x=[r["controller"] for r in res["rows"]],
+                            y=[100 * r["rms_position_error"] for r in res["rows"]], name="RMS position error")])
+    fig.update_layout(height=350, yaxis_title="RMS position error [cm]")
+    return _page("agility: 3 g circles (thesis 8.2)", table, [fig])
+
+
+# ---- pages -------------------------------------------------------------------------------------------
+def _page(title: str, body: str, figures) -> str:
+    from plotly.io import to_html
+
+    plots = "".join(to_html(f, include_plotlyjs=(i == 0), full_html=False) for i, f in enumerate(figures))
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>xwing: {title}</title><style>"
+            "body{font-family:sans-serif;margin:20px;max-width:1200px}td,th{padding:2px 8px;text-align:right}"
+            f"</style></head><body><h1>{title}</h1>{body}{plots}</body></html>")
+
+
+def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-naca0015",
+              bench_csv: str | None = None) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if name == "thrust-map":
+        res = thrust_map_study(airframe, seed, bench_csv)
+        html = thrust_map_html(res)
+    elif name == "agility":
+        res = agility_study(airframe, seed)
+        html = agility_html(res)
+    else:
+        raise StudyError(f"unknown study '{name}' ({', '.join(STUDIES)}, all)")
+    (out_dir / f"{name}.json").write_text(json.dumps(res, indent=1))
+    (out_dir / f"{name}.html").write_text(html)
+    return res
+
+
+def write_index(out_dir: Path, results: dict[str, dict]) -> Path:
+    items = "".join(f"<li><a href='{n}.html'>{n}</a> (<a href='{n}.json'>numbers</a>)</li>" for n in results)
+    path = Path(out_dir) / "index.html"
+    path.write_text("<!doctype html><html><head><meta charset='utf-8'><title>xwing experiments</title></head>"
+                    f"<body><h1>xwing: the thesis's experiments</h1><ul>{items}</ul></body></html>")
+    return path

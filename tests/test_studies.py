@@ -1,0 +1,93 @@
+"""The thesis's experiments as reports: the thrust-map fits recover the airframe's map, real bench CSVs are
+fitted or refused clearly, and the HTML reports render in headless Chromium with no console error."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from gcs.studies import StudyError, read_bench_csv, thrust_map_study
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--no-first-run"]
+
+
+def test_thrust_map_recovers_the_true_map():
+    res = thrust_map_study(seed=3)
+    tr = res["truth"]
+    one = res["runs"]["1_powered"]["fit"]
+    q = one["thrust_vs_krpm"]
+    assert q["r2"] >= 0.99
+    assert q["a"] == pytest.approx(tr["a"], rel=0.01) and q["c"] == pytest.approx(tr["c"], abs=0.02)
+    assert q["b"] == pytest.approx(tr["b"], abs=0.01)
+    assert one["max_thrust_curve_error_share"] < 0.002  # the fitted curve within 0.2 % of full thrust
+    # The speed map at the reference voltage: the airframe's slope and offset to 0.5 %.
+    at_ref = one["krpm_vs_command_at_v_ref"]
+    assert at_ref["r2"] >= 0.99
+    assert at_ref["slope"] == pytest.approx(tr["slope"], rel=0.005)
+    assert at_ref["offset"] == pytest.approx(tr["offset"], rel=0.005)
+    # Four motors sag the pack more: lower speeds at the same command, a lower raw slope.
+    four = res["runs"]["4_powered"]
+    assert four["fit"]["krpm_vs_command"]["slope"] < one["krpm_vs_command"]["slope"] - 1.0
+    assert min(four["data"]["voltage"]) < min(res["runs"]["1_powered"]["data"]["voltage"]) - 1.0
+
+
+def test_bench_csv_is_fitted_and_bad_files_refused(tmp_path):
+    rng = np.random.default_rng(0)
+    u = np.linspace(0.1, 1.0, 12)
+    k = 19.26 * u + 3.65
+    t = 0.0515 * k * k - 0.0902 * k - 0.996 + rng.normal(0, 0.05, len(k))
+    good = tmp_path / "bench.csv"
+    good.write_text("command,rpm,thrust\n" + "".join(f"{a},{1000 * b},{c}\n" for a, b, c in zip(u, k, t, strict=True)))
+    res = thrust_map_study(seed=0, bench_csv=str(good))
+    q = res["user_bench"]["fit"]["thrust_vs_krpm"]
+    assert q["r2"] > 0.99 and q["a"] == pytest.approx(0.0515, rel=0.05)
+    assert res["user_bench"]["fit"]["krpm_vs_command"]["slope"] == pytest.approx(19.26, rel=1e-6)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("cmd,thrust\n0.1,1\n")
+    with pytest.raises(StudyError, match="needs columns command, rpm"):
+        read_bench_csv(bad)
+    bad.write_text("command,rpm,thrust\n0.1,4000,x\n")
+    with pytest.raises(StudyError, match="line 2: not a number"):
+        read_bench_csv(bad)
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "thrust-map", "--out", str(tmp_path / "o"),
+                        "--bench-csv", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "line 2" in r.stderr
+
+
+def test_reports_render_in_chromium_without_errors(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    out = tmp_path / "reports"
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "all", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["agility"]["indi_error_cut"] >= 0.70
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1200, "height": 900})
+        errors: list[str] = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        for name in ("index", "thrust-map", "agility"):
+            page.goto((out / f"{name}.html").as_uri())
+            if name == "index":
+                assert page.locator("a").count() == 4
+                continue
+            page.wait_for_selector(".js-plotly-plot .main-svg", timeout=20000)
+            plot = page.locator(".js-plotly-plot").first
+            png = plot.screenshot()
+            (tmp_path / f"{name}.png").write_bytes(png)
+            colours = len(set(Image.open(io.BytesIO(png)).convert("RGB").getdata()))
+            assert colours > 50, (name, colours)  # axes, grid, markers and lines in several colours
+            n_traces = page.evaluate("document.querySelector('.js-plotly-plot').data.length")
+            assert n_traces >= 1
+        browser.close()
+    assert not errors, errors
