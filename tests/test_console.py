@@ -1,0 +1,358 @@
+"""The operator console in a real browser (Debian's chromium through Playwright) against a real `xwing up`
+(gcs + sim + flight processes, the viser 3D view behind /viser): the whole mission through the page's own
+buttons, and the read-only console without a token.
+
+Screenshots of every stage go to tests/artifacts/console-*.png.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gcs_rig import GcsRig
+from playwright.sync_api import Page, expect, sync_playwright
+
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+CHROMIUM = "/usr/bin/chromium"
+# Software WebGL (SwiftShader through ANGLE): the viser view renders without a GPU or a sandboxed display.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+VIEWPORT = {"width": 1600, "height": 1500}
+"""Taller than the page: a full-page screenshot then needs no resize, which would make every plot and the 3D
+view re-render at once (a CPU burst the real-time sim and flight processes feel on a small machine)."""
+VIEW3D_MIN_COLOURS = 200
+"""Distinct colours the whole 3D iframe must show: a blank or loading page has a handful."""
+CANVAS_MIN_COLOURS = 24
+"""Distinct colours in the iframe's lower-left quarter, which only the WebGL canvas covers (viser's panels sit
+top-left and right): an anti-aliased ground grid gives many more, an empty canvas one."""
+
+
+# ---- a small PNG decoder (8-bit RGB/RGBA, what Chromium's screenshots are) ----------------------------------
+def _paeth_row(line: bytearray, prev: bytes, bpp: int) -> None:
+    for i in range(len(line)):
+        a = line[i - bpp] if i >= bpp else 0
+        b = prev[i]
+        c = prev[i - bpp] if i >= bpp else 0
+        p = a + b - c
+        pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+        line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 0xFF
+
+
+def decode_png(png: bytes) -> np.ndarray:
+    """Pixels of a PNG as an (h, w, 3) uint8 array."""
+    assert png[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+    pos, idat = 8, []
+    while pos < len(png):
+        (n,) = struct.unpack(">I", png[pos:pos + 4])
+        kind, data = png[pos + 4:pos + 8], png[pos + 8:pos + 8 + n]
+        pos += 12 + n
+        if kind == b"IHDR":
+            w, h, depth, ctype, _, _, interlace = struct.unpack(">IIBBBBB", data)
+            assert depth == 8 and ctype in (2, 6) and interlace == 0, (depth, ctype, interlace)
+        elif kind == b"IDAT":
+            idat.append(data)
+        elif kind == b"IEND":
+            break
+    bpp = 3 if ctype == 2 else 4
+    stride = w * bpp
+    raw = zlib.decompress(b"".join(idat))
+    out = np.zeros((h, stride), np.uint8)
+    prev = bytes(stride)
+    for y in range(h):
+        f = raw[y * (stride + 1)]
+        line = bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
+        if f == 1:  # sub: a running sum per channel
+            row = np.frombuffer(bytes(line), np.uint8).reshape(w, bpp).astype(np.int64)
+            line = bytearray((np.cumsum(row, axis=0) & 0xFF).astype(np.uint8).tobytes())
+        elif f == 2:
+            line = bytearray(((np.frombuffer(bytes(line), np.uint8).astype(np.int64)
+                               + np.frombuffer(prev, np.uint8)) & 0xFF).astype(np.uint8).tobytes())
+        elif f == 3:
+            for i in range(stride):
+                a = line[i - bpp] if i >= bpp else 0
+                line[i] = (line[i] + ((a + prev[i]) >> 1)) & 0xFF
+        elif f == 4:
+            _paeth_row(line, prev, bpp)
+        else:
+            assert f == 0, f"PNG filter {f}"
+        out[y] = np.frombuffer(bytes(line), np.uint8)
+        prev = bytes(line)
+    return out.reshape(h, w, bpp)[:, :, :3]
+
+
+def distinct_colours(px: np.ndarray) -> int:
+    flat = px.reshape(-1, 3).astype(np.uint32)
+    return len(np.unique((flat[:, 0] << 16) | (flat[:, 1] << 8) | flat[:, 2]))
+
+
+def test_png_decoder_counts_colours():
+    def png(rows: list[bytes], w: int, h: int) -> bytes:
+        def chunk(kind, data):
+            return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+                + chunk(b"IDAT", zlib.compress(b"".join(rows))) + chunk(b"IEND", b""))
+
+    # 2x4 RGB, one row per filter: none, sub, paeth, average (each stores differences to its neighbours).
+    img = png([b"\x00" + bytes([10, 20, 30, 10, 20, 30]), b"\x01" + bytes([1, 2, 3, 4, 4, 4]),
+               b"\x04" + bytes([0, 0, 0, 5, 5, 5]), b"\x03" + bytes([2, 2, 2, 0, 0, 0])], 2, 4)
+    px = decode_png(img)
+    assert px.shape == (4, 2, 3)
+    assert px[1].tolist() == [[1, 2, 3], [5, 6, 7]]
+    # Paeth predicts from the pixel above in both places here (left + above - above-left is nearest to it).
+    assert px[2].tolist() == [[1, 2, 3], [10, 11, 12]]
+    # Average: floor((left + above) / 2).
+    assert px[3].tolist() == [[2, 3, 3], [6, 7, 7]]
+    assert distinct_colours(px) == 6
+
+
+# ---- fixtures --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    _T0[0] = time.monotonic()
+    r = GcsRig(tmp_path_factory.mktemp("console"), scene=True)
+    try:
+        r.wait_vehicle("x1")
+        print(f"xwing up ready in {time.monotonic() - _T0[0]:.1f} s")
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def shot(page: Page, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"console-{name}.png"), full_page=True)
+    print(f"console-{name}.png at {time.monotonic() - _T0[0]:.1f} s")
+
+
+_T0 = [time.monotonic()]
+
+
+def rest_mode(rig: GcsRig) -> str:
+    with rig.http() as c:
+        return c.get("/api/vehicles/x1").json()["mode"]
+
+
+def wait_mode(page: Page, mode: str, timeout: float) -> None:
+    """Until the status strip shows ``mode``; on a timeout the message names the latest events."""
+    try:
+        expect(page.locator("#st-mode")).to_have_text(mode, timeout=timeout * 1000)
+    except AssertionError:
+        events = page.locator("#event-log li").all_inner_texts()[:8]
+        raise AssertionError(f"mode {page.inner_text('#st-mode')!r}, not {mode!r} within {timeout:g} s; "
+                             f"latest events: {events}") from None
+
+
+def trace(page: Page, uid: str) -> dict:
+    """One trace of the live figure (uid ``<plot>-<index>``): its buffered x (UNIX ms) and y, and the x of the
+    points plotly last drew (its calcdata), read from the plotly div."""
+    return page.evaluate("""uid => {
+        const gd = document.getElementById("live-figure");
+        const i = gd.data.findIndex(t => t.uid === uid);
+        return {x: Array.from(gd.data[i].x), y: Array.from(gd.data[i].y),
+                drawn: (gd.calcdata[i] || []).map(p => p.x),
+                range_end: gd._fullLayout.xaxis.r2l(gd._fullLayout.xaxis.range[1])};
+    }""", uid)
+
+
+def wait_3d_rendered(page: Page, name: str, timeout: float = 30.0) -> tuple[int, int]:
+    """Until the viser iframe shows a rendered scene: (distinct colours of the iframe, of its canvas quarter)."""
+    frame = page.locator("#view3d")
+    page.frame_locator("#view3d").locator("canvas").first.wait_for(timeout=timeout * 1000)
+    end = time.monotonic() + timeout
+    counts = (0, 0)
+    while time.monotonic() < end:
+        png = frame.screenshot()
+        px = decode_png(png)
+        h, w, _ = px.shape
+        counts = (distinct_colours(px), distinct_colours(px[h // 2:, : w // 2]))
+        if counts[0] >= VIEW3D_MIN_COLOURS and counts[1] >= CANVAS_MIN_COLOURS:
+            ARTIFACTS.mkdir(exist_ok=True)
+            (ARTIFACTS / f"console-{name}.png").write_bytes(png)
+            return counts
+        time.sleep(1.0)
+    raise AssertionError(f"3D view blank after {timeout} s: {counts[0]} colours, canvas quarter {counts[1]}")
+
+
+# ---- the mission -----------------------------------------------------------------------------------------
+def test_console_flies_the_mission(rig, browser):
+    context = browser.new_context(viewport=VIEWPORT)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(f"{rig.url}/?token={rig.operator}")
+        expect(page.locator("#role")).to_have_text("operator", timeout=10_000)
+        assert "token" not in page.url, page.url  # stripped from the address bar, kept in the tab
+        assert page.evaluate("sessionStorage.getItem('xwing.token')") == rig.operator
+        expect(page.locator("#readonly-note")).to_be_hidden()
+        expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
+
+        t = time.monotonic()
+        colours, canvas_colours = wait_3d_rendered(page, "3d")
+        print(f"3D view: {colours} distinct colours, {canvas_colours} in the canvas quarter, "
+              f"after {time.monotonic() - t:.1f} s")
+        shot(page, "01-open")
+        # Without a GPU the 3D view renders in software and takes most of a core; on a shared 2-core machine
+        # that delays the real-time sim and flight processes enough to make the hover swing by 0.5-1.9 m
+        # (measured). The operator's pause is what a laptop without a GPU would use; the view comes back at
+        # the end to show the flown trail and the planned path.
+        page.uncheck("#view3d-toggle")
+        expect(page.locator("#view3d")).to_have_attribute("src", "about:blank")
+        expect(page.locator("#view3d-paused")).to_be_visible()
+
+        expect(page.locator("#readiness")).to_have_text("ready", timeout=30_000)
+        expect(page.locator("#arming-failures li")).to_have_count(0)
+
+        # A refusal is shown in the message area and in the event log.
+        page.click("#btn-start")
+        expect(page.locator("#message")).to_have_class(re.compile(r"\berror\b"))
+        expect(page.locator("#message")).to_contain_text("start refused (HTTP 409)")
+        expect(page.locator("#event-log li.error").first).to_contain_text("start refused (HTTP 409)")
+        shot(page, "02-ready-refusal")
+
+        # A plain click does not arm: the hold-to-confirm needs 1 s.
+        page.click("#btn-arm")
+        expect(page.locator("#message")).to_contain_text("hold the button for 1 s")
+        time.sleep(1.5)
+        assert rest_mode(rig) == "disarmed"
+        expect(page.locator("#st-mode")).to_have_text("disarmed")
+        page.click("#btn-arm", delay=1300)  # mouse down, 1.3 s, mouse up
+        wait_mode(page, "armed", 5)
+        assert rest_mode(rig) == "armed"
+        expect(page.locator("#btn-airframe")).to_be_disabled()  # switching airframes only when disarmed
+        shot(page, "03-armed")
+
+        page.click("#btn-takeoff")
+        wait_mode(page, "hold", 20)
+        shot(page, "04-hold")
+
+        page.select_option("#builtin-select", "circle")
+        page.fill("#param-accel_g", "3")
+        page.fill("#param-radius", "2.5")
+        page.fill("#param-laps", "1")
+        page.check("#start-here")
+        expect(page.locator("#thrust-margin")).to_have_value("0.2")
+        page.click("#btn-check")
+        expect(page.locator("#plan-feasible")).to_have_text("infeasible", timeout=10_000)
+        violation = page.locator("#plan-violations li").first
+        expect(violation).to_contain_text("thrust per motor (share of max)")
+        # The need at 3 g with a 20 % margin: 1.05 of the motors' maximum (1.052 by hand), limit 1.
+        m = re.search(r"worst ([0-9.]+) at t = ([0-9.]+) s \(limit 1\)", violation.inner_text())
+        assert m and abs(float(m.group(1)) - 1.05) <= 0.015, violation.inner_text()
+        expect(page.locator("#preview-xy .scatterlayer .trace")).not_to_have_count(0)
+        shot(page, "05-infeasible")
+
+        page.fill("#thrust-margin", "0.05")
+        page.click("#btn-check")
+        expect(page.locator("#plan-feasible")).to_have_text("feasible", timeout=10_000)
+        expect(page.locator("#plan-violations")).to_have_count(0)
+        expect(page.locator("#plan-report")).to_contain_text(re.compile(r"peak acceleration\s*3\.00 g"))
+        shot(page, "06-feasible")
+
+        page.click("#btn-upload")
+        expect(page.locator("#message")).to_contain_text("uploaded circle", timeout=10_000)
+        expect(page.locator("#st-traj")).to_have_text("circle", timeout=5_000)
+        page.click("#btn-start")
+        wait_mode(page, "tracking", 5)
+        t_start = page.evaluate("Date.now()")
+
+        # The live plots keep up: over 2 s the drawn position-error trace gains points (10 Hz samples, redrawn
+        # at up to 5 Hz: ~20 expected) and its window moves on; the buffer never holds more than 30 s.
+        before = trace(page, "poserr-0")
+        time.sleep(2.0)
+        after = trace(page, "poserr-0")
+        new = [x for x in after["drawn"] if x > before["drawn"][-1]]
+        assert len(new) >= 12, (len(before["drawn"]), len(after["drawn"]), len(new))
+        assert after["range_end"] - before["range_end"] >= 1500, (before["range_end"], after["range_end"])
+        assert after["x"][-1] - after["x"][0] <= 30_000
+        shot(page, "07-tracking")
+
+        wait_mode(page, "hold", 30)
+        t_end = page.evaluate("Date.now()")
+        err = trace(page, "poserr-0")
+        flown = [y for x, y in zip(err["x"], err["y"], strict=True) if t_start <= x <= t_end and y is not None]
+        rms = float(np.sqrt(np.mean(np.square(flown))))
+        print(f"circle in the browser test: {len(flown)} samples over {(t_end - t_start) / 1e3:.1f} s, "
+              f"position error RMS {100 * rms:.1f} cm, max {100 * max(flown):.1f} cm")
+        # Real time on a shared 2-core machine next to a browser: looser than lockstep's 4 cm RMS.
+        assert len(flown) > 50 and rms < 0.10 and max(flown) < 0.25, (len(flown), rms, max(flown))
+        # Energy per metre once 1 m is flown: the circle is ~15 m at up to 3 kW, so a few hundred J/m.
+        epm = [y for y in trace(page, "epm-0")["y"] if y is not None]
+        assert epm and 100 < epm[-1] < 2000, epm[-5:]
+        # Wing lift share: plotted when the vehicle estimates it, a gap (never a made-up 0) when it sends null.
+        lift = trace(page, "lift-0")["y"]
+        with rig.http() as c:
+            sent = c.get("/api/vehicles/x1").json()["telemetry"]["wing_lift_share"]
+        assert lift and (all(y is None for y in lift) if sent is None else any(y is not None for y in lift))
+        shot(page, "08-after-circle")
+
+        page.click("#btn-land")
+        wait_mode(page, "disarmed", 30)
+        assert rest_mode(rig) == "disarmed"
+        expect(page.locator("#event-log li")).not_to_have_count(0)
+        page.click("#btn-release")
+        expect(page.locator("#message")).to_contain_text("released control of x1")
+        expect(page.locator("#st-control")).to_have_text("free", timeout=5_000)
+        page.check("#view3d-toggle")
+        wait_3d_rendered(page, "3d-after")
+        shot(page, "09-landed")
+        assert not errors, errors
+    finally:
+        context.close()
+
+
+def test_console_is_read_only_without_the_operator_token(rig, browser):
+    context = browser.new_context(viewport=VIEWPORT)
+    # This case is about the buttons: start with the 3D view paused (the operator's saved choice) to spare
+    # the machine two software-rendered scene loads.
+    context.add_init_script("localStorage.setItem('xwing.view3d', 'off')")
+    try:
+        page = context.new_page()
+        page.goto(rig.url)
+        expect(page.locator("#role")).to_have_text("read-only (no token)", timeout=10_000)
+        expect(page.locator("#readonly-note")).to_have_text("read-only")
+        expect(page.locator("#readonly-note")).to_be_visible()
+        expect(page.locator("#vehicle-select")).to_have_value("x1", timeout=10_000)
+        for button in ("#btn-arm", "#btn-kill", "#btn-takeoff", "#btn-upload", "#btn-start", "#btn-airframe"):
+            expect(page.locator(button)).to_be_disabled()
+        expect(page.locator("#btn-check")).to_be_enabled()  # planning changes nothing: open to anyone
+        wait_mode(page, rest_mode(rig), 10)  # from the REST snapshot: no stream without a token
+
+        # A waypoint file, read in the page and checked by the gcs; a malformed one is refused with the reason.
+        survey = b"name: survey\nv_max: 3.0\na_max: 5.0\nwaypoints:\n  - {position: [0, 0, 1]}\n" \
+                 b"  - {position: [4, 0, 1.5], velocity: [2, 0, 0]}\n  - {position: [4, 4, 1.5]}\n"
+        page.set_input_files("#traj-file", files=[{"name": "survey.yaml", "mimeType": "text/yaml", "buffer": survey}])
+        expect(page.locator("#traj-source-file")).to_be_checked()
+        page.click("#btn-check")
+        expect(page.locator("#plan-feasible")).to_have_text("feasible", timeout=10_000)
+        expect(page.locator("#plan-report")).to_contain_text("survey")
+        page.set_input_files("#traj-file", files=[{"name": "bad.csv", "mimeType": "text/csv", "buffer": b"x,y\n1,2\n"}])
+        expect(page.locator("#traj-file-info")).to_contain_text("bad.csv: csv")
+        page.click("#btn-check")
+        expect(page.locator("#message")).to_contain_text("check refused (HTTP 422)")
+        expect(page.locator("#event-log li.error").first).to_contain_text("check refused (HTTP 422)")
+        shot(page, "10-readonly")
+
+        # The viewer token: still read-only, but with the live stream.
+        page.goto(f"{rig.url}/?token={rig.viewer}")
+        expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
+        expect(page.locator("#btn-arm")).to_be_disabled()
+        expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
+    finally:
+        context.close()

@@ -1,0 +1,553 @@
+// The operator console: vehicle selection, the live stream and its status strip, commands, plots, events.
+
+import { ApiError, consoleId, del, describeDetail, get, post, streamUrl, token } from "./api.js";
+import { holdToConfirm } from "./hold.js";
+import { LivePlots } from "./plots.js";
+import { initSimPanel } from "./sim.js";
+import { TrajectoryPanel } from "./trajectory.js";
+
+const $ = (id) => document.getElementById(id);
+
+const CELLS = 6;
+const CELL_EMPTY = 3.5;
+const CELL_FULL = 4.2;
+/** Frames per second asked of the stream: plots sample at 10 Hz, the distance integral wants a few more. */
+const STREAM_RATE = 25;
+const VEHICLES_PERIOD_MS = 1500;
+const EVENTS_PERIOD_MS = 5000;
+const RENDER_PERIOD_MS = 200;
+const STALE_MS = 3000;
+const BACKOFF_MIN_MS = 500;
+const BACKOFF_MAX_MS = 10_000;
+const MAX_EVENTS = 300;
+/** Distance flown before energy per metre is shown [m]: below it the ratio is dominated by hover energy. */
+const EPM_MIN_DISTANCE = 1.0;
+
+const app = {
+  role: null,
+  vid: null,
+  vehicles: [],
+  status: null,
+  state: null,
+  telemetry: null,
+  latency: null,
+  lastFrameMs: 0,
+  ws: null,
+  wsLive: false,
+  backoff: BACKOFF_MIN_MS,
+  reconnectTimer: null,
+  eventKeys: new Set(),
+  events: [],
+  energy: { armed: false, dist: 0, e0: null, last: null, epm: null },
+  busy: false,
+};
+
+// ---- messages and the event log ----------------------------------------------------------------------
+function report(text, level = "info") {
+  const m = $("message");
+  m.textContent = text;
+  m.className = `message ${level}`;
+}
+
+function refused(what, err) {
+  const detail = err instanceof ApiError ? err.detail : err.message;
+  const status = err instanceof ApiError && err.status ? ` (HTTP ${err.status})` : "";
+  let text = `${what} refused${status}: ${describeDetail(detail)}`;
+  if (detail && detail.holder) text += " — press “Take control” to take over";
+  report(text, "error");
+  logEvent({ wall: Date.now() / 1000, level: "error", topic: "console", text });
+}
+
+function eventKey(e) {
+  return `${e.wall}|${e.topic}|${e.text}`;
+}
+
+function logEvent(e) {
+  const key = eventKey(e);
+  if (app.eventKeys.has(key)) return;
+  app.eventKeys.add(key);
+  const li = document.createElement("li");
+  li.className = e.level || "info";
+  const t = document.createElement("span");
+  t.className = "t";
+  t.textContent = new Date((e.wall || Date.now() / 1000) * 1000).toLocaleTimeString([], { hour12: false });
+  const topic = document.createElement("span");
+  topic.className = "topic";
+  topic.textContent = e.topic || "event";
+  li.append(t, topic, document.createTextNode(e.text || ""));
+  const list = $("event-log");
+  // Newest first; the GET history can arrive after live events, so insert by time.
+  const wall = e.wall || 0;
+  let i = 0;
+  while (i < app.events.length && app.events[i] > wall) i++;
+  list.insertBefore(li, list.children[i] || null);
+  app.events.splice(i, 0, wall);
+  while (app.events.length > MAX_EVENTS) {
+    app.events.pop();
+    list.lastElementChild.remove();
+  }
+}
+
+function clearEvents() {
+  $("event-log").replaceChildren();
+  app.events = [];
+  app.eventKeys.clear();
+}
+
+async function loadEvents(vid) {
+  try {
+    const events = await get(`/api/vehicles/${encodeURIComponent(vid)}/events?limit=200`);
+    if (vid === app.vid) events.forEach(logEvent);
+  } catch (err) {
+    if (!(err instanceof ApiError && err.status === 404)) refused("events", err);
+  }
+}
+
+// ---- role ---------------------------------------------------------------------------------------
+async function loadRole() {
+  try {
+    const who = await get("/api/whoami");
+    app.role = who.role;
+  } catch {
+    app.role = null;
+  }
+  const operator = app.role === "operator";
+  const badge = $("role");
+  badge.textContent = operator ? "operator" : `read-only (${app.role === "viewer" ? "viewer token" : "no token"})`;
+  badge.className = `badge ${operator ? "ok" : "warn"}`;
+  badge.title = operator ? `operator; this tab's console id is ${consoleId}`
+    : "open the console with ?token=OPERATOR_TOKEN to command vehicles";
+  $("readonly-note").hidden = operator;
+  applyEnabled();
+}
+
+/** Command controls: only for an operator; the airframe switch also only while disarmed. */
+function applyEnabled() {
+  const operator = app.role === "operator";
+  const have = Boolean(app.vid);
+  document.querySelectorAll("button.cmd, .op, #btn-takeover, #btn-release, #sim-motor, #panel-sim input")
+    .forEach((el) => { el.disabled = !operator || !have || app.busy; });
+  const st = app.status;
+  const disarmed = st && st.mode === "disarmed" && !st.armed;
+  $("btn-airframe").disabled = !operator || !have || !disarmed || app.busy;
+  $("airframe-select").disabled = !operator || !have || app.busy;
+  $("btn-airframe").title = disarmed ? "the vehicle's processes restart with the chosen airframe"
+    : "only when the vehicle is disarmed";
+}
+
+// ---- vehicles -----------------------------------------------------------------------------------
+async function refreshVehicles() {
+  let list;
+  try {
+    list = await get("/api/vehicles");
+  } catch {
+    return;
+  }
+  app.vehicles = list;
+  const sel = $("vehicle-select");
+  const sig = list.map((v) => `${v.id}:${v.mode}:${v.online}`).join(",");
+  if (sel.dataset.sig !== sig) {
+    sel.dataset.sig = sig;
+    const keep = app.vid;
+    const opts = list.map((v) => new Option(`${v.id} — ${v.mode || "?"}${v.online ? "" : " (offline)"}`, v.id));
+    if (keep && !list.some((v) => v.id === keep)) opts.push(new Option(`${keep} — gone`, keep));
+    if (!opts.length) opts.push(new Option("(no vehicles)", ""));
+    sel.replaceChildren(...opts);
+    sel.value = keep || (list[0] ? list[0].id : "");
+  }
+  if (!app.vid && list.length) selectVehicle(list[0].id);
+  const v = list.find((x) => x.id === app.vid);
+  if (v) {
+    $("vehicle-summary").textContent = `${v.airframe || "?"} · ${v.controller || "?"}${v.online ? "" : " · offline"}`;
+    const ctl = $("st-control");
+    ctl.textContent = v.controlled_by == null ? "free" : v.controlled_by === consoleId ? "this console" : v.controlled_by;
+    ctl.className = `v ${v.controlled_by && v.controlled_by !== consoleId ? "warn-text" : ""}`;
+    if (!app.wsLive) {
+      // No live stream (no token, or reconnecting): fall back on the REST snapshot.
+      try {
+        const d = await get(`/api/vehicles/${encodeURIComponent(app.vid)}`);
+        if (d.status) onStatus(d.status);
+        if (d.state) onState(d.state);
+        if (d.telemetry) onTelemetry(d.telemetry);
+      } catch {
+        // the next poll tries again
+      }
+    }
+  }
+}
+
+function selectVehicle(vid) {
+  if (vid === app.vid) return;
+  app.vid = vid || null;
+  $("vehicle-select").value = vid || "";
+  app.status = app.state = app.telemetry = null;
+  app.latency = null;
+  app.energy = { armed: false, dist: 0, e0: null, last: null, epm: null };
+  plots.clear();
+  clearEvents();
+  applyEnabled();
+  connect();
+  if (vid) loadEvents(vid);
+}
+
+// ---- the live stream ----------------------------------------------------------------------------
+function setConn(text, level) {
+  const c = $("conn-state");
+  c.textContent = text;
+  c.className = `badge ${level || ""}`;
+}
+
+function connect() {
+  clearTimeout(app.reconnectTimer);
+  if (app.ws) {
+    const old = app.ws;
+    app.ws = null;
+    old.close();
+  }
+  app.wsLive = false;
+  if (!app.vid) {
+    setConn("no vehicle", "");
+    return;
+  }
+  if (!token) {
+    setConn("no live stream without a token (REST every 1.5 s)", "warn");
+    return;
+  }
+  const vid = app.vid;
+  const ws = new WebSocket(streamUrl(vid, STREAM_RATE));
+  app.ws = ws;
+  setConn("connecting…", "warn");
+  ws.onopen = () => {
+    if (app.ws === ws) setConn("stream open", "ok");
+  };
+  ws.onmessage = (e) => {
+    if (app.ws !== ws) return;
+    if (!app.wsLive) {
+      app.wsLive = true;
+      app.backoff = BACKOFF_MIN_MS;  // only a stream that delivers counts as recovered
+    }
+    app.lastFrameMs = Date.now();
+    let msg;
+    try {
+      msg = JSON.parse(e.data);
+    } catch {
+      return;
+    }
+    dispatch(msg);
+  };
+  ws.onclose = (e) => {
+    if (app.ws !== ws) return;
+    app.ws = null;
+    app.wsLive = false;
+    const wait = app.backoff;
+    app.backoff = Math.min(app.backoff * 2, BACKOFF_MAX_MS);
+    const why = e.reason ? `: ${e.reason}` : e.code ? ` (${e.code})` : "";
+    setConn(`stream closed${why}; reconnecting in ${(wait / 1000).toFixed(1)} s`, "bad");
+    app.reconnectTimer = setTimeout(() => {
+      if (app.vid === vid) connect();
+    }, wait);
+  };
+}
+
+function dispatch(msg) {
+  switch (msg.kind) {
+    case "state": onState(msg); break;
+    case "telemetry": onTelemetry(msg); break;
+    case "status": onStatus(msg); break;
+    case "event":
+    case "events": logEvent(msg); break;
+    default: break;
+  }
+}
+
+const norm = (v) => Math.hypot(v[0], v[1], v[2]);
+
+function onState(st) {
+  if (app.state && st.seq === app.state.seq && st.t === app.state.t) return;
+  app.state = st;
+  const lat = Date.now() / 1000 - st.wall;
+  app.latency = app.latency == null ? lat : 0.9 * app.latency + 0.1 * lat;
+  const en = app.energy;
+  if (en.armed && en.last) {
+    en.dist += Math.hypot(st.position[0] - en.last[0], st.position[1] - en.last[1], st.position[2] - en.last[2]);
+  }
+  en.last = st.position;
+  const x = st.wall * 1000;
+  plots.add("poserr", x, [st.position_error]);
+  plots.add("altitude", x, [st.position[2], st.ref_position[2]]);
+  plots.add("speed", x, [norm(st.velocity), norm(st.ref_velocity)]);
+}
+
+function onTelemetry(tel) {
+  if (app.telemetry && tel.seq === app.telemetry.seq && tel.t === app.telemetry.t) return;
+  app.telemetry = tel;
+  const en = app.energy;
+  if (en.armed && en.e0 == null) en.e0 = tel.energy;
+  en.epm = en.armed && en.e0 != null && en.dist >= EPM_MIN_DISTANCE ? (tel.energy - en.e0) / en.dist : en.epm;
+  const x = tel.wall * 1000;
+  plots.add("thrust", x, tel.motor_thrust);
+  plots.add("battery", x, [tel.battery_voltage, tel.battery_current]);
+  plots.add("power", x, [tel.power]);
+  plots.add("epm", x, [en.armed ? en.epm : null]);
+  plots.add("lift", x, [tel.wing_lift_share == null ? null : 100 * tel.wing_lift_share]);
+  plots.add("indi", x, [norm(tel.indi_residual)]);
+}
+
+function onStatus(st) {
+  const prev = app.status;
+  app.status = st;
+  const en = app.energy;
+  if (st.armed && !en.armed) {
+    // A new flight: energy and distance count from the arming.
+    en.dist = 0;
+    en.epm = null;
+    en.e0 = app.telemetry ? app.telemetry.energy : null;
+  }
+  en.armed = st.armed;
+  if (!prev || prev.mode !== st.mode || prev.armed !== st.armed) applyEnabled();
+  if (!prev || prev.airframe !== st.airframe) {
+    // Show the airframe the vehicle flies, unless the operator is choosing another one.
+    const sel = $("airframe-select");
+    if (document.activeElement !== sel && [...sel.options].some((o) => o.value === st.airframe)) {
+      sel.value = st.airframe;
+      sel.dispatchEvent(new Event("change"));
+    }
+  }
+}
+
+// ---- the status strip (redrawn with the plots, not per frame) ---------------------------------------------
+function setCell(id, text, level) {
+  const el = $(id);
+  el.textContent = text;
+  el.className = `v ${level ? `${level}-text` : ""}`;
+}
+
+function ageCell(id, age, warn, bad) {
+  if (age == null) return setCell(id, "–", "warn");
+  const text = age < 1 ? `${Math.round(age * 1000)} ms` : `${age.toFixed(1)} s`;
+  setCell(id, text, age > bad ? "bad" : age > warn ? "warn" : "ok");
+}
+
+function renderStatus() {
+  const st = app.status;
+  const tel = app.telemetry;
+  if (app.wsLive && Date.now() - app.lastFrameMs > STALE_MS) setConn("stream open, no data for 3 s", "warn");
+  else if (app.wsLive) setConn("live", "ok");
+  if (st) {
+    const failsafe = st.mode.startsWith("failsafe") || st.mode === "killed";
+    setCell("st-mode", st.mode, failsafe ? "bad" : st.mode === "disarmed" ? "" : "ok");
+    setCell("st-armed", st.armed ? "ARMED" : "disarmed", st.armed ? "warn" : "");
+    ageCell("st-link", st.fc_link_age, 1.2, 1.5);
+    ageCell("st-mocap", st.mocap_age, 0.1, 0.25);
+    ageCell("st-gcs", st.gcs_age, 0.3, 0.5);
+    setCell("st-traj", st.trajectory || "none", "");
+    renderReadiness(st);
+  }
+  if (tel) {
+    const v = tel.battery_voltage;
+    const pct = Math.max(0, Math.min(1, (v / CELLS - CELL_EMPTY) / (CELL_FULL - CELL_EMPTY))) * 100;
+    setCell("st-battery", `${v.toFixed(2)} V · ~${pct.toFixed(0)} %`, pct < 20 ? "bad" : pct < 40 ? "warn" : "ok");
+    const r = norm(tel.indi_residual);
+    setCell("st-indi", `${r.toFixed(2)} N m`, r > 4 ? "bad" : r > 2 ? "warn" : "ok");
+  }
+  if (app.latency != null) ageCell("st-latency", app.latency, 0.1, 0.5);
+}
+
+function renderReadiness(st) {
+  const badge = $("readiness");
+  const list = $("arming-failures");
+  const sig = `${st.mode}|${st.armed}|${st.arming_failures.join("|")}|${st.latched.join("|")}`;
+  if (list.dataset.sig === sig) return;
+  list.dataset.sig = sig;
+  const items = st.arming_failures.map((f) => {
+    // Supervisor reasons read "check: why"; the check name leads.
+    const i = f.indexOf(": ");
+    const li = document.createElement("li");
+    if (i > 0) {
+      const b = document.createElement("b");
+      b.textContent = f.slice(0, i);
+      li.append(b, document.createTextNode(` ${f.slice(i + 2)}`));
+    } else {
+      li.textContent = f;
+    }
+    return li;
+  });
+  for (const l of st.latched) {
+    const li = document.createElement("li");
+    li.textContent = `latched failsafe: ${l}`;
+    items.push(li);
+  }
+  list.replaceChildren(...items);
+  if (st.armed) {
+    badge.textContent = "armed";
+    badge.className = "badge warn";
+  } else if (st.arming_failures.length) {
+    badge.textContent = `not ready (${st.arming_failures.length})`;
+    badge.className = "badge bad";
+  } else {
+    badge.textContent = "ready";
+    badge.className = "badge ok";
+  }
+}
+
+// ---- commands -----------------------------------------------------------------------------------
+async function command(verb) {
+  const vid = app.vid;
+  if (!vid) return;
+  try {
+    const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/${verb}`);
+    report(`${verb}: ${r.reason || "accepted"} (mode ${r.mode})`, "ok");
+  } catch (err) {
+    refused(verb, err);
+  }
+}
+
+function initCommands() {
+  for (const btn of document.querySelectorAll("button.cmd")) {
+    const verb = btn.dataset.verb;
+    if (btn.classList.contains("hold")) {
+      holdToConfirm(btn, () => command(verb),
+        (ms) => report(`${verb}: not sent — hold the button for 1 s to confirm (held ${(ms / 1000).toFixed(1)} s)`,
+          "info"));
+    } else {
+      btn.addEventListener("click", () => command(verb));
+    }
+  }
+  $("btn-takeover").addEventListener("click", async () => {
+    try {
+      const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/control`, { takeover: true });
+      report(`control of ${r.vehicle}: this console (${r.controlled_by})`, "ok");
+    } catch (err) {
+      refused("take control", err);
+    }
+  });
+  $("btn-release").addEventListener("click", async () => {
+    try {
+      const r = await del(`/api/vehicles/${encodeURIComponent(app.vid)}/control`);
+      report(r.released ? `released control of ${r.vehicle}` : `this console did not hold ${r.vehicle}`, "info");
+    } catch (err) {
+      refused("release control", err);
+    }
+  });
+}
+
+async function simSend(body, what, error, quiet) {
+  if (error) {
+    report(`sim ${what}: ${error}`, "error");
+    return false;
+  }
+  try {
+    const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/sim`, body);
+    // The simulator answers 200 with accepted false when it refuses (e.g. a bad motor number).
+    if (r && r.accepted === false) {
+      refused(`sim ${what}`, new ApiError(200, r.reason, "POST", "sim"));
+      return false;
+    }
+    if (!quiet) report(`sim ${what}: applied`, "ok");
+    return true;
+  } catch (err) {
+    refused(`sim ${what}`, err);
+    return false;
+  }
+}
+
+async function initAirframes() {
+  let list = [];
+  try {
+    list = await get("/api/airframes");
+  } catch (err) {
+    refused("airframes", err);
+  }
+  const sel = $("airframe-select");
+  sel.replaceChildren(...list.map((a) => new Option(a.name, a.name)));
+  if (app.status) sel.value = app.status.airframe;
+  const describe = () => {
+    const a = list.find((x) => x.name === sel.value);
+    $("airframe-info").textContent = a ? `${a.description}` : "";
+  };
+  sel.addEventListener("change", describe);
+  describe();
+  $("btn-airframe").addEventListener("click", async () => {
+    const vid = app.vid;
+    const airframe = sel.value;
+    app.busy = true;
+    applyEnabled();
+    report(`switching ${vid} to ${airframe}: its processes restart…`, "info");
+    try {
+      const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/source`, { airframe });
+      report(`${vid} now flies ${r.airframe} (${r.controller})`, "ok");
+      logEvent({ wall: Date.now() / 1000, level: "info", topic: "console", text: `airframe switched to ${r.airframe}` });
+    } catch (err) {
+      refused("airframe switch", err);
+    } finally {
+      app.busy = false;
+      applyEnabled();
+    }
+  });
+}
+
+const VIEW3D_KEY = "xwing.view3d";
+
+function initView3d() {
+  const frame = $("view3d");
+  const toggle = $("view3d-toggle");
+  const src = frame.dataset.src;
+  // Software WebGL (no GPU) can take a whole core: the operator may pause the view; the choice is kept.
+  const show = (on) => {
+    toggle.checked = on;
+    localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
+    $("view3d-paused").hidden = on;
+    frame.hidden = !on;
+    const want = on ? src : "about:blank";
+    if (frame.getAttribute("src") !== want) frame.setAttribute("src", want);
+  };
+  toggle.addEventListener("change", () => show(toggle.checked));
+  show(localStorage.getItem(VIEW3D_KEY) !== "off");
+  frame.addEventListener("load", () => {
+    if (!toggle.checked) return;
+    // Same origin: a JSON 404 body in the frame means the gcs runs without the 3D view.
+    let off = false;
+    try {
+      const body = frame.contentDocument && frame.contentDocument.body;
+      off = Boolean(body) && /"detail"\s*:/.test(body.textContent || "") && !frame.contentDocument.querySelector("script");
+    } catch {
+      off = false;
+    }
+    frame.hidden = off;
+    $("view3d-off").hidden = !off;
+  });
+}
+
+// ---- start ----------------------------------------------------------------------------------------
+const plots = new LivePlots($("live-plots"));
+const trajectory = new TrajectoryPanel({
+  post,
+  vehicle: () => app.vid,
+  position: () => (app.state ? app.state.position.map((x) => Math.round(x * 1e4) / 1e4) : null),
+  airframe: () => (app.status ? app.status.airframe : null),
+  report,
+  refused,
+});
+
+async function main() {
+  initView3d();
+  initCommands();
+  initSimPanel({ send: simSend });
+  $("vehicle-select").addEventListener("change", (e) => selectVehicle(e.target.value));
+  applyEnabled();
+  await loadRole();
+  get("/api/builtins").then((c) => trajectory.setCatalog(c)).catch((err) => refused("built-ins", err));
+  initAirframes();
+  await refreshVehicles();
+  setInterval(refreshVehicles, VEHICLES_PERIOD_MS);
+  // Process events (restarts, exits) reach only the gcs's history, not the stream: poll it too.
+  setInterval(() => app.vid && loadEvents(app.vid), EVENTS_PERIOD_MS);
+  setInterval(() => {
+    if (!document.hidden) renderStatus();
+  }, RENDER_PERIOD_MS);
+  plots.start((hz) => {
+    $("live-rate").textContent = `${hz.toFixed(1)} Hz`;
+  });
+}
+
+main();
