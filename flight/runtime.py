@@ -15,7 +15,7 @@ import time
 from collections import deque
 
 from flight import schemas as S
-from flight.airframe import Airframe
+from flight.airframe import GRAVITY, Airframe
 from flight.bus import Bus
 from flight.control.controller import Controller
 from flight.control.estimator import Estimator
@@ -257,6 +257,7 @@ class FlightProcess:
                 self.link.send(self.codec.motors(msg.t, self.commands))
             elif action == Action.IDLE:
                 self.ctrl.reset()
+                self.last_out = None  # telemetry must not show the last flight's thrusts on the ground
                 self.commands = (0.0, 0.0, 0.0, 0.0)
                 self.link.send(self.codec.motors(msg.t, self.commands))
         self.proc_times.append(time.perf_counter() - t0)
@@ -295,7 +296,11 @@ class FlightProcess:
                 motor_thrust=o.thrust if o else (0.0,) * 4, saturated=o.saturated if o else (False,) * 4,
                 battery_voltage=self.voltage, battery_current=self.current, power=self.voltage * self.current,
                 energy=self.energy, aero_accel=o.aero_accel if o else (0.0,) * 3,
-                indi_residual=o.residual if o else (0.0,) * 3, loop_p50_ms=1e3 * pt[len(pt) // 2],
+                indi_residual=o.residual if o else (0.0,) * 3,
+                # The share of the weight the air carries, from the controller's aero estimate (6.3): on the
+                # real vehicle as in the sim, no wing model needed (it includes the small body-drag part).
+                wing_lift_share=o.aero_accel[2] / GRAVITY if o and o.aero_active else None,
+                loop_p50_ms=1e3 * pt[len(pt) // 2],
                 loop_p99_ms=1e3 * pt[min(len(pt) - 1, int(0.99 * len(pt)))], imu_missed=self.imu_missed,
                 imu_received=self.imu_received)))
         status_key = (self.sup.mode, tuple(sorted(self.sup.latched)))

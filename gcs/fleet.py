@@ -116,6 +116,22 @@ class Fleet:
             except Exception:  # noqa: BLE001 - one broken listener must not starve the others
                 pass
 
+    def inject_event(self, vid: str, level: str, topic: str, text: str) -> None:
+        """An event of the gcs's own about a vehicle (a process crash), stored and streamed like the vehicle's."""
+        ev = {"kind": "event", "vehicle": vid, "seq": 0, "t": time.monotonic(), "wall": time.time(),
+              "level": level, "topic": topic, "text": text[:500]}
+        with self._lock:
+            v = self.vehicles.get(vid)
+            if v is not None:
+                v.events.append(ev)
+            listeners = list(self._listeners)
+        payload = json.dumps(ev).encode()
+        for fn in listeners:
+            try:
+                fn(vid, "events", payload)
+            except Exception:  # noqa: BLE001
+                pass
+
     def add_listener(self, fn: Listener) -> None:
         with self._lock:
             self._listeners.append(fn)

@@ -200,6 +200,7 @@ def create_app(gcs: Gcs) -> FastAPI:
         for p in sorted(AIRFRAME_DIR.glob("*.toml")):
             af = get_airframe(p.stem)
             out.append({"name": af.name, "description": af.params.description, "mass": af.mass,
+                        "cells": af.params.battery.cells,
                         "max_thrust_per_motor": af.thrust_map.max_thrust(af.params.rotor.v_ref)})
         return out
 
@@ -328,7 +329,7 @@ def create_app(gcs: Gcs) -> FastAPI:
         if spec is not None and not spec.simulated:
             raise HTTPException(409, detail=f"vehicle '{vid}' flies a real FC link: no simulator to control")
         try:
-            return gcs.fleet.sim_control(vid, req)
+            return _reply_or_raise(gcs.fleet.sim_control(vid, req))
         except CommandTimeout as err:
             raise HTTPException(504, detail=str(err)) from None
 

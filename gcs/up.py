@@ -127,10 +127,8 @@ class GroundStation:
 
     def _process_event(self, vid: str, level: str, text: str) -> None:
         print(f"xwing gcs: {vid}: {text}", file=sys.stderr)
-        v = self.fleet.get(vid) if self.fleet else None
-        if v is not None:
-            v.events.append({"kind": "event", "vehicle": vid, "level": level, "topic": "process", "text": text,
-                             "wall": time.time(), "seq": 0, "t": time.monotonic()})
+        if self.fleet is not None:
+            self.fleet.inject_event(vid, level, "process", text)
 
     def _to_scene(self, vid: str, kind: str, payload: bytes) -> None:
         import json
