@@ -6,8 +6,8 @@
    3 g circle reference, in the saturated regime the circle drives it into, against rotorpy's
    ``SE3Control.update`` (its Hummingbird, `pip install -e '.[bench]'`). Median over R repeats of N calls.
 2. Lockstep closed loop: the 3 g circle experiment (plant at 1 kHz, estimator and controller at 500 Hz,
-   noise, delays and metrics on), reported as a real-time factor, beside rotorpy's own closed loop (its
-   Multirotor + SE3Control at 1 kHz over a circle of the same duration).
+   noise, delays and metrics on), reported as a real-time factor (median of at least three runs), beside
+   rotorpy's own closed loop (its Multirotor + SE3Control at 1 kHz over a circle of the same duration).
 """
 
 from __future__ import annotations
@@ -97,7 +97,8 @@ def main(argv=None) -> int:
         return 2
     ours = [time_ours(args.ticks) for _ in range(args.repeats)]
     peer = [p for p in (time_rotorpy_controller(max(100, args.ticks // 4)) for _ in range(args.repeats)) if p]
-    lock = [lockstep_factor() for _ in range(max(1, args.repeats // 2))]
+    # At least three closed-loop runs: one run on these shared machines can be off by a third.
+    lock = [lockstep_factor() for _ in range(max(3, args.repeats // 2))]
     res = {"controller_us_median": statistics.median(ours), "controller_target_us": 20.0,
            "lockstep_realtime_factor_median": statistics.median(lock), "lockstep_target": 20.0}
     if peer:

@@ -2,7 +2,7 @@
 
     python bench/bench_plant.py [--steps N] [--repeats R] [--json]
 
-xwing: the baseline X-wing with every effect on (4 wings x 4 strips over the full polar, rotor lag, inflow,
+xwing: the baseline X-wing with every effect on (4 wings x 3 strips over the full polar, rotor lag, inflow,
 H-force, Glauert power, battery, turbulence and a gust, IMU noise/bias/vibration, ESC delay line, mocap).
 rotorpy (the peer; `pip install -e '.[bench]'`): Multirotor.step of its Hummingbird with aero on, the
 solve_ivp integration it ships with, one 1 ms step at a time. Each side is timed R times; the best

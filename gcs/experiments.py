@@ -191,24 +191,21 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         n_imu += 1
         if imu_every > 1:
             if sens.mocap_new:
-                mc = sens.mocap
-                est.correct(mc.t, mc.position, mc.q_wxyz)
+                est.correct(*sens.mocap)  # (capture time, position, attitude)
             if n_imu < ratio:
                 continue
             imu = sens.imu
             accel, gyro = imu.accel, imu.gyro
         else:  # 1 kHz IMU: average the samples of one controller tick, as the FC emulator does
-            imu = sens.imu
-            a_, g_ = imu.accel, imu.gyro
-            ax_s += a_[0]
-            ay_s += a_[1]
-            az_s += a_[2]
-            gx_s += g_[0]
-            gy_s += g_[1]
-            gz_s += g_[2]
+            _, (ax, ay, az), (gx, gy, gz) = sens.imu
+            ax_s += ax
+            ay_s += ay
+            az_s += az
+            gx_s += gx
+            gy_s += gy
+            gz_s += gz
             if sens.mocap_new:
-                mc = sens.mocap
-                est.correct(mc.t, mc.position, mc.q_wxyz)
+                est.correct(*sens.mocap)  # (capture time, position, attitude)
             if n_imu < ratio:
                 continue
             inv = 1.0 / n_imu
@@ -224,9 +221,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         ref = reference(tr)
         esc = sens.esc
         if esc is not None:
-            r_ = esc.rpm
-            krpm = (r_[0] * 1e-3, r_[1] * 1e-3, r_[2] * 1e-3, r_[3] * 1e-3)
-            volt = esc.voltage
+            _, (n0, n1, n2, n3), volt, _ = esc
+            krpm = (n0 * 1e-3, n1 * 1e-3, n2 * 1e-3, n3 * 1e-3)
         else:
             krpm = tuple(plant.rotors.krpm)
             volt = plant.battery.voltage
@@ -259,11 +255,10 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             a2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
             if a2 > a_max:
                 a_max = a2
-            s_ = out.saturated
-            if s_[0] or s_[1] or s_[2] or s_[3]:
+            if any(out.saturated):
                 sat += 1
-            r = out.residual
-            res2 += r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+            rx, ry, rz = out.residual
+            res2 += rx * rx + ry * ry + rz * rz
             if last_p is not None:
                 dist += math.sqrt((pt[0] - last_p[0]) ** 2 + (pt[1] - last_p[1]) ** 2 + (pt[2] - last_p[2]) ** 2)
             last_p = (pt[0], pt[1], pt[2])

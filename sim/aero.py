@@ -106,6 +106,7 @@ class Wings:
         offset = math.pi * inv_step
         atan2 = math.atan2
         sqrt = math.sqrt
+        to_int = int
         z = self.z_qc
         chord = self.chord
         strips = self.strips
@@ -120,35 +121,39 @@ class Wings:
             vn_m = vn_base + wzs * mid_r
             vc_m = vz - mid_r * wn
             tab = tables[bisect_right(edges, vn_m * vn_m + vc_m * vc_m)]
-            s_fc = s_fn = s_rfc = s_rfn = s_m = 0.0
+            # The strip loop runs on u = -v_n (what atan2 takes) and sums -F_chord; both negations are exact,
+            # so the sums are the same bit for bit as with v_n and F_chord.
+            u_base = -vn_base
+            u_rate = -wzs
+            s_gc = s_fn = s_rgc = s_rfn = s_m = 0.0
             for r, kj in strips:
-                vn = vn_base + wzs * r
+                u = u_base + u_rate * r
                 vc = vz - r * wn
-                v2 = vn * vn + vc * vc
-                x = atan2(-vn, vc) * inv_step + offset
-                i = int(x)
+                v2 = u * u + vc * vc
+                x = atan2(u, vc) * inv_step + offset
+                i = to_int(x)
                 f = x - i
                 l0, dl, d0, dd, m0, dm = tab[i]
                 cl = l0 + f * dl
                 cd = d0 + f * dd
                 s_m += kj * (m0 + f * dm) * v2
                 kq = kj * sqrt(v2)
-                f_c = -kq * (cl * vn + cd * vc)
-                f_n = kq * (cl * vc - cd * vn)
-                s_fc += f_c
+                g_c = kq * (cd * vc - cl * u)
+                f_n = kq * (cl * vc + cd * u)
+                s_gc += g_c
                 s_fn += f_n
-                s_rfc += r * f_c
+                s_rgc += r * g_c
                 s_rfn += r * f_n
             wfx = s_fn * nx
             wfy = s_fn * ny
             if detail:
                 self._mid_flow.append((vn_m, vc_m))
-                self._wing_force.append((wfx, wfy, s_fc))
+                self._wing_force.append((wfx, wfy, -s_gc))
             fx += wfx
             fy += wfy
-            fz += s_fc
+            fz -= s_gc
             pitch = sig * (z * s_fn + chord * s_m)
-            mx += -sig * s_rfc * nx - pitch * ax
-            my += -sig * s_rfc * ny - pitch * ay
+            mx += sig * s_rgc * nx - pitch * ax
+            my += sig * s_rgc * ny - pitch * ay
             mz += sig * s_rfn
         return fx, fy, fz, mx, my, mz

@@ -75,5 +75,6 @@ class Battery:
         self.voltage = v
         dq = i * dt
         self.used_coulombs += dq
-        self.soc = max(0.0, self.soc - dq / self.capacity_c)
+        soc = self.soc - dq / self.capacity_c
+        self.soc = soc if soc > 0.0 else 0.0
         return v

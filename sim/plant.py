@@ -100,6 +100,9 @@ class Plant:
         J = airframe.inertia
         self.J = J
         self.Jinv = _inv3(J)
+        self._J_flat = tuple(x for row in J for x in row)
+        self._Jinv_flat = tuple(x for row in self.Jinv for x in row)
+        """J and its inverse row-major, for the per-step rotation (the airframe's inertia is fixed)."""
         self.wings = Wings(airframe, cfg.strips) if (airframe.params.wing is not None and cfg.aero) else None
         self.rotors = Rotors(airframe)
         self.rotors.aero = cfg.aero
@@ -129,6 +132,7 @@ class Plant:
         self.w = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, -self.g]
         self.on_ground = cfg.ground
+        self._ground = cfg.ground
         self.wind_now = (0.0, 0.0, 0.0)
         self.wing_force = (0.0, 0.0, 0.0)
         self.wing_moment = (0.0, 0.0, 0.0)
@@ -181,11 +185,12 @@ class Plant:
         by = r01 * ax_ + r11 * ay_ + r21 * az_
         bz = r02 * ax_ + r12 * ay_ + r22 * az_
         wx, wy, wz = w
+        battery = self.battery
         # Forces and moments in the body frame.
-        fx, fy, fz, mx, my, mz, p_elec = self.rotors.step(
-            commands, armed, self.battery.voltage, dt, bx, by, bz, wx, wy, wz)
-        if self.wings is not None:
-            afx, afy, afz, amx, amy, amz = self.wings.forces(bx, by, bz, wx, wy, wz)
+        fx, fy, fz, mx, my, mz, p_elec = self.rotors.step(commands, armed, battery.voltage, dt, bx, by, bz, wx, wy, wz)
+        wings = self.wings
+        if wings is not None:
+            afx, afy, afz, amx, amy, amz = wings.forces(bx, by, bz, wx, wy, wz)
             self.wing_force = (afx, afy, afz)
             self.wing_moment = (amx, amy, amz)
             fx += afx
@@ -207,7 +212,7 @@ class Plant:
         # Battery.
         p_elec += self.avionics_power
         self.power = p_elec
-        self.battery.step(p_elec, dt)
+        battery.step(p_elec, dt)
         self.energy += p_elec * dt
         # Translation: world acceleration, trapezoidal position update.
         inv_m = 1.0 / self.mass
@@ -225,16 +230,17 @@ class Plant:
             self._R = quat_to_matrix(*self.q)
         else:
             self.on_ground = False
-            vx1, vy1, vz1 = v[0] + awx * dt, v[1] + awy * dt, v[2] + awz * dt
-            px1 = p[0] + 0.5 * (v[0] + vx1) * dt
-            py1 = p[1] + 0.5 * (v[1] + vy1) * dt
-            pz1 = p[2] + 0.5 * (v[2] + vz1) * dt
+            vx0, vy0, vz0 = v
+            vx1, vy1, vz1 = vx0 + awx * dt, vy0 + awy * dt, vz0 + awz * dt
+            px1 = p[0] + 0.5 * (vx0 + vx1) * dt
+            py1 = p[1] + 0.5 * (vy0 + vy1) * dt
+            pz1 = p[2] + 0.5 * (vz0 + vz1) * dt
             self.a = [awx, awy, awz]
-            if self.cfg.ground and pz1 <= self.rest_height:
+            if self._ground and pz1 <= self.rest_height:
                 # Touch-down: the feet stop the vertical motion.
                 pz1 = self.rest_height
                 self.on_ground = True
-                self.a = [awx, awy, (0.0 - v[2]) / dt]
+                self.a = [awx, awy, (0.0 - vz0) / dt]
                 vz1 = 0.0
             self.p = [px1, py1, pz1]
             self.v = [vx1, vy1, vz1]
@@ -243,8 +249,8 @@ class Plant:
         self._sense()
 
     def _rotate(self, mx: float, my: float, mz: float, dt: float) -> None:
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.J
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self.Jinv
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._J_flat
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = self._Jinv_flat
         wx, wy, wz = self.w
         # Body angular momentum and the implicit midpoint Pi_m = Pi + dt/2 (Pi_m x w_m + tau).
         p0x = j00 * wx + j01 * wy + j02 * wz
@@ -280,18 +286,22 @@ class Plant:
     def _sense(self) -> None:
         t = self.t
         s = self.sensors
-        r = self._R
-        ax, ay, az = self.a[0], self.a[1], self.a[2] + self.g
-        spec = (r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
-                r[2] * ax + r[5] * ay + r[8] * az)
+        rotors = self.rotors
         self._imu_count += 1
         if self._imu_count >= self._imu_every:
             self._imu_count = 0
-            s.sample_imu(t, self._imu_dt, spec, self.w, self.rotors.krpm, self.rotors.angle)
+            r = self._R
+            a = self.a
+            ax, ay, az = a[0], a[1], a[2] + self.g
+            spec = (r[0] * ax + r[3] * ay + r[6] * az, r[1] * ax + r[4] * ay + r[7] * az,
+                    r[2] * ax + r[5] * ay + r[8] * az)
+            s.sample_imu(t, self._imu_dt, spec, self.w, rotors.krpm, rotors.angle)
         if t + 1e-9 >= self._next_esc:
             self._next_esc += self.esc_period
-            s.sample_esc(t, self.rotors.krpm, self.battery.voltage, self.battery.current)
-        if s.mocap_queue or t + 1e-9 >= s.next_mocap:
+            b = self.battery
+            s.sample_esc(t, rotors.krpm, b.voltage, b.current)
+        # The same tests as inside sample_mocap, so that the call is skipped exactly when it would do nothing.
+        if t + 1e-9 >= s.next_mocap or s.mocap_oldest <= t - s.mocap_latency + 1e-9:
             s.sample_mocap(t, self.p, self.q)
         else:
             s.mocap_new = False

@@ -22,6 +22,7 @@ import math
 from flight.airframe import RHO_AIR, Airframe
 
 KRPM_TO_RAD_S = 1000.0 * 2.0 * math.pi / 60.0
+TWO_PI = 2.0 * math.pi
 
 
 def induced_velocity(thrust: float, v_axial: float, v_edge: float, area: float, guess: float = -1.0) -> float:
@@ -67,6 +68,12 @@ class Rotors:
         j0 = rp.zero_thrust_advance_ratio
         self.inflow_k = 0.0 if j0 <= 0.0 else 1.0 / (j0 * rp.prop_diameter * 1000.0 / 60.0)
         self.geom = tuple((m.position, m.thrust_axis, m.spin) for m in airframe.motors)
+        self._motors = tuple((i, *pos, *axis, spin) for i, (pos, axis, spin) in enumerate(self.geom))
+        """Per motor (index, position x y z, thrust axis x y z, spin), flat for the per-step loop."""
+        tm = self.tm
+        self._map = (tm.a, tm.b, tm.c, self.k0, tm.v_ref, tm.rpm_slope, tm.rpm_offset)
+        """The thrust and speed maps' constants (the map is frozen)."""
+        self.inv_tip = 1.0 / self.tip_radius
         self.krpm = [0.0, 0.0, 0.0, 0.0]
         self.v_induced = [0.0, 0.0, 0.0, 0.0]
         self.angle = [0.0, 0.0, 0.0, 0.0]
@@ -120,26 +127,25 @@ class Rotors:
             self._lag_dt = dt
             self._lag = 1.0 - math.exp(-dt / self.tau)
         lag = self._lag
-        tm = self.tm
-        ta, tb, tc, k0 = tm.a, tm.b, tm.c, self.k0
-        vscale = voltage / tm.v_ref
-        slope, offset = tm.rpm_slope, tm.rpm_offset
+        ta, tb, tc, k0, v_ref, slope, offset = self._map
+        vscale = voltage / v_ref
         sqrt = math.sqrt
+        to_rad = KRPM_TO_RAD_S
         k_prof, inv2 = self.k_profile, self.inv_2rhoa
         c_h, i_r, aero = self.c_h, self.i_r, self.aero
         krpm, vind, thrusts, powers, loss, angles = (self.krpm, self.v_induced, self.thrust,
                                                      self.shaft_power, self.thrust_loss, self.angle)
-        inv_tip = 1.0 / self.tip_radius
+        inv_tip = self.inv_tip
         inflow_k = self.inflow_k
         fx = fy = fz = mx = my = mz = 0.0
         p_total = 0.0
-        two_pi = 2.0 * math.pi
-        for i, ((px, py, pz), (tx, ty, tz), spin) in enumerate(self.geom):
+        two_pi = TWO_PI
+        for i, px, py, pz, tx, ty, tz, spin in self._motors:
             k_old = krpm[i]
             k_ss = (slope * commands[i] + offset) * vscale if spinning else 0.0
             k = k_old + (k_ss - k_old) * lag
             krpm[i] = k
-            omega = k * KRPM_TO_RAD_S
+            omega = k * to_rad
             angles[i] = (angles[i] + spin * omega * dt) % two_pi
             t_static = ((ta * k + tb) * k + tc) if k > k0 else 0.0
             # Local air velocity at the rotor: v + omega x p.
@@ -166,7 +172,9 @@ class Rotors:
                 # Glauert inflow: one Newton step a tick from the last tick's value (quadratic convergence
                 # and a 1 ms step keep it within 1e-6 of the root in flight; trim iterates to convergence).
                 c = t * inv2
-                v = vind[i] if vind[i] > 0.0 else sqrt(c)
+                v = vind[i]
+                if v <= 0.0:
+                    v = sqrt(c)
                 u = va + v
                 s = sqrt(ve * ve + u * u)
                 v -= (v * s - c) / (s + v * u / s if s > 1e-9 else 1.0)
@@ -181,7 +189,7 @@ class Rotors:
                 p = k_prof * t_static * sqrt(t_static)
             powers[i] = p
             p_total += p
-            q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * KRPM_TO_RAD_S / dt
+            q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * to_rad / dt
             q *= spin
             mx += py * rfz - pz * rfy + q * tx
             my += pz * rfx - px * rfz + q * ty

@@ -108,10 +108,16 @@ class Sensors:
         self._walk = (0.0, 0.0)
         self._walk_n = 0
         self.inv_hover_k2 = 1.0 / (hover_krpm * hover_krpm)
+        self._imu_gains = (params.accel_vibration, params.gyro_vibration, params.accel_noise, params.gyro_noise)
         self.esc_queue: deque[EscSample] = deque()
         self.mocap_queue: deque[MocapSample] = deque()
         self.mocap_period = 1.0 / params.mocap_rate
+        self.mocap_latency = params.mocap_latency
         self.next_mocap = 0.0
+        """Time of the next pose capture [s]."""
+        self.mocap_oldest = math.inf
+        """Capture time of the oldest pose still in flight (inf: none) [s]; with :attr:`next_mocap`, it tells
+        the plant whether :meth:`sample_mocap` has anything to do this step."""
         self.mocap_lost = False
         """Fault: no mocap samples while set."""
         self.mocap_offset = (0.0, 0.0, 0.0)
@@ -147,19 +153,18 @@ class Sensors:
             gbias[0] += sg * gb()
             gbias[1] += sg * gb()
             gbias[2] += sg * gb()
-        vx = vy = vz = 0.0
+        # Vibration: each motor shakes at its own phase, with an amplitude growing as its speed squared.
         cos, sin = math.cos, math.sin
         inv = self.inv_hover_k2
-        for i in range(4):
-            k = krpm[i]
-            ang = angles[i]
-            amp = k * k * inv
-            c, s = cos(ang), sin(ang)
-            vx += amp * c
-            vy += amp * s
-            vz += amp * (c * s)
-        av, gv = p.accel_vibration, p.gyro_vibration
-        an, gn = p.accel_noise, p.gyro_noise
+        k0, k1, k2, k3 = krpm
+        p0, p1, p2, p3 = angles
+        a0, a1, a2, a3 = k0 * k0 * inv, k1 * k1 * inv, k2 * k2 * inv, k3 * k3 * inv
+        c0, c1, c2, c3 = cos(p0), cos(p1), cos(p2), cos(p3)
+        s0, s1, s2, s3 = sin(p0), sin(p1), sin(p2), sin(p3)
+        vx = a0 * c0 + a1 * c1 + a2 * c2 + a3 * c3
+        vy = a0 * s0 + a1 * s1 + a2 * s2 + a3 * s3
+        vz = a0 * (c0 * s0) + a1 * (c1 * s1) + a2 * (c2 * s2) + a3 * (c3 * s3)
+        av, gv, an, gn = self._imu_gains
         self.imu = ImuSample(
             t,
             (accel[0] + ab[0] + av * vx + an * g(),
@@ -172,21 +177,25 @@ class Sensors:
 
     def sample_esc(self, t, krpm, voltage, current) -> None:
         p = self.p
+        k0, k1, k2, k3 = krpm
         if p.noise:
             g = self.n_esc
             sr = p.esc_rpm_noise
-            r0, r1, r2, r3 = (1000.0 * krpm[0] + sr * g(), 1000.0 * krpm[1] + sr * g(),
-                              1000.0 * krpm[2] + sr * g(), 1000.0 * krpm[3] + sr * g())
+            r0, r1, r2, r3 = (1000.0 * k0 + sr * g(), 1000.0 * k1 + sr * g(), 1000.0 * k2 + sr * g(),
+                              1000.0 * k3 + sr * g())
             rpm = (r0 if r0 > 0.0 else 0.0, r1 if r1 > 0.0 else 0.0, r2 if r2 > 0.0 else 0.0,
                    r3 if r3 > 0.0 else 0.0)
             voltage += p.esc_voltage_noise * g()
             current += p.esc_current_noise * g()
         else:
-            rpm = (1000.0 * krpm[0], 1000.0 * krpm[1], 1000.0 * krpm[2], 1000.0 * krpm[3])
+            rpm = (1000.0 * k0, 1000.0 * k1, 1000.0 * k2, 1000.0 * k3)
         q = self.esc_queue
         q.append(EscSample(t, rpm, voltage, current))  # type: ignore[arg-type]
-        while q and q[0].t <= t - p.esc_delay + 1e-9:
+        due = t - p.esc_delay + 1e-9
+        while q[0].t <= due:
             self.esc = q.popleft()
+            if not q:
+                break
 
     def sample_mocap(self, t, position, q_wxyz) -> None:
         """Capture a pose when one is due; deliver captured poses once their latency has passed."""
@@ -217,3 +226,4 @@ class Sensors:
         while q and q[0].t <= t - p.mocap_latency + 1e-9:
             self.mocap = q.popleft()
             self.mocap_new = True
+        self.mocap_oldest = q[0].t if q else math.inf

@@ -58,6 +58,9 @@ class Wind:
         self.params = params
         self.normal = normal_stream(seed)
         self.turb = [0.0, 0.0, 0.0]
+        self._gm_dt = -1.0
+        self._gm = (0.0, 0.0)
+        """Gauss-Markov step factors (dt / tau, sigma sqrt(2 dt / tau)) for the step ``_gm_dt``."""
         self.gusts: list[Gust] = list(params.gusts)
         self.constant = tuple(params.constant)
         self.steady = not self.gusts and params.turbulence <= 0.0
@@ -77,17 +80,22 @@ class Wind:
         wx, wy, wz = self.constant
         sigma = self.params.turbulence
         if sigma > 0.0:
-            tau = self.params.turbulence_time
-            a = dt / tau
-            b = sigma * math.sqrt(2.0 * a)
+            if dt != self._gm_dt:
+                tau = self.params.turbulence_time
+                a = dt / tau
+                self._gm_dt = dt
+                self._gm = (a, sigma * math.sqrt(2.0 * a))
+            a, b = self._gm
             g = self.normal
             tb = self.turb
-            tb[0] += -a * tb[0] + b * g()
-            tb[1] += -a * tb[1] + b * g()
-            tb[2] += -a * tb[2] + b * g()
-            wx += tb[0]
-            wy += tb[1]
-            wz += tb[2]
+            tx, ty, tz = tb
+            tx += -a * tx + b * g()
+            ty += -a * ty + b * g()
+            tz += -a * tz + b * g()
+            tb[0], tb[1], tb[2] = tx, ty, tz
+            wx += tx
+            wy += ty
+            wz += tz
         for gust in self.gusts:
             s = t - gust.start
             if 0.0 <= s <= gust.duration:

@@ -118,11 +118,19 @@ class Controller:
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
+        # Plain-float copies of what every tick reads (params are frozen; reading a pydantic field costs
+        # several times a tuple's unpacking).
+        self._gains = (p.kp_xy, p.kv_xy, p.kp_z, p.kv_z, p.katt_xy, p.katt_z, p.krate_xy, p.krate_z,
+                       p.rate_feedforward, p.indi_yaw, p.indi_min_height, p.aero_min_height, p.heading_speed,
+                       p.heading_from_velocity, p.aero_accel_limit)
+        self._J_flat = tuple(x for row in self.J for x in row)
+        self._axes_flat = tuple(x for axis in self.axes for x in axis)
+        self._G_moments = tuple(x for row in self.G[1:] for x in row)
+        """Rows 1-3 of G (roll, pitch, yaw moment per motor thrust), row-major."""
         self.reset()
 
     def reset(self) -> None:
         self.w_f = None  # filtered gyro
-        self.w_f_prev = None
         self.f_f = None  # filtered rotor thrusts
         self.acc_f = None  # filtered accelerometer
         self.wdot_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
@@ -136,91 +144,98 @@ class Controller:
         """One inner-loop tick. est_*: estimate (world p, v; q_wxyz body->world); gyro, accel: raw IMU (body);
         motor_krpm: measured speeds 1..4 [kRPM]; voltage [V]; ``height`` above ground for the mode switches
         (default: est_p z)."""
-        p = self.p
+        (kp_xy, kv_xy, kp_z, kv_z, katt_xy, katt_z, krate_xy, krate_z, rate_ff, indi_yaw, indi_min_height,
+         aero_min_height, heading_speed, heading_from_velocity, aero_accel_limit) = self._gains
         dt = self.dt
         m = self.mass
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.J
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._J_flat
         # ---- filters: gyro and rotor thrusts through the same LPF; accelerometer through its own.
         a = self.a_indi
         gx, gy, gz = gyro
         ta, tb, tc, k0 = self._tmap
         k_0, k_1, k_2, k_3 = motor_krpm
-        f_meas = ((ta * k_0 + tb) * k_0 + tc if k_0 > k0 else 0.0, (ta * k_1 + tb) * k_1 + tc if k_1 > k0 else 0.0,
-                  (ta * k_2 + tb) * k_2 + tc if k_2 > k0 else 0.0, (ta * k_3 + tb) * k_3 + tc if k_3 > k0 else 0.0)
+        fm0 = (ta * k_0 + tb) * k_0 + tc if k_0 > k0 else 0.0
+        fm1 = (ta * k_1 + tb) * k_1 + tc if k_1 > k0 else 0.0
+        fm2 = (ta * k_2 + tb) * k_2 + tc if k_2 > k0 else 0.0
+        fm3 = (ta * k_3 + tb) * k_3 + tc if k_3 > k0 else 0.0
         if self.w_f is None:
+            f_meas = (fm0, fm1, fm2, fm3)
             self.w_f = (gx, gy, gz)
-            self.w_f_prev = self.w_f
             self.f_f = f_meas
             self.acc_f = tuple(accel)
             self.acc_hist = [tuple(accel)] * (self.p.indi_sync_ticks + 1)
             ax_ = self.axes
             self.thrust_acc_f = tuple(sum(ax_[i][c] * f_meas[i] for i in range(4)) for c in range(3))
-        wfx, wfy, wfz = self.w_f
-        self.w_f_prev = self.w_f
-        wfx += a * (gx - wfx)
-        wfy += a * (gy - wfy)
-        wfz += a * (gz - wfz)
+        px_, py_, pz_ = self.w_f
+        wfx = px_ + a * (gx - px_)
+        wfy = py_ + a * (gy - py_)
+        wfz = pz_ + a * (gz - pz_)
         self.w_f = (wfx, wfy, wfz)
-        px_, py_, pz_ = self.w_f_prev
         wdot = ((wfx - px_) / dt, (wfy - py_) / dt, (wfz - pz_) / dt)
         # The gyro path waits for the ESC telemetry (same filter, same time).
-        self.wdot_hist.append(wdot)
-        self.w_hist.append((wfx, wfy, wfz))
-        wdot_s = self.wdot_hist.pop(0)
-        w_s = self.w_hist.pop(0)
-        ff = self.f_f
-        f0 = ff[0] + a * (f_meas[0] - ff[0])
-        f1 = ff[1] + a * (f_meas[1] - ff[1])
-        f2 = ff[2] + a * (f_meas[2] - ff[2])
-        f3 = ff[3] + a * (f_meas[3] - ff[3])
+        wdot_hist, w_hist = self.wdot_hist, self.w_hist
+        wdot_hist.append(wdot)
+        w_hist.append(self.w_f)
+        wds0, wds1, wds2 = wdot_hist.pop(0)
+        ws0, ws1, ws2 = w_hist.pop(0)
+        ff0, ff1, ff2, ff3 = self.f_f
+        f0 = ff0 + a * (fm0 - ff0)
+        f1 = ff1 + a * (fm1 - ff1)
+        f2 = ff2 + a * (fm2 - ff2)
+        f3 = ff3 + a * (fm3 - ff3)
         self.f_f = (f0, f1, f2, f3)
-        G = self.G
         # Aero feedforward inputs: accelerometer (delayed like the ESC telemetry) and the rotors' collective
         # thrust through the SAME accelerometer filter, so that only what the thrust model misses remains.
-        self.acc_hist.append((accel[0], accel[1], accel[2]))
-        acc_s = self.acc_hist.pop(0)
+        acc_hist = self.acc_hist
+        acc_hist.append((accel[0], accel[1], accel[2]))
+        as0, as1, as2 = acc_hist.pop(0)
         b = self.a_acc
         afx, afy, afz = self.acc_f
-        afx += b * (acc_s[0] - afx)
-        afy += b * (acc_s[1] - afy)
-        afz += b * (acc_s[2] - afz)
+        afx += b * (as0 - afx)
+        afy += b * (as1 - afy)
+        afz += b * (as2 - afz)
         self.acc_f = (afx, afy, afz)
         # The rotors' force vector in the body, tilted axes included: differential thrust for roll and pitch
         # leans it sideways (0.25 N per N of differential on the 5 deg X). Left out, as in thesis 6.3's
         # f_T e_3, the feedforward reads that as a disturbance and feeds it back into the attitude command.
-        ax_ = self.axes
-        tfx = ax_[0][0] * f_meas[0] + ax_[1][0] * f_meas[1] + ax_[2][0] * f_meas[2] + ax_[3][0] * f_meas[3]
-        tfy = ax_[0][1] * f_meas[0] + ax_[1][1] * f_meas[1] + ax_[2][1] * f_meas[2] + ax_[3][1] * f_meas[3]
-        tfz = ax_[0][2] * f_meas[0] + ax_[1][2] * f_meas[1] + ax_[2][2] * f_meas[2] + ax_[3][2] * f_meas[3]
+        a0x, a0y, a0z, a1x, a1y, a1z, a2x, a2y, a2z, a3x, a3y, a3z = self._axes_flat
+        tfx = a0x * fm0 + a1x * fm1 + a2x * fm2 + a3x * fm3
+        tfy = a0y * fm0 + a1y * fm1 + a2y * fm2 + a3y * fm3
+        tfz = a0z * fm0 + a1z * fm1 + a2z * fm2 + a3z * fm3
         tx0, ty0, tz0 = self.thrust_acc_f
-        self.thrust_acc_f = (tx0 + b * (tfx - tx0), ty0 + b * (tfy - ty0), tz0 + b * (tfz - tz0))
-        tau_f = (G[1][0] * f0 + G[1][1] * f1 + G[1][2] * f2 + G[1][3] * f3,
-                 G[2][0] * f0 + G[2][1] * f1 + G[2][2] * f2 + G[2][3] * f3,
-                 G[3][0] * f0 + G[3][1] * f1 + G[3][2] * f2 + G[3][3] * f3)
+        tax, tay, taz = tx0 + b * (tfx - tx0), ty0 + b * (tfy - ty0), tz0 + b * (tfz - tz0)
+        self.thrust_acc_f = (tax, tay, taz)
+        g10, g11, g12, g13, g20, g21, g22, g23, g30, g31, g32, g33 = self._G_moments
+        tau0 = g10 * f0 + g11 * f1 + g12 * f2 + g13 * f3
+        tau1 = g20 * f0 + g21 * f1 + g22 * f2 + g23 * f3
+        tau2 = g30 * f0 + g31 * f1 + g32 * f2 + g33 * f3
         # ---- attitude of the estimate.
         qw, qx, qy, qz = est_q
         xx, yy, zz = qx * qx, qy * qy, qz * qz
-        r00, r01, r02 = 1 - 2 * (yy + zz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (xx + zz), 2 * (qy * qz - qw * qx)
-        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (xx + yy)
-        h = est_p[2] if height is None else height
+        r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+        r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (xx + zz), 2.0 * (qy * qz - qw * qx)
+        r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (xx + yy)
+        px, py, pz = est_p
+        h = pz if height is None else height
         # ---- outer loop (6.2) + aero feedforward (6.3).
-        pd, vd, ad = ref.position, ref.velocity, ref.acceleration
-        acx = p.kp_xy * (pd[0] - est_p[0]) + p.kv_xy * (vd[0] - est_v[0]) + ad[0]
-        acy = p.kp_xy * (pd[1] - est_p[1]) + p.kv_xy * (vd[1] - est_v[1]) + ad[1]
-        acz = p.kp_z * (pd[2] - est_p[2]) + p.kv_z * (vd[2] - est_v[2]) + ad[2] + GRAVITY
+        pdx, pdy, pdz = ref.position
+        vdx, vdy, vdz = ref.velocity
+        adx, ady, adz = ref.acceleration
+        vx, vy, vz = est_v
+        acx = kp_xy * (pdx - px) + kv_xy * (vdx - vx) + adx
+        acy = kp_xy * (pdy - py) + kv_xy * (vdy - vy) + ady
+        acz = kp_z * (pdz - pz) + kv_z * (vdz - vz) + adz + GRAVITY
         # What the air does, world: R (a_B,f - f_T,f/m e_3).
-        tax, tay, taz = self.thrust_acc_f
         sx, sy, sz = afx - tax / m, afy - tay / m, afz - taz / m
         aex = r00 * sx + r01 * sy + r02 * sz
         aey = r10 * sx + r11 * sy + r12 * sz
         aez = r20 * sx + r21 * sy + r22 * sz
-        lim = p.aero_accel_limit
-        n_ae = math.sqrt(aex * aex + aey * aey + aez * aez)
-        if n_ae > lim:
-            k = lim / n_ae
+        sqrt = math.sqrt
+        n_ae = sqrt(aex * aex + aey * aey + aez * aez)
+        if n_ae > aero_accel_limit:
+            k = aero_accel_limit / n_ae
             aex, aey, aez = aex * k, aey * k, aez * k
-        aero_active = self.use_aero and h > p.aero_min_height
+        aero_active = self.use_aero and h > aero_min_height
         if aero_active:
             acx -= aex
             acy -= aey
@@ -228,23 +243,23 @@ class Controller:
         # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal).
         if acz < 0.1 * GRAVITY:
             acz = 0.1 * GRAVITY
-        hor = math.sqrt(acx * acx + acy * acy)
+        hor = sqrt(acx * acx + acy * acy)
         if hor > acz * self.tan_tilt_max:
             k = acz * self.tan_tilt_max / hor
             acx, acy = acx * k, acy * k
-        n_ac = math.sqrt(acx * acx + acy * acy + acz * acz)
+        n_ac = sqrt(acx * acx + acy * acy + acz * acz)
         zdx, zdy, zdz = acx / n_ac, acy / n_ac, acz / n_ac
         # ---- heading (6.4): coordinated turn from the reference velocity, else the reference yaw.
-        vxy = math.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
-        follow = p.heading_from_velocity and vxy > p.heading_speed
+        vxy = sqrt(vdx * vdx + vdy * vdy)
+        follow = heading_from_velocity and vxy > heading_speed
         if follow:
-            xcx, xcy, xcz = vd[0] / vxy, vd[1] / vxy, 0.0
+            xcx, xcy, xcz = vdx / vxy, vdy / vxy, 0.0
         else:
             xcx, xcy, xcz = math.cos(ref.yaw), math.sin(ref.yaw), 0.0
         if abs(zdx * xcx + zdy * xcy + zdz * xcz) > self.cos_degen:
             xcx, xcy, xcz = 0.0, 0.0, -1.0
         ydx, ydy, ydz = zdy * xcz - zdz * xcy, zdz * xcx - zdx * xcz, zdx * xcy - zdy * xcx
-        n_y = math.sqrt(ydx * ydx + ydy * ydy + ydz * ydz)
+        n_y = sqrt(ydx * ydx + ydy * ydy + ydz * ydz)
         ydx, ydy, ydz = ydx / n_y, ydy / n_y, ydz / n_y
         # y flip (6.4): take -y_d when y_d points against the body's y axis. With hysteresis: near a
         # 90 deg heading error the sign of that dot product is noise, and flipping every tick would make
@@ -258,7 +273,7 @@ class Controller:
         if self._flip:
             ydx, ydy, ydz = -ydx, -ydy, -ydz
         xdx, xdy, xdz = ydy * zdz - ydz * zdy, ydz * zdx - ydx * zdz, ydx * zdy - ydy * zdx
-        n_x = math.sqrt(xdx * xdx + xdy * xdy + xdz * xdz)
+        n_x = sqrt(xdx * xdx + xdy * xdy + xdz * xdz)
         xdx, xdy, xdz = xdx / n_x, xdy / n_x, xdz / n_x
         # Collective by projection (6.5).
         f_coll = m * (acx * r02 + acy * r12 + acz * r22)
@@ -273,11 +288,11 @@ class Controller:
         t3 = ez
         if ew <= 0.0:
             t3 = -t3
-        sc = 2.0 / math.sqrt(ew * ew + ez * ez) if (ew * ew + ez * ez) > 1e-12 else 0.0
-        wax, way, waz = sc * p.katt_xy * t1, sc * p.katt_xy * t2, sc * p.katt_z * t3
+        sc = 2.0 / sqrt(ew * ew + ez * ez) if (ew * ew + ez * ez) > 1e-12 else 0.0
+        wax, way, waz = sc * katt_xy * t1, sc * katt_xy * t2, sc * katt_z * t3
         # ---- feedforward rates from the reference jerk and yaw rate, in the desired frame, then body.
         wffx = wffy = wffz = 0.0
-        if p.rate_feedforward:
+        if rate_ff:
             jx, jy, jz = ref.jerk
             fm = n_ac
             dj = jx * zdx + jy * zdy + jz * zdz
@@ -285,7 +300,7 @@ class Controller:
             o1 = -(hx * ydx + hy * ydy + hz * ydz)
             o2 = hx * xdx + hy * xdy + hz * xdz
             if follow:  # heading follows the velocity: its rate, from a and v
-                psi_dot = (vd[0] * ad[1] - vd[1] * ad[0]) / (vxy * vxy)
+                psi_dot = (vdx * ady - vdy * adx) / (vxy * vxy)
             else:
                 psi_dot = ref.yaw_rate
             o3 = psi_dot * zdz
@@ -300,35 +315,33 @@ class Controller:
         self.omega_ff_prev = (wffx, wffy, wffz)
         if prev is None:
             prev = self.omega_ff_prev
-        aff = ((wffx - prev[0]) / dt, (wffy - prev[1]) / dt, (wffz - prev[2]) / dt)
         wdx, wdy, wdz = wax + wffx, way + wffy, waz + wffz
         # ---- desired angular acceleration (dimensionally consistent 6.9).
-        alx = p.krate_xy * (wdx - wfx) + aff[0]
-        aly = p.krate_xy * (wdy - wfy) + aff[1]
-        alz = p.krate_z * (wdz - wfz) + aff[2]
-        # ---- moments: NDI request and INDI increment.
+        alx = krate_xy * (wdx - wfx) + (wffx - prev[0]) / dt
+        aly = krate_xy * (wdy - wfy) + (wffy - prev[1]) / dt
+        alz = krate_z * (wdz - wfz) + (wffz - prev[2]) / dt
+        # ---- moments: NDI request J alpha_d + omega x J omega and INDI increment.
         jwx = j00 * wfx + j01 * wfy + j02 * wfz
         jwy = j10 * wfx + j11 * wfy + j12 * wfz
         jwz = j20 * wfx + j21 * wfy + j22 * wfz
-        gyx, gyy, gyz = wfy * jwz - wfz * jwy, wfz * jwx - wfx * jwz, wfx * jwy - wfy * jwx
-        ndi = (j00 * alx + j01 * aly + j02 * alz + gyx,
-               j10 * alx + j11 * aly + j12 * alz + gyy,
-               j20 * alx + j21 * aly + j22 * alz + gyz)
-        indi_active = self.use_indi and h > p.indi_min_height
+        ndi_z = j20 * alx + j21 * aly + j22 * alz + (wfx * jwy - wfy * jwx)
+        indi_active = self.use_indi and h > indi_min_height
         if indi_active:
-            ddx, ddy, ddz = alx - wdot_s[0], aly - wdot_s[1], alz - wdot_s[2]
-            tx = tau_f[0] + j00 * ddx + j01 * ddy + j02 * ddz
-            ty = tau_f[1] + j10 * ddx + j11 * ddy + j12 * ddz
-            tz = tau_f[2] + j20 * ddx + j21 * ddy + j22 * ddz if p.indi_yaw else ndi[2]  # 6.15: NDI yaw
+            ddx, ddy, ddz = alx - wds0, aly - wds1, alz - wds2
+            tx = tau0 + j00 * ddx + j01 * ddy + j02 * ddz
+            ty = tau1 + j10 * ddx + j11 * ddy + j12 * ddz
+            tz = tau2 + j20 * ddx + j21 * ddy + j22 * ddz if indi_yaw else ndi_z  # 6.15: NDI yaw
         else:
-            tx, ty, tz = ndi
+            tx = j00 * alx + j01 * aly + j02 * alz + (wfy * jwz - wfz * jwy)
+            ty = j10 * alx + j11 * aly + j12 * alz + (wfz * jwx - wfx * jwz)
+            tz = ndi_z
         # INDI residual (health): tau_f - J omega_dot_f - omega x J omega, on the synchronised samples.
-        ws0, ws1, ws2 = w_s
-        jws = (j00 * ws0 + j01 * ws1 + j02 * ws2, j10 * ws0 + j11 * ws1 + j12 * ws2,
-               j20 * ws0 + j21 * ws1 + j22 * ws2)
-        res = (tau_f[0] - (j00 * wdot_s[0] + j01 * wdot_s[1] + j02 * wdot_s[2]) - (ws1 * jws[2] - ws2 * jws[1]),
-               tau_f[1] - (j10 * wdot_s[0] + j11 * wdot_s[1] + j12 * wdot_s[2]) - (ws2 * jws[0] - ws0 * jws[2]),
-               tau_f[2] - (j20 * wdot_s[0] + j21 * wdot_s[1] + j22 * wdot_s[2]) - (ws0 * jws[1] - ws1 * jws[0]))
+        jws0 = j00 * ws0 + j01 * ws1 + j02 * ws2
+        jws1 = j10 * ws0 + j11 * ws1 + j12 * ws2
+        jws2 = j20 * ws0 + j21 * ws1 + j22 * ws2
+        res = (tau0 - (j00 * wds0 + j01 * wds1 + j02 * wds2) - (ws1 * jws2 - ws2 * jws1),
+               tau1 - (j10 * wds0 + j11 * wds1 + j12 * wds2) - (ws2 * jws0 - ws0 * jws2),
+               tau2 - (j20 * wds0 + j21 * wds1 + j22 * wds2) - (ws0 * jws1 - ws1 * jws0))
         # ---- allocation and the thrust map.
         alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max)
         v = voltage if voltage > 1.0 else self.tm.v_ref
@@ -336,17 +349,16 @@ class Controller:
         # Thrust -> speed (inverse of the static map, 6.17) -> command at the measured voltage, clipped.
         scale = self._vref_over_slope / v
         off = self._off_over_slope
-        sq = math.sqrt
         b2, a4, inv2a = tb * tb, 4.0 * ta, 0.5 / ta
-        cmds = []
-        for f in th:
-            k = (-tb + sq(b2 - a4 * (tc - f))) * inv2a if f > 0.0 else k0
-            u = k * scale - off
-            cmds.append(0.0 if u < 0.0 else (1.0 if u > 1.0 else u))
-        cmds = tuple(cmds)
+        th0, th1, th2, th3 = th
+        u0 = ((-tb + sqrt(b2 - a4 * (tc - th0))) * inv2a if th0 > 0.0 else k0) * scale - off
+        u1 = ((-tb + sqrt(b2 - a4 * (tc - th1))) * inv2a if th1 > 0.0 else k0) * scale - off
+        u2 = ((-tb + sqrt(b2 - a4 * (tc - th2))) * inv2a if th2 > 0.0 else k0) * scale - off
+        u3 = ((-tb + sqrt(b2 - a4 * (tc - th3))) * inv2a if th3 > 0.0 else k0) * scale - off
+        cmds = (0.0 if u0 < 0.0 else (1.0 if u0 > 1.0 else u0), 0.0 if u1 < 0.0 else (1.0 if u1 > 1.0 else u1),
+                0.0 if u2 < 0.0 else (1.0 if u2 > 1.0 else u2), 0.0 if u3 < 0.0 else (1.0 if u3 > 1.0 else u3))
         # A NaN or infinity anywhere propagates into this sum.
-        valid = math.isfinite(th[0] + th[1] + th[2] + th[3] + f_coll + tx + ty + tz + cmds[0] + cmds[1] + cmds[2]
-                              + cmds[3])
+        valid = math.isfinite(th0 + th1 + th2 + th3 + f_coll + tx + ty + tz + cmds[0] + cmds[1] + cmds[2] + cmds[3])
         if not valid:
             cmds = (0.0, 0.0, 0.0, 0.0)
         return ControlOutput(cmds, th, valid, indi_active, aero_active, alloc.saturated, alloc.rp_scale,

@@ -92,20 +92,23 @@ class Estimator:
         # Specific force to world with the attitude at the start of the step.
         ax, ay, az = accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2]
         xx, yy, zz = qx * qx, qy * qy, qz * qz
-        awx = (1 - 2 * (yy + zz)) * ax + 2 * (qx * qy - qw * qz) * ay + 2 * (qx * qz + qw * qy) * az
-        awy = 2 * (qx * qy + qw * qz) * ax + (1 - 2 * (xx + zz)) * ay + 2 * (qy * qz - qw * qx) * az
-        awz = 2 * (qx * qz - qw * qy) * ax + 2 * (qy * qz + qw * qx) * ay + (1 - 2 * (xx + yy)) * az - GRAVITY
+        awx = (1.0 - 2.0 * (yy + zz)) * ax + 2.0 * (qx * qy - qw * qz) * ay + 2.0 * (qx * qz + qw * qy) * az
+        awy = 2.0 * (qx * qy + qw * qz) * ax + (1.0 - 2.0 * (xx + zz)) * ay + 2.0 * (qy * qz - qw * qx) * az
+        awz = (2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (xx + yy)) * az
+               - GRAVITY)
         p, v = self.p, self.v
-        p[0] += (v[0] + 0.5 * awx * dt) * dt
-        p[1] += (v[1] + 0.5 * awy * dt) * dt
-        p[2] += (v[2] + 0.5 * awz * dt) * dt
-        v[0] += awx * dt
-        v[1] += awy * dt
-        v[2] += awz * dt
-        self.q = _turned(qw, qx, qy, qz, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
+        vx, vy, vz = v
+        px = p[0] + (vx + 0.5 * awx * dt) * dt
+        py = p[1] + (vy + 0.5 * awy * dt) * dt
+        pz = p[2] + (vz + 0.5 * awz * dt) * dt
+        p[0], p[1], p[2] = px, py, pz
+        v[0], v[1], v[2] = vx + awx * dt, vy + awy * dt, vz + awz * dt
+        q = _turned(qw, qx, qy, qz, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
+        self.q = q
         hist = self.hist
-        hist.append((t, p[0], p[1], p[2], self.q[0], self.q[1], self.q[2], self.q[3]))
-        while hist and hist[0][0] < t - self.prm.history:
+        hist.append((t, px, py, pz, q[0], q[1], q[2], q[3]))
+        oldest = t - self.prm.history
+        while hist[0][0] < oldest:
             hist.popleft()
         pending = self.pending
         while pending and pending[0][0] <= t + 1e-9:
@@ -157,9 +160,9 @@ class Estimator:
         xx, yy, zz = qx * qx, qy * qy, qz * qz
         kb = self.prm.accel_bias_gain * dt
         # R^T e
-        bx = (1 - 2 * (yy + zz)) * ex + 2 * (qx * qy + qw * qz) * ey + 2 * (qx * qz - qw * qy) * ez
-        by = 2 * (qx * qy - qw * qz) * ex + (1 - 2 * (xx + zz)) * ey + 2 * (qy * qz + qw * qx) * ez
-        bz = 2 * (qx * qz + qw * qy) * ex + 2 * (qy * qz - qw * qx) * ey + (1 - 2 * (xx + yy)) * ez
+        bx = (1.0 - 2.0 * (yy + zz)) * ex + 2.0 * (qx * qy + qw * qz) * ey + 2.0 * (qx * qz - qw * qy) * ez
+        by = 2.0 * (qx * qy - qw * qz) * ex + (1.0 - 2.0 * (xx + zz)) * ey + 2.0 * (qy * qz + qw * qx) * ez
+        bz = 2.0 * (qx * qz + qw * qy) * ex + 2.0 * (qy * qz - qw * qx) * ey + (1.0 - 2.0 * (xx + yy)) * ez
         self.ba[0] -= kb * bx
         self.ba[1] -= kb * by
         self.ba[2] -= kb * bz
