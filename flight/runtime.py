@@ -31,6 +31,7 @@ from flight.mavlink_bridge import (
     MavCodec,
     open_link,
 )
+from flight.onboard_log import OnboardLog
 from flight.supervisor import Action, Mode, Supervisor, SupervisorInputs
 from flight.traj import builtins
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
@@ -42,8 +43,8 @@ IMU_PERIOD = 0.002
 
 class FlightProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc: str, bus: Bus, controller: str = "indi",
-                 signing_key: bytes | None = None, geofence=None):
-        """``fc``: the FC link, ``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``."""
+                 signing_key: bytes | None = None, geofence=None, log_dir: str | None = None):
+        """``fc``: the FC link, ``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``; ``log_dir``: the onboard log's."""
         self.af = airframe
         self.vehicle = vehicle
         self.link = open_link(fc)
@@ -54,6 +55,9 @@ class FlightProcess:
         self.sup = Supervisor()
         self.geofence = geofence
         """flight.traj.feasibility.Geofence or None (no fence: always inside)."""
+        self.onboard = OnboardLog(log_dir, vehicle, {"airframe": airframe.name, "controller": controller}) \
+            if log_dir else None
+        self._mode_index = {m: float(i) for i, m in enumerate(Mode)}
         self.lock = threading.Lock()
         self.running = True
         self.seq = 0
@@ -175,6 +179,11 @@ class FlightProcess:
 
     # ---- references -----------------------------------------------------------------------------
     def _enter(self, mode: Mode, before: Mode, t: float) -> None:
+        if self.onboard is not None:  # one onboard log per flight, arm to disarm
+            if before == Mode.DISARMED:
+                self.onboard.open()
+            elif mode in (Mode.DISARMED, Mode.KILLED):
+                self.onboard.close()
         p = tuple(self.est.p)
         w, x, y, z = self.est.q
         yaw_deg = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # keep the heading
@@ -253,6 +262,8 @@ class FlightProcess:
                     ref = ref._replace(position=tuple(est.p), velocity=(0.0, 0.0, -0.3))
                 out = self.ctrl.update(est.p, est.v, est.q, msg.gyro, msg.accel, self.krpm, self.voltage, ref)
                 self.last_out = out
+                if self.onboard is not None:
+                    self._log_tick(msg, out, ref)
                 self.commands = out.commands if out.valid else (0.0, 0.0, 0.0, 0.0)
                 self.link.send(self.codec.motors(msg.t, self.commands))
             elif action == Action.IDLE:
@@ -262,6 +273,17 @@ class FlightProcess:
                 self.link.send(self.codec.motors(msg.t, self.commands))
         self.proc_times.append(time.perf_counter() - t0)
         self._safe_publish(t)
+
+    def _log_tick(self, msg, out, ref) -> None:
+        est = self.est
+        f_f = self.ctrl.f_f or (0.0, 0.0, 0.0, 0.0)
+        try:
+            self.onboard.write((msg.t, self._mode_index[self.sup.mode], *est.p, *est.v, *est.q, *msg.gyro,
+                                *msg.accel, *out.omega_dot_f, *f_f, *out.tau_f, *out.residual, *out.aero_accel,
+                                *out.thrust, *out.commands, *ref.position, self.voltage))
+        except (OSError, ValueError):
+            self.onboard.close()  # a full disk ends the log, never the flight
+            self.onboard = None
 
     def _safe_publish(self, t: float) -> None:
         """Publishing must never stop the control loop: a failure is counted and reported once."""
@@ -363,6 +385,8 @@ class FlightProcess:
                     elif isinstance(msg, AckMsg):
                         pass
         self.link.close()
+        if self.onboard is not None:
+            self.onboard.close()
 
 
 def main(args) -> int:
@@ -383,6 +407,6 @@ def main(args) -> int:
     key = signing_key_from_args(args)
     bus = bus_from_args(args)
     proc = FlightProcess(af, args.vehicle, args.fc, bus, controller=args.controller, signing_key=key,
-                         geofence=fence)
+                         geofence=fence, log_dir=None if args.log_dir == "none" else args.log_dir)
     return run_until_signalled(proc, bus, f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) "
                                           f"FC {args.fc}", args.duration)

@@ -463,6 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     link_args(fl)
     fl.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
     fl.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1", help="box geofence [m]: breach -> hold, then land")
+    fl.add_argument("--log-dir", default=str(_home_default() / "onboard"),
+                    help="the onboard inner-loop log, one file per flight ('none': off; default ~/.xwing/onboard)")
     fl.set_defaults(func=cmd_flight)
 
     def gcs_args(sp, vehicles_default: int):
@@ -553,11 +555,17 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _home(arg: str | None):
+def _home_default():
     import os
     from pathlib import Path
 
-    return Path(arg) if arg else Path(os.environ.get("XWING_HOME", Path.home() / ".xwing"))
+    return Path(os.environ.get("XWING_HOME", Path.home() / ".xwing"))
+
+
+def _home(arg: str | None):
+    from pathlib import Path
+
+    return Path(arg) if arg else _home_default()
 
 
 def cmd_logs(args: argparse.Namespace) -> int:

@@ -73,13 +73,15 @@ class Launcher:
     """Local sim + flight processes per vehicle."""
 
     def __init__(self, gcs_endpoint: str, run_dir: Path, on_event: Callable[[str, str, str], None] | None = None,
-                 max_restarts: int = 3, python: str = sys.executable):
+                 max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None):
         self.gcs_endpoint = gcs_endpoint
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.on_event = on_event or (lambda vid, level, text: None)
         self.max_restarts = max_restarts
         self.python = python
+        self.onboard_dir = onboard_dir
+        """Where the flight processes keep their onboard logs (None: their default)."""
         self.vehicles: dict[str, _Vehicle] = {}
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -98,6 +100,8 @@ class Launcher:
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
                            "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}",
                            "--zenoh-connect", self.gcs_endpoint]
+            if self.onboard_dir is not None:
+                flight_argv += ["--log-dir", str(self.onboard_dir)]
             if spec.geofence is not None:
                 flight_argv += ["--geofence", ",".join(f"{x:g}" for x in spec.geofence)]
             if spec.simulated:

@@ -384,7 +384,7 @@ def create_app(gcs: Gcs) -> FastAPI:
         for d in gcs.log_dirs:
             if d.is_dir():
                 for p in sorted(d.iterdir()):
-                    if p.is_file() and p.suffix in (".log", ".mcap", ".jsonl"):
+                    if p.is_file() and p.suffix in (".log", ".mcap", ".xwlog"):
                         out[p.name] = p
         return out
 

@@ -88,12 +88,13 @@ class GroundStation:
                 print(f"xwing gcs: 3D view off: {err}", file=sys.stderr)
                 self.scene = None
         gcs_endpoint = (s.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
-        self.launcher = Launcher(gcs_endpoint, self.run_dir, on_event=self._process_event)
+        self.launcher = Launcher(gcs_endpoint, self.run_dir, on_event=self._process_event,
+                                 onboard_dir=s.home / "onboard")
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)
         gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins,
-                  log_dirs=[s.home / "logs", self.run_dir], recorder=self.recorder)
+                  log_dirs=[s.home / "logs", s.home / "onboard", self.run_dir], recorder=self.recorder)
         self.gcs = gcs
         self.fleet.add_listener(self.recorder.on_message)
         self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)

@@ -24,6 +24,10 @@ def _reply(accepted: bool, reason: str) -> bytes:
     return S.CommandReply(verb="sim/control", accepted=accepted, reason=reason, mode="sim").model_dump_json().encode()
 
 
+CATCH_UP_LIMIT = 0.006
+"""Largest lag behind the wall clock the loop makes up by stepping without sleeping [s]."""
+
+
 class SimProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc_bind: tuple[str, int], bus: Bus, seed: int = 0,
                  noise: bool = True, signing_key: bytes | None = None, start=(0.0, 0.0), battery_soc: float = 1.0):
@@ -122,9 +126,12 @@ class SimProcess:
             lag = (time.perf_counter() - wall0) - p.t
             if lag < 0:
                 time.sleep(-lag)
-            elif lag > 0.05:
+            elif lag > CATCH_UP_LIMIT:
+                # Fall behind gracefully: resynchronise instead of racing. A burst of steps would run the
+                # plant on motor commands the starved flight process has not had the time to update, so the
+                # control delay would grow by the whole lag; slowing the plant's clock keeps it at one tick.
                 self.overruns += 1
-                wall0 += lag  # fall behind gracefully: resynchronise instead of racing
+                wall0 += lag
         link.close()
 
 

@@ -15,11 +15,15 @@ import threading
 import time
 
 import httpx
+import numpy as np
+import pytest
 import websockets
 from gcs_rig import GcsRig
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+
+from flight.onboard_log import FIELDS, RECORD, OnboardLog, read_onboard
 
 
 def _records(data: bytes):
@@ -92,6 +96,15 @@ def test_flight_recorded_arm_to_disarm_with_schemas_and_analyzed(tmp_path):
         data = c.get(f"/api/logs/{logs[0]}").content
     finally:
         rig.close()
+    # The flight process's own inner-loop log, at the full 500 Hz rate, with the thesis's INDI quantities.
+    onboard = sorted((tmp_path / "home" / "onboard").glob("x1-*.xwlog"))
+    assert len(onboard) == 1, onboard
+    head, rec = read_onboard(onboard[0])
+    assert head["airframe"] == "xwing-naca0015" and "residual_x" in head["fields"] and "f_f1" in head["fields"]
+    fly_s = rec["t"][-1] - rec["t"][0]
+    assert fly_s > 0.7 * (t_disarm - t_arm - 3.0), (fly_s, t_disarm - t_arm)
+    assert len(rec) == pytest.approx(500 * fly_s, rel=0.02)  # every control tick, on the FC clock
+    assert np.all(np.isfinite(rec["residual_x"])) and np.max(rec["f_f1"]) > 3.0
     path = tmp_path / logs[0]
     path.write_bytes(data)
     # xwing analyze: the tracking RMS of the log equals the live stream's to 1 %.
@@ -157,3 +170,15 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
     last = max(m.log_time for m in msgs) / 1e9
     assert t_kill - last <= 1.0, t_kill - last
     assert not data.endswith(b"\x89MCAP0\r\n")  # no summary: it was a crash, and still readable
+
+
+def test_onboard_log_survives_a_cut(tmp_path):
+    log = OnboardLog(tmp_path, "x9", {"airframe": "quad"})
+    path = log.open()
+    for i in range(1000):
+        log.write([float(i)] * len(FIELDS))
+    log.close()
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - RECORD.size // 2])  # a crash in the middle of a record
+    head, rec = read_onboard(path)
+    assert head["vehicle"] == "x9" and len(rec) == 999 and rec["t"][-1] == 998.0

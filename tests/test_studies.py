@@ -85,7 +85,8 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
             plot = page.locator(".js-plotly-plot").first
             png = plot.screenshot()
             (tmp_path / f"{name}.png").write_bytes(png)
-            colours = len(set(Image.open(io.BytesIO(png)).convert("RGB").getdata()))
+            pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3)
+            colours = len(np.unique(pixels, axis=0))
             assert colours > 50, (name, colours)  # axes, grid, markers and lines in several colours
             n_traces = page.evaluate("document.querySelector('.js-plotly-plot').data.length")
             assert n_traces >= 1
