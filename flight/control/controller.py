@@ -43,11 +43,6 @@ from flight.control.allocation import allocate
 from flight.control.params import ControllerParams
 from flight.traj.trajectory import FlatReference
 
-_QUARTERS = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
-"""cos, sin of 0, 90, 180, 270 deg."""
-QUARTER_HYSTERESIS = 0.15
-"""Margin in the cosine of the heading error before the quarter-turn rule switches quarters."""
-
 
 class ControlOutput(NamedTuple):
     commands: tuple[float, float, float, float]
@@ -127,7 +122,6 @@ class Controller:
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
-        self.quarter_turns = p.heading_symmetry == 4
         # Plain-float copies of what every tick reads (params are frozen; reading a pydantic field costs
         # several times a tuple's unpacking).
         self._gains = (p.kp_xy, p.kv_xy, p.kp_z, p.kv_z, p.katt_xy, p.katt_z, p.krate_xy, p.krate_z,
@@ -139,28 +133,6 @@ class Controller:
         """Rows 1-3 of G (roll, pitch, yaw moment per motor thrust), row-major."""
         self.reset()
 
-    def _nearest_quarter(self, xcx: float, xcy: float, r00: float, r10: float) -> tuple[float, float]:
-        """The heading among x_c turned by 0, 90, 180, 270 deg that is nearest the body's, with hysteresis.
-
-        A four-fold symmetric airframe (four identical symmetric wings) flies the same at each of the four
-        headings, so the heading error need never exceed 45 deg: when the yaw authority is spent (saturated
-        motors give yaw the last share) the vehicle keeps the quarter it drifted to instead of being turned
-        back through a large angle."""
-        bx, by = r00, r10  # body x in the world, horizontal part
-        k = self._quarter
-        best, best_dot = k, -2.0
-        for j in range(4):
-            cx, cy = _QUARTERS[j]
-            hx, hy = xcx * cx - xcy * cy, xcx * cy + xcy * cx
-            d = hx * bx + hy * by
-            if j == k:
-                d += QUARTER_HYSTERESIS  # stay unless another quarter is clearly nearer
-            if d > best_dot:
-                best, best_dot = j, d
-        self._quarter = best
-        cx, cy = _QUARTERS[best]
-        return xcx * cx - xcy * cy, xcx * cy + xcy * cx
-
     def reset(self) -> None:
         self.w_f = None  # filtered gyro
         self.f_f = None  # filtered rotor thrusts
@@ -169,7 +141,6 @@ class Controller:
         self.w_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
         self.omega_ff_prev = None
         self._flip = False
-        self._quarter = 0
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
@@ -289,8 +260,6 @@ class Controller:
             xcx, xcy, xcz = vdx / vxy, vdy / vxy, 0.0
         else:
             xcx, xcy, xcz = math.cos(ref.yaw), math.sin(ref.yaw), 0.0
-        if self.quarter_turns:
-            xcx, xcy = self._nearest_quarter(xcx, xcy, r00, r10)
         if abs(zdx * xcx + zdy * xcy + zdz * xcz) > self.cos_degen:
             xcx, xcy, xcz = 0.0, 0.0, -1.0
         ydx, ydy, ydz = zdy * xcz - zdz * xcy, zdz * xcx - zdx * xcz, zdx * xcy - zdy * xcx

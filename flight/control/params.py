@@ -51,9 +51,6 @@ class ControllerParams(BaseModel):
     heading_from_velocity: bool = Field(
         True, description="6.4's coordinated-turn heading when moving; False: always the reference yaw"
     )
-    heading_symmetry: Literal[2, 4] = Field(
-        2, description="2: heading modulo 180 deg (6.4's y flip); 4: modulo 90 deg, for four identical symmetric wings"
-    )
     degeneracy_deg: float = Field(5.0, ge=0.1, le=45.0, description="anti-degeneracy angle (6.4) [deg]")
     aero_accel_limit: float = Field(30.0, ge=0.0, le=100.0, description="clamp of the aero feedforward [m/s^2]")
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
