@@ -238,3 +238,25 @@ def test_switch_the_simulated_airframe(rig):
     assert c.post("/api/vehicles/x1/source", json={"airframe": "xwing-naca0015"}).status_code == 200
     assert rig.wait_vehicle("x1", ready=False)["airframe"] == "xwing-naca0015"
     c.delete("/api/vehicles/x1/control")
+
+
+def test_a_crashed_vehicle_process_is_reported_and_restarted(rig):
+    import os
+    import signal
+
+    c = rig.http(rig.operator, "crash")
+    rig.wait_vehicle("x1")
+    procs = c.get("/api/vehicles/x1").json()["processes"]["processes"]
+    os.kill(procs["sim"]["pid"], signal.SIGKILL)
+    end = time.monotonic() + 20
+    while time.monotonic() < end:
+        v = c.get("/api/vehicles/x1").json()
+        p = v["processes"]["processes"]["sim"]
+        if p["restarts"] == 1 and p["running"] and p["pid"] != procs["sim"]["pid"]:
+            break
+        time.sleep(0.2)
+    else:
+        raise AssertionError(f"sim not restarted: {v['processes']}")
+    texts = [e["text"] for e in c.get("/api/vehicles/x1/events").json()]
+    assert any("sim process exited (code -9); restarting (1/3)" in t for t in texts), texts[-5:]
+    rig.wait_vehicle("x1", ready=False)  # back online
