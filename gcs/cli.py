@@ -235,14 +235,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
             traj = builtins.build(args.builtin, **params)
         elif args.waypoints:
             wps = waypoints.load(args.waypoints)
-            if fence is not None:
-                import numpy as np
+            from gcs.mission import first_outside
 
-                pts = np.array([w.position for w in wps.waypoints])
-                outside = (fence.margin(pts) < 0).nonzero()[0]
-                if len(outside):
-                    i = int(outside[0])
-                    raise UsageError(f"waypoint {i} at {list(wps.waypoints[i].position)} is outside the geofence")
+            outside = first_outside(fence, wps)
+            if outside:
+                raise UsageError(outside)
             opts = planner.PlanOptions(
                 v_max=args.vmax or wps.v_max or 2.0, a_max=args.amax or wps.a_max or 4.0,
                 yaw=args.yaw or wps.yaw or "follow", yaw_deg=args.yaw_deg,

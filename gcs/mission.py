@@ -99,6 +99,18 @@ def check(traj: Trajectory, req: PlanRequest, airframe: str, fence: Box | None =
     return report
 
 
+def first_outside(fence: feasibility.Geofence | None, wps: waypoints.WaypointSet) -> str | None:
+    """The first waypoint outside the geofence, as a message; None when all are inside (or no fence)."""
+    if fence is None:
+        return None
+    pts = np.array([w.position for w in wps.waypoints])
+    outside = (fence.margin(pts) < 0).nonzero()[0]
+    if not len(outside):
+        return None
+    i = int(outside[0])
+    return f"waypoint {i} at {list(wps.waypoints[i].position)} is outside the geofence"
+
+
 def translated(traj: Trajectory, start: Vec3) -> Trajectory:
     """The same trajectory moved rigidly so that it starts at ``start`` (yaw unchanged)."""
     p0 = traj.position.sample([0.0])[0, 0]
@@ -141,12 +153,9 @@ def build(req: PlanRequest, default_airframe: str = "xwing-naca0015",
                 wps = waypoints.parse(req.text, req.format, "waypoint file")
             else:
                 wps = waypoints.validate(req.waypoints, "waypoints")
-            if geofence is not None:
-                pts = np.array([w.position for w in wps.waypoints])
-                outside = (geofence.margin(pts) < 0).nonzero()[0]
-                if len(outside):
-                    i = int(outside[0])
-                    raise MissionError(f"waypoint {i} at {list(wps.waypoints[i].position)} is outside the geofence")
+            outside = first_outside(geofence, wps)
+            if outside:
+                raise MissionError(outside)
             opts = planner.PlanOptions(v_max=lim.v_max or wps.v_max or 2.0, a_max=lim.a_max or wps.a_max or 4.0,
                                        yaw=req.yaw or wps.yaw or "follow")
             traj = planner.plan(wps, opts)

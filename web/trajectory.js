@@ -133,14 +133,19 @@ export class TrajectoryPanel {
     return body;
   }
 
-  async check() {
-    let body;
+  /** The request body, or null after reporting why it cannot be built. */
+  body() {
     try {
-      body = this.request();
+      return this.request();
     } catch (err) {
       this.ctx.report(err.message, "error");
-      return;
+      return null;
     }
+  }
+
+  async check() {
+    const body = this.body();
+    if (!body) return;
     try {
       const plan = await this.ctx.post("/api/plan", body);
       this.lastPlan = plan;
@@ -157,13 +162,8 @@ export class TrajectoryPanel {
 
   async upload() {
     const vid = this.ctx.vehicle();
-    let body;
-    try {
-      body = this.request();
-    } catch (err) {
-      this.ctx.report(err.message, "error");
-      return;
-    }
+    const body = this.body();
+    if (!body) return;
     try {
       const up = await this.ctx.post(`/api/vehicles/${vid}/trajectory`, body);
       this.showReport(up.report, up);
