@@ -6,6 +6,7 @@ and ``DIR/NAME.html`` (table and plots, self-contained: plotly inlined, opens of
 - ``thrust-map`` (thesis 8.1): a simulated bench sweep of one rotor on a load cell, and the fits of the
   thesis (thrust vs RPM quadratic, RPM vs command linear) against the airframe's true map.
 - ``agility`` (8.2): 3 g circles, RMS position and altitude error and control effort, ``indi`` vs ``ndi``.
+- ``baseline`` (8.5): {indi, ndi} x {wings (xwing-naca0015), no wings (quad)} on the same trajectories.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from flight.airframe import Airframe, get_airframe
 from sim.battery import Battery
 from sim.rotor import Rotors
 
-STUDIES = ("thrust-map", "agility")
+STUDIES = ("thrust-map", "agility", "baseline")
 
 
 class StudyError(ValueError):
@@ -237,6 +238,51 @@ def agility_html(res: dict) -> str:
     return _page("agility: 3 g circles (thesis 8.2)", table, [fig])
 
 
+# ---- baseline (8.5) --------------------------------------------------------------------------------
+BASELINE_RUNS = (
+    ("3 g circle r 2.5 m", {"name": "circle", "accel_g": 3.0, "radius": 2.5, "laps": 2.0}),
+    ("1 g circle r 2 m", {"name": "circle", "accel_g": 1.0, "radius": 2.0, "laps": 2.0}),
+    ("figure 8, 3 m/s", {"name": "figure8", "size": 2.5, "speed": 3.0, "laps": 1.0}),
+    ("5 m/s gust step in hover", {"name": "gust", "gust": 5.0}),
+)
+
+
+def baseline_study(seed: int = 0) -> dict:
+    from gcs.experiments import ExperimentSpec, run
+
+    rows = []
+    for label, spec in BASELINE_RUNS:
+        for airframe, wings in (("xwing-naca0015", "wings"), ("quad", "no wings")):
+            for ctrl in ("indi", "ndi"):
+                r = run(ExperimentSpec(airframe=airframe, controller=ctrl, seed=seed, **spec))
+                value = r.extra["max_deviation"] if spec["name"] == "gust" else r.rms_position_error
+                rows.append({"trajectory": label, "airframe": airframe, "wings": wings, "controller": ctrl,
+                             "metric": "max deviation" if spec["name"] == "gust" else "RMS position error",
+                             "error": value, "rms_altitude_error": r.rms_altitude_error,
+                             "mean_power": r.mean_power, "saturation_share": r.saturation_share})
+    return {"study": "baseline", "seed": seed, "rows": rows}
+
+
+def baseline_html(res: dict) -> str:
+    import plotly.graph_objects as go
+
+    rows = "".join(f"<tr><td>{r['trajectory']}</td><td>{r['wings']}</td><td>{r['controller']}</td>"
+                   f"<td>{r['metric']}</td><td>{100 * r['error']:.2f}</td><td>{100 * r['rms_altitude_error']:.2f}</td>"
+                   f"<td>{r['mean_power']:.0f}</td><td>{100 * r['saturation_share']:.0f} %</td></tr>"
+                   for r in res["rows"])
+    table = ("<table><tr><th>trajectory</th><th>airframe</th><th>controller</th><th>metric</th><th>error cm</th>"
+             "<th>RMS altitude cm</th><th>mean power W</th><th>saturated</th></tr>" + rows + "</table>")
+    labels = sorted({r["trajectory"] for r in res["rows"]}, key=[x[0] for x in BASELINE_RUNS].index)
+    fig = go.Figure()
+    for wings in ("wings", "no wings"):
+        for ctrl in ("indi", "ndi"):
+            ys = [100 * next(r["error"] for r in res["rows"] if r["trajectory"] == lb and r["wings"] == wings
+                             and r["controller"] == ctrl) for lb in labels]
+            fig.add_trace(go.Bar(x=labels, y=ys, name=f"{ctrl}, {wings}"))
+    fig.update_layout(barmode="group", height=420, yaxis_title="error [cm]", yaxis_type="log")
+    return _page("baseline: INDI against NDI, with and without wings (thesis 8.5)", table, [fig])
+
+
 # ---- pages -------------------------------------------------------------------------------------------
 def _page(title: str, body: str, figures) -> str:
     from plotly.io import to_html
@@ -257,6 +303,9 @@ def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-na
     elif name == "agility":
         res = agility_study(airframe, seed)
         html = agility_html(res)
+    elif name == "baseline":
+        res = baseline_study(seed)
+        html = baseline_html(res)
     else:
         raise StudyError(f"unknown study '{name}' ({', '.join(STUDIES)}, all)")
     (out_dir / f"{name}.json").write_text(json.dumps(res, indent=1))

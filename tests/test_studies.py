@@ -70,16 +70,19 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["agility"]["indi_error_cut"] >= 0.70
+    base = {(r["trajectory"], r["wings"], r["controller"]): r["error"] for r in res["baseline"]["rows"]}
+    for wings in ("wings", "no wings"):  # section 8.5: INDI ahead of NDI, with and without wings
+        assert base[("3 g circle r 2.5 m", wings, "indi")] < 0.5 * base[("3 g circle r 2.5 m", wings, "ndi")]
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1200, "height": 900})
         errors: list[str] = []
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
-        for name in ("index", "thrust-map", "agility"):
+        for name in ("index", *res):
             page.goto((out / f"{name}.html").as_uri())
             if name == "index":
-                assert page.locator("a").count() == 4
+                assert page.locator("a").count() == 2 * len(res)
                 continue
             page.wait_for_selector(".js-plotly-plot .main-svg", timeout=20000)
             plot = page.locator(".js-plotly-plot").first
