@@ -511,9 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     an.set_defaults(func=cmd_analyze)
 
     es = sub.add_parser("experiments", help="the thesis's chapter 8 experiments as reports (HTML + JSON)",
-                        description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), baseline (8.5). "
-                                    "Each writes DIR/NAME.html (self-contained) and DIR/NAME.json; 'all' also an "
-                                    "index page.",
+                        description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), "
+                                    "baseline (8.5). Each writes DIR/NAME.html (self-contained) and DIR/NAME.json; "
+                                    "'all' also an index page.",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  xwing experiments all --out reports/\n"
                                "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
