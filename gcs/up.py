@@ -7,7 +7,7 @@ FastAPI app. Ctrl-C (or SIGTERM) stops uvicorn, then the vehicles' processes, th
 
 from __future__ import annotations
 
-import logging
+import json
 import math
 import os
 import sys
@@ -25,7 +25,6 @@ from gcs.launcher import Launcher, VehicleSpec
 from gcs.recorder import Recorder
 from gcs.server import Gcs, create_app
 
-log = logging.getLogger("xwing.gcs")
 DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
 
 
@@ -68,7 +67,6 @@ class GroundStation:
         self.launcher: Launcher | None = None
         self.scene = None
         self.app = None
-        self._telemetry: dict[str, dict] = {}
         self.recorder: Recorder | None = None
         self._closing = threading.Event()
         self._known: set[str] = set()
@@ -109,8 +107,6 @@ class GroundStation:
             self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i))
 
     def _flight_meta(self, vid: str) -> dict:
-        import json
-
         v = self.fleet.get(vid)
         st = (v.status if v else None) or {}
         spec = self.launcher.spec(vid) if self.launcher else None
@@ -131,20 +127,19 @@ class GroundStation:
         if self.fleet is not None:
             self.fleet.inject_event(vid, level, "process", text)
 
-    def _to_scene(self, vid: str, kind: str, payload: bytes) -> None:
-        import json
-
+    def _to_scene(self, vid: str, kind: str, _payload: bytes) -> None:
+        # The fleet stored the decoded message before calling its listeners: read it there, not parse it again.
+        v = self.fleet.get(vid) if self.fleet else None
+        if v is None:
+            return
         if kind == "status" and vid not in self._known:
             self._known.add(vid)
             try:
-                self.scene.add_vehicle(vid, get_airframe(json.loads(payload).get("airframe", "xwing-naca0015")))
+                self.scene.add_vehicle(vid, get_airframe((v.status or {}).get("airframe", "xwing-naca0015")))
             except Exception:  # noqa: BLE001 - an unknown airframe name draws nothing, the rest still works
                 self._known.discard(vid)
-        elif kind == "telemetry":
-            self._telemetry[vid] = json.loads(payload)
-        elif kind == "state" and vid in self._known:
-            st = json.loads(payload)
-            tel = self._telemetry.get(vid, {})
+        elif kind == "state" and vid in self._known and v.state is not None:
+            st, tel = v.state, v.telemetry or {}
             rpm = tel.get("motor_rpm")
             self.scene.update_state(vid, st["position"], st["q_wxyz"],
                                     motor_krpm=[r * 1e-3 for r in rpm] if rpm else None,
