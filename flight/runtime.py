@@ -179,6 +179,8 @@ class FlightProcess:
 
     # ---- references -----------------------------------------------------------------------------
     def _enter(self, mode: Mode, before: Mode, t: float) -> None:
+        if mode in (Mode.DISARMED, Mode.KILLED):
+            self.last_out = None  # telemetry must not show the last flight's thrusts on the ground
         if self.onboard is not None:  # one onboard log per flight, arm to disarm
             if before == Mode.DISARMED:
                 self.onboard.open()
@@ -268,7 +270,7 @@ class FlightProcess:
                 self.link.send(self.codec.motors(msg.t, self.commands))
             elif action == Action.IDLE:
                 self.ctrl.reset()
-                self.last_out = None  # telemetry must not show the last flight's thrusts on the ground
+                self.last_out = None
                 self.commands = (0.0, 0.0, 0.0, 0.0)
                 self.link.send(self.codec.motors(msg.t, self.commands))
         self.proc_times.append(time.perf_counter() - t0)

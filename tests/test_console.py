@@ -306,6 +306,10 @@ def test_console_flies_the_mission(rig, browser):
         wait_mode(page, "disarmed", 30)
         assert rest_mode(rig) == "disarmed"
         expect(page.locator("#event-log li")).not_to_have_count(0)
+        # The flight's log is listed (the recorder closes it 1 s after disarm; the list refreshes every 5 s).
+        flight_log = page.locator("#log-list li.flight a", has_text=".mcap")
+        expect(flight_log).to_have_count(1, timeout=12_000)
+        assert flight_log.get_attribute("href").startswith("/api/logs/x1-")
         page.click("#btn-release")
         expect(page.locator("#message")).to_contain_text("released control of x1")
         expect(page.locator("#st-control")).to_have_text("free", timeout=5_000)

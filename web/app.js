@@ -2,6 +2,7 @@
 
 import { ApiError, consoleId, del, describeDetail, get, post, streamUrl, token } from "./api.js";
 import { holdToConfirm } from "./hold.js";
+import { refreshLogs } from "./logs.js";
 import { LivePlots } from "./plots.js";
 import { initSimPanel } from "./sim.js";
 import { TrajectoryPanel } from "./trajectory.js";
@@ -14,6 +15,7 @@ const CELL_FULL = 4.2;
 /** Frames per second asked of the stream: plots sample at 10 Hz, the distance integral wants a few more. */
 const STREAM_RATE = 25;
 const VEHICLES_PERIOD_MS = 1500;
+const LOGS_PERIOD_MS = 5000;
 const EVENTS_PERIOD_MS = 5000;
 const RENDER_PERIOD_MS = 200;
 const STALE_MS = 3000;
@@ -545,6 +547,10 @@ async function main() {
   setInterval(() => {
     if (!document.hidden) renderStatus();
   }, RENDER_PERIOD_MS);
+  const logList = $("log-list");
+  const logs = () => refreshLogs(logList, (err) => refused("logs", err));
+  logs();
+  setInterval(logs, LOGS_PERIOD_MS);
   plots.start((hz) => {
     $("live-rate").textContent = `${hz.toFixed(1)} Hz`;
   });
