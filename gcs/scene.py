@@ -206,7 +206,7 @@ class Scene:
         s = self._server
         # viser's share feature tunnels the scene through a relay outside this machine, and any viewer can
         # ask for it over the WebSocket: the gcs proxy must stay the only way in, so the request is refused.
-        s.gui.configure_theme(show_share_button=False, control_width="small")
+        s.gui.configure_theme(show_share_button=False)
         s.request_share_url = _refuse_share  # type: ignore[method-assign]
         s.scene.set_up_direction("+z")
         s.initial_camera.position = CAMERA_POSITION

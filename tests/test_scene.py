@@ -393,14 +393,15 @@ def test_websocket_refuses_foreign_origins_and_passes_close_codes(stack):
 
 
 def screenshot(url: str, out: Path, profile: Path) -> None:
-    """Headless Chromium screenshot of ``url`` (Chromium ends after --virtual-time-budget; 60 s at most)."""
+    """Headless Chromium screenshot of ``url`` (Chromium ends after --virtual-time-budget; 120 s at most: a cold
+    start on a loaded 2-core machine has taken more than 60)."""
     out.unlink(missing_ok=True)
     proc = subprocess.Popen(
         [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", url],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     try:
-        proc.wait(timeout=60)
+        proc.wait(timeout=120)
     finally:
         # Chromium leaves GPU and renderer children behind if the parent dies: end its whole session.
         with contextlib.suppress(ProcessLookupError):
