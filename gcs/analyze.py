@@ -107,14 +107,15 @@ def analyze(log: FlightLog) -> dict:
     ez = p[:, 2] - pr[:, 2]
     speed = np.linalg.norm(v, axis=1)
     dist = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+    ranges = _segments(states)
     segs = []
-    for i0, i1 in _segments(states):
+    for i0, i1 in ranges:
         e, z = err[i0:i1], ez[i0:i1]
         segs.append({"start": float(t[i0] - t[0]), "duration": float(t[i1 - 1] - t[i0]), "samples": i1 - i0,
                      "rms_position_error": _rms(e), "max_position_error": float(e.max()),
                      "rms_altitude_error": _rms(z), "max_speed": float(speed[i0:i1].max())})
-    track = np.concatenate([err[a:b] for a, b in _segments(states)]) if segs else np.array([])
-    track_z = np.concatenate([ez[a:b] for a, b in _segments(states)]) if segs else np.array([])
+    track = np.concatenate([err[a:b] for a, b in ranges]) if ranges else np.array([])
+    track_z = np.concatenate([ez[a:b] for a, b in ranges]) if ranges else np.array([])
     out: dict = {
         "file": log.path.name, "vehicle": log.vehicle, "complete": log.complete,
         "airframe": log.metadata.get("airframe"), "controller": log.metadata.get("controller"),

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import Body, Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.responses import FileResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -136,8 +136,8 @@ def create_app(gcs: Gcs) -> FastAPI:
             raise HTTPException(404, detail=f"no vehicle '{vid}' (known: {', '.join(gcs.fleet.ids()) or 'none'})")
         return v
 
-    def control(vid: str, console: str) -> None:
-        h = gcs.leases.acquire(vid, console)
+    def control(vid: str, console: str, takeover: bool = False) -> None:
+        h = gcs.leases.acquire(vid, console, takeover)
         if h is not None:
             raise HTTPException(409, detail={"reason": f"vehicle '{vid}' is controlled by console '{h.console}' "
                                                        f"since {time.strftime('%H:%M:%S', time.localtime(h.since))};"
@@ -239,10 +239,7 @@ def create_app(gcs: Gcs) -> FastAPI:
     @app.post("/api/vehicles/{vid}/control", tags=["control"])
     def take_control(vid: str, console: Operator, req: ControlRequest | None = None):
         vehicle(vid)
-        h = gcs.leases.acquire(vid, console, takeover=bool(req and req.takeover))
-        if h is not None:
-            raise HTTPException(409, detail={"reason": f"vehicle '{vid}' is controlled by console '{h.console}'; "
-                                                       "send takeover: true to take over", "holder": h.console})
+        control(vid, console, takeover=bool(req and req.takeover))
         return {"vehicle": vid, "controlled_by": console}
 
     @app.delete("/api/vehicles/{vid}/control", tags=["control"])
@@ -477,10 +474,6 @@ def create_app(gcs: Gcs) -> FastAPI:
         @app.get("/", include_in_schema=False)
         def index_missing():
             return RedirectResponse("/docs")
-
-    @app.exception_handler(ControllerParamsError)
-    async def _params_error(_request: Request, err: ControllerParamsError):
-        return JSONResponse({"detail": str(err)}, status_code=422)
 
     return app
 
