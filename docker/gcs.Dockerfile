@@ -1,0 +1,37 @@
+# syntax=docker/dockerfile:1
+# The ground server: REST + WebSocket API, the browser console, the 3D view, logs.
+#   docker build -f docker/gcs.Dockerfile -t xwing-gcs .
+#   docker run --rm -p 127.0.0.1:8000:8000 -v xwing-gcs:/home/xwing/.xwing xwing-gcs \
+#     gcs --host 0.0.0.0 --no-browser --zenoh-mode client --zenoh-connect tcp/ROUTER:7447
+# The console URL with the operator token is printed at start (`docker logs`); XWING_TOKEN and
+# XWING_VIEWER_TOKEN set the tokens instead, else they are kept in the volume (tokens.json, 0600).
+FROM python:3.11-slim-bookworm
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    XWING_HOME=/home/xwing/.xwing
+
+RUN groupadd --gid 10001 xwing \
+ && useradd --uid 10001 --gid xwing --create-home --home-dir /home/xwing --shell /usr/sbin/nologin xwing \
+ && install -d -o xwing -g xwing /home/xwing/.xwing
+
+WORKDIR /tmp/xwing-src
+COPY pyproject.toml README.md ./
+COPY flight flight
+COPY sim sim
+COPY gcs gcs
+COPY web web
+# The server finds the console at gcs/../web (gcs/server.py WEB_DIR) and the wheel does not carry web/:
+# put it beside the installed gcs package.
+WORKDIR /
+RUN pip install --only-binary=:all: /tmp/xwing-src \
+ && cp -r /tmp/xwing-src/web "$(python -c 'import pathlib, gcs; print(pathlib.Path(gcs.__file__).resolve().parent.parent)')/web" \
+ && rm -rf /tmp/xwing-src \
+ && xwing gcs --help >/dev/null
+
+USER 10001:10001
+WORKDIR /home/xwing
+EXPOSE 8000/tcp
+HEALTHCHECK --interval=10s --timeout=3s --start-period=20s \
+  CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=2)"]
+ENTRYPOINT ["xwing"]
+CMD ["gcs", "--host", "0.0.0.0", "--port", "8000", "--no-browser"]
