@@ -2,7 +2,9 @@
 
 Defaults for one machine: peer mode, multicast scouting off, the processes find each other through the
 listen/connect endpoints given (``tcp/127.0.0.1:7447`` style). Against a router: mode ``client`` and
-``connect`` to it. Payloads are bytes (JSON from :mod:`flight.schemas`).
+``connect`` to it. Anything else Zenoh can do (TLS, user/password authentication, access control) comes from a
+Zenoh JSON5 config file (``--zenoh-config``), with the explicit settings applied over it. Payloads are bytes
+(JSON from :mod:`flight.schemas`).
 """
 
 from __future__ import annotations
@@ -10,19 +12,40 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import zenoh
 
+MODES = ("peer", "client", "router")
 
-def make_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
-                multicast: bool = False) -> zenoh.Config:
-    if mode not in ("peer", "client", "router"):
+
+def make_config(mode: str | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
+                multicast: bool | None = None, config_file: str | Path | None = None) -> zenoh.Config:
+    """A Zenoh config: ``config_file`` (Zenoh's own JSON5 format) first, then the explicit settings over it.
+
+    Without a file: peer mode, only the endpoints given. With a file, what it says stands unless an argument
+    here says otherwise (``None``/empty: not given). Multicast scouting is off unless ``multicast`` is true.
+    """
+    if mode is not None and mode not in MODES:
         raise ValueError(f"zenoh mode '{mode}': peer, client or router")
     for ep in (*listen, *connect):
         if "/" not in ep:
             raise ValueError(f"zenoh endpoint '{ep}': expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh config '{path}': no such file")
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except Exception as err:  # noqa: BLE001 - zenoh raises its own error type for a bad file
+            raise ValueError(f"zenoh config '{path}': {err}") from None
+    else:
+        cfg = zenoh.Config()
+        mode = mode or "peer"
+    if mode is not None:
+        cfg.insert_json5("mode", json.dumps(mode))
+    # Off unless asked for here, even under a config file (Zenoh's own default is on): a stray peer on the
+    # LAN must not join a vehicle's session by accident.
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -34,9 +57,13 @@ def make_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequenc
 class Bus:
     """One Zenoh session and what this process declared on it."""
 
-    def __init__(self, mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
-                 multicast: bool = False):
-        self.session = zenoh.open(make_config(mode, listen, connect, multicast))
+    def __init__(self, mode: str | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 multicast: bool | None = None, config_file: str | Path | None = None):
+        try:
+            self.session = zenoh.open(make_config(mode, listen, connect, multicast, config_file))
+        except zenoh.ZError as err:
+            where = f"connect {', '.join(connect)}" if connect else f"listen {', '.join(listen) or 'per config'}"
+            raise ConnectionError(f"zenoh session ({mode or 'config'} mode, {where}): {err}") from None
         self._decl: list = []
         self._pubs: dict[str, object] = {}
         self._lock = threading.Lock()

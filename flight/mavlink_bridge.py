@@ -346,7 +346,12 @@ def open_link(url: str):
     """The FC link for ``udp:HOST:PORT`` (sending to the FC there) or ``serial:DEVICE:BAUD``."""
     if url.startswith("serial:"):
         return SerialLink(*SerialLink.parse(url))
-    return UdpLink(("0.0.0.0", 0), peer=UdpLink.parse(url))
+    host, port = UdpLink.parse(url)
+    try:  # once here, not by sendto on every packet (a DNS round trip each time in a container network)
+        addr = socket.gethostbyname(host)
+    except OSError as err:
+        raise ValueError(f"link '{url}': cannot resolve host '{host}' ({err})") from None
+    return UdpLink(("0.0.0.0", 0), peer=(addr, port))
 
 
 class UdpLink:

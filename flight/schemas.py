@@ -122,6 +122,12 @@ class Truth(_Msg):
     battery_voltage: float
     battery_soc: float
     on_ground: bool
+    overruns: int = Field(0, ge=0)
+    """Times the real-time loop fell more than 6 ms behind the wall clock and resynchronised."""
+    control_ticks: int = Field(0, ge=0)
+    """2 ms inner-loop periods run while armed."""
+    stale_ticks: int = Field(0, ge=0)
+    """... in which no new motor command had arrived: missed control ticks."""
 
 
 class Heartbeat(_Msg):

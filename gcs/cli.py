@@ -434,14 +434,23 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=cmd_experiment)
 
+    def zenoh_args(sp, listen_help: str):
+        z = sp.add_argument_group("zenoh", "the Zenoh session (docs/deployment.md)")
+        z.add_argument("--zenoh-mode", choices=["peer", "client"],
+                       help="peer (default: one machine, endpoints given) or client (against a router)")
+        z.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help=listen_help)
+        z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                       help="e.g. a router tcp/192.168.1.10:7447 (repeatable)")
+        z.add_argument("--zenoh-config", metavar="FILE",
+                       help="a Zenoh JSON5 config (TLS, authentication); the options above override it")
+        z.add_argument("--zenoh-multicast", action="store_true", help="multicast scouting on (default off)")
+
     def link_args(sp):
         sp.add_argument("--vehicle", default="x1", help="vehicle id: the key prefix xwing/ID/ (default x1)")
         sp.add_argument("--airframe", default="xwing-naca0015", help=f"name or TOML path ({names})")
         sp.add_argument("--fc", default="udp:127.0.0.1:14550",
                         help="flight controller link udp:HOST:PORT (flight also serial:DEVICE:BAUD)")
-        sp.add_argument("--zenoh-mode", default="peer", choices=["peer", "client"])
-        sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
-        sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+        zenoh_args(sp, "e.g. tcp/127.0.0.1:7447")
         sp.add_argument("--signing-key-file", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
         sp.add_argument("--duration", type=float, help="stop after this many seconds")
 
@@ -473,10 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--controller", default="indi", choices=["indi", "ndi", "indi-noaero", "ndi-aero"])
         sp.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1",
                         help="box geofence of the simulated vehicles [m] (default -10,-10,-1,10,10,8; 'none': off)")
-        sp.add_argument("--zenoh-mode", default="peer", choices=["peer", "client"])
-        sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
-                        help="where vehicles reach the gcs (default tcp/127.0.0.1:7447)")
-        sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="e.g. a router")
+        zenoh_args(sp, "where vehicles reach the gcs in peer mode (default tcp/127.0.0.1:7447)")
         sp.add_argument("--home", help="tokens, runs and logs (default $XWING_HOME or ~/.xwing)")
         sp.add_argument("--no-3d", action="store_true", help="no viser 3D view")
         sp.add_argument("--no-browser", action="store_true", help="do not open a browser")
@@ -495,6 +501,21 @@ def build_parser() -> argparse.ArgumentParser:
                                     "network appear as they publish their status.")
     gcs_args(gc, 0)
     gc.set_defaults(func=cmd_up)
+
+    ro = sub.add_parser("router", help="a Zenoh router for places without zenohd",
+                        description="A Zenoh router session: gcs and vehicles run in client mode and connect to it "
+                                    "(--zenoh-mode client --zenoh-connect ENDPOINT). Access control and TLS come "
+                                    "from a Zenoh config file (docker/zenohd.json5, docs/deployment.md).",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  xwing router --listen tcp/0.0.0.0:7447\n"
+                               "  xwing router --config docker/zenohd.json5")
+    ro.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help="repeatable (default tcp/127.0.0.1:7447 unless the config file has endpoints)")
+    ro.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
+    ro.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 config (ACL, TLS); --listen overrides its endpoints")
+    ro.add_argument("--multicast", action="store_true", help="multicast scouting on (default off)")
+    ro.add_argument("--duration", type=float, help="stop after this many seconds")
+    ro.set_defaults(func=cmd_router)
 
     lg = sub.add_parser("logs", help="list the recorded flights (MCAP)",
                         description="Flights recorded by the gcs, arm to disarm, in HOME/logs.")
@@ -623,7 +644,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from gcs.up import GcsSettings, GroundStation
 
     kw: dict = {"host": args.host, "port": args.port, "vehicles": args.vehicles, "airframe": args.airframe,
-                "controller": args.controller, "zenoh_mode": args.zenoh_mode, "scene": not args.no_3d,
+                "controller": args.controller, "zenoh_mode": args.zenoh_mode or "peer", "scene": not args.no_3d,
+                "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
                 "origins": args.origin or []}
     if args.vehicles:
         _airframe(args.airframe)
@@ -639,7 +661,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         settings = GcsSettings(**kw)
     except ValidationError as err:
         e = err.errors()[0]
-        raise UsageError(f"--{'-'.join(str(x) for x in e['loc'])}: {e['msg']}") from None
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        raise UsageError(f"--{'-'.join(str(x) for x in e['loc'])}: {msg}" if e["loc"] else msg) from None
     try:
         station = GroundStation(settings)
     except TokenFileError as err:
@@ -653,6 +676,29 @@ def cmd_up(args: argparse.Namespace) -> int:
         station.close()
         raise
     return station.serve(open_browser=not args.no_browser)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from flight.bus import Bus
+
+    listen = args.listen or ([] if args.config else ["tcp/127.0.0.1:7447"])
+    try:
+        bus = Bus("router", listen, args.connect or (), True if args.multicast else None, args.config)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    where = ", ".join(listen) if listen else f"the endpoints of {args.config}"
+    print(f"xwing router: Zenoh router {bus.session.info.zid()} listening on {where}; Ctrl-C stops", flush=True)
+    try:
+        done.wait(args.duration)
+    finally:
+        bus.close()
+    return EXIT_OK
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -702,6 +748,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as err:
         print(f"xwing {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except ConnectionError as err:  # a router or link not there: not bad input, but no traceback either
+        print(f"xwing {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_NO_RESULT
 
 
 if __name__ == "__main__":

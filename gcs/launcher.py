@@ -8,7 +8,8 @@ and ``xwing flight`` (the onboard process), wired by MAVLink over a loopback UDP
     gcs     listens on its own endpoint and connects to both
 
 so the vehicle's own traffic (mocap into flight) never passes through the gcs, and a gcs restart leaves the
-vehicle flying on its heartbeat failsafe. A process that dies unexpectedly is reported and restarted
+vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode) every
+process is instead a Zenoh client of the router, as in the docker compose stack. A process that dies unexpectedly is reported and restarted
 (``max_restarts`` times, with a back-off); a vehicle can be switched to another airframe or, for a real
 airframe, to a flight process on a real link.
 """
@@ -22,7 +23,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,8 +74,11 @@ class Launcher:
     """Local sim + flight processes per vehicle."""
 
     def __init__(self, gcs_endpoint: str, run_dir: Path, on_event: Callable[[str, str, str], None] | None = None,
-                 max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None):
+                 max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None,
+                 router: Sequence[str] | None = None):
         self.gcs_endpoint = gcs_endpoint
+        self.router = list(router) if router else None
+        """Client mode: every process is a Zenoh client of these router endpoints (else peers of the gcs)."""
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.on_event = on_event or (lambda vid, level, text: None)
@@ -96,10 +100,15 @@ class Launcher:
                 raise ValueError(f"vehicle '{spec.id}' is already running")
             py = [self.python, "-m", "gcs.cli"]
             p_fl = free_port()
-            procs, endpoints = [], [f"tcp/127.0.0.1:{p_fl}"]
+            if self.router:
+                via_router = ["--zenoh-mode", "client", *(a for ep in self.router for a in ("--zenoh-connect", ep))]
+                flight_zenoh, sim_zenoh, endpoints = via_router, via_router, list(self.router)
+            else:
+                flight_zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", "--zenoh-connect", self.gcs_endpoint]
+                sim_zenoh, endpoints = None, [f"tcp/127.0.0.1:{p_fl}"]
+            procs = []
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
-                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}",
-                           "--zenoh-connect", self.gcs_endpoint]
+                           "--controller", spec.controller, *flight_zenoh]
             if self.onboard_dir is not None:
                 flight_argv += ["--log-dir", str(self.onboard_dir)]
             if spec.geofence is not None:
@@ -108,11 +117,13 @@ class Launcher:
                 p_sim = free_port()
                 fc = f"udp:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
                 sim_argv = [*py, "sim", "--vehicle", spec.id, "--airframe", spec.airframe, "--fc", fc,
-                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}",
-                            "--zenoh-connect", self.gcs_endpoint]
-                procs.append(_Proc("sim", sim_argv, self.run_dir / f"{spec.id}-sim.log"))
-                flight_argv += ["--fc", fc, "--zenoh-connect", f"tcp/127.0.0.1:{p_sim}"]
-                endpoints.append(f"tcp/127.0.0.1:{p_sim}")
+                            "--seed", str(spec.seed)]
+                if sim_zenoh is None:
+                    sim_zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", "--zenoh-connect", self.gcs_endpoint]
+                    flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}"]
+                    endpoints.append(f"tcp/127.0.0.1:{p_sim}")
+                procs.append(_Proc("sim", [*sim_argv, *sim_zenoh], self.run_dir / f"{spec.id}-sim.log"))
+                flight_argv += ["--fc", fc]
             else:
                 flight_argv += ["--fc", spec.fc]
             procs.append(_Proc("flight", flight_argv, self.run_dir / f"{spec.id}-flight.log"))

@@ -10,12 +10,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from flight.airframe import get_airframe
 from flight.bus import Bus
@@ -38,12 +40,24 @@ class GcsSettings(BaseModel):
     airframe: str = "xwing-naca0015"
     controller: str = "indi"
     geofence: tuple[float, float, float, float, float, float] | None = DEFAULT_FENCE
-    zenoh_mode: str = "peer"
-    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_mode: Literal["peer", "client"] = Field(
+        "peer", description="peer: vehicles connect to the gcs's listen endpoint; client: all go through a router")
+    zenoh_listen: list[str] = Field(default_factory=list,
+                                    description="peer mode: where vehicles reach the gcs (default tcp/127.0.0.1:7447)")
+    zenoh_connect: list[str] = Field(default_factory=list, description="client mode: the router's endpoints")
+    zenoh_config: Path | None = Field(None, description="a Zenoh JSON5 config file under the settings above")
+    zenoh_multicast: bool = False
     home: Path = Field(default_factory=lambda: Path(os.environ.get("XWING_HOME", Path.home() / ".xwing")))
     scene: bool = Field(True, description="the viser 3D view under /viser")
     origins: list[str] = Field(default_factory=list, description="extra allowed browser origins")
+
+    @model_validator(mode="after")
+    def _zenoh(self):
+        if self.zenoh_mode == "client" and not self.zenoh_connect:
+            raise ValueError("zenoh_connect: client mode needs the router's endpoint (--zenoh-connect ENDPOINT)")
+        if self.zenoh_mode == "peer" and not self.zenoh_listen:
+            self.zenoh_listen = ["tcp/127.0.0.1:7447"]
+        return self
 
     @field_validator("geofence")
     @classmethod
@@ -73,7 +87,8 @@ class GroundStation:
 
     def start(self) -> None:
         s = self.settings
-        self.bus = Bus(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect)
+        self.bus = Bus(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect, True if s.zenoh_multicast else None,
+                       s.zenoh_config)
         self.fleet = Fleet(self.bus, operator="gcs")
         if s.scene:
             try:
@@ -85,9 +100,10 @@ class GroundStation:
             except Exception as err:  # noqa: BLE001 - the console works without the 3D view
                 print(f"xwing gcs: 3D view off: {err}", file=sys.stderr)
                 self.scene = None
-        gcs_endpoint = (s.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
-        self.launcher = Launcher(gcs_endpoint, self.run_dir, on_event=self._process_event,
-                                 onboard_dir=s.home / "onboard")
+        # Peer mode: the vehicles' processes connect to the gcs. Client mode: they are clients of the same router.
+        router = s.zenoh_connect if s.zenoh_mode == "client" else None
+        self.launcher = Launcher(s.zenoh_listen[0] if s.zenoh_listen else "", self.run_dir,
+                                 on_event=self._process_event, onboard_dir=s.home / "onboard", router=router)
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)
@@ -163,6 +179,10 @@ class GroundStation:
             import webbrowser
 
             threading.Timer(1.5, webbrowser.open, args=(self.console_url(),)).start()
+        # uvicorn re-raises the signal that stopped it once it has shut down, with the handler found at start:
+        # with SIGTERM's default that would kill the process before it stops its vehicles' processes (which
+        # live in their own sessions), leaving them orphaned. Turn SIGTERM (docker stop, systemd) into an exit.
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         try:
             server.run()
         finally:

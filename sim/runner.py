@@ -44,6 +44,10 @@ class SimProcess:
         self.running = True
         self.seq = 0
         self.overruns = 0
+        self.control_ticks = 0
+        """Inner-loop periods (2 ms) run while armed."""
+        self.stale_ticks = 0
+        """... of which no new motor command had arrived since the previous period: a missed control tick."""
         self.applied = (0.0, 0.0, 0.0, 0.0)
         self.keys = {k: S.key(vehicle, k) for k in ("mocap", "truth", "events")}
         bus.serve(S.key(vehicle, "sim/control"), self._control)
@@ -97,10 +101,15 @@ class SimProcess:
         bus = self.bus
         wall0 = time.perf_counter()
         next_truth = 0.0
+        last_command_t = fc.last_command_t
         while self.running:
             for pkt in link.recv_all():
                 for reply in fc.receive(pkt, p.t):
                     link.send(reply)
+            if fc.armed:
+                self.control_ticks += 1
+                self.stale_ticks += fc.last_command_t == last_command_t
+            last_command_t = fc.last_command_t
             with self.lock:
                 for _ in range(2):
                     u, spinning = fc.motor_output(p.t)

@@ -21,18 +21,21 @@ def free_port() -> int:
 
 
 class GcsRig:
-    def __init__(self, home: Path, vehicles: int = 1, scene: bool = False, extra=()):
+    def __init__(self, home: Path, vehicles: int = 1, scene: bool = False, extra=(), router: str | None = None,
+                 command: str = "up", port: int | None = None):
+        """``router``: the gcs and its vehicles are Zenoh clients of it (else peers, the gcs listening)."""
         self.home = Path(home)
-        self.port = free_port()
-        self.zenoh = f"tcp/127.0.0.1:{free_port()}"
-        argv = [sys.executable, "-m", "gcs.cli", "up", "--no-browser", "--home", str(self.home), "--port",
-                str(self.port), "--vehicles", str(vehicles), "--zenoh-listen", self.zenoh, *extra]
+        self.port = port or free_port()
+        self.zenoh = router or f"tcp/127.0.0.1:{free_port()}"
+        zenoh = ["--zenoh-mode", "client", "--zenoh-connect", router] if router else ["--zenoh-listen", self.zenoh]
+        argv = [sys.executable, "-m", "gcs.cli", command, "--no-browser", "--home", str(self.home), "--port",
+                str(self.port), "--vehicles", str(vehicles), *zenoh, *extra]
         if not scene:
             argv.append("--no-3d")
         env = {k: v for k, v in os.environ.items() if k not in ("XWING_TOKEN", "XWING_VIEWER_TOKEN")}
         self.log_path = self.home / "gcs.out"
         self.home.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")  # noqa: SIM115 - the child's for its lifetime
+        self._log = open(self.log_path, "ab")  # noqa: SIM115 - the child's for its lifetime
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=env)
         self.url = f"http://127.0.0.1:{self.port}"
         self._wait_up()
