@@ -512,7 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--listen", action="append", metavar="ENDPOINT",
                     help="repeatable (default tcp/127.0.0.1:7447 unless the config file has endpoints)")
     ro.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join (repeatable)")
-    ro.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 config (ACL, TLS); --listen overrides its endpoints")
+    ro.add_argument("--config", metavar="FILE",
+                    help="a Zenoh JSON5 config (ACL, TLS); --listen overrides its endpoints")
     ro.add_argument("--multicast", action="store_true", help="multicast scouting on (default off)")
     ro.add_argument("--duration", type=float, help="stop after this many seconds")
     ro.set_defaults(func=cmd_router)

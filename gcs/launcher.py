@@ -8,10 +8,10 @@ and ``xwing flight`` (the onboard process), wired by MAVLink over a loopback UDP
     gcs     listens on its own endpoint and connects to both
 
 so the vehicle's own traffic (mocap into flight) never passes through the gcs, and a gcs restart leaves the
-vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode) every
-process is instead a Zenoh client of the router, as in the docker compose stack. A process that dies unexpectedly is reported and restarted
-(``max_restarts`` times, with a back-off); a vehicle can be switched to another airframe or, for a real
-airframe, to a flight process on a real link.
+vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode)
+every process is instead a Zenoh client of the router, as in the docker compose stack. A process that dies
+unexpectedly is reported and restarted (``max_restarts`` times, with a back-off); a vehicle can be switched to
+another airframe or, for a real airframe, to a flight process on a real link.
 """
 
 from __future__ import annotations
