@@ -534,12 +534,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     es = sub.add_parser("experiments", help="the thesis's chapter 8 experiments as reports (HTML + JSON)",
                         description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), "
-                                    "baseline (8.5). Each writes DIR/NAME.html (self-contained) and DIR/NAME.json; "
-                                    "'all' also an index page.",
+                                    "efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html (self-contained) "
+                                    "and DIR/NAME.json; 'all' also an index page.",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  xwing experiments all --out reports/\n"
                                "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
-    es.add_argument("name", nargs="?", default="all", help="thrust-map, agility, baseline or all (default all)")
+    es.add_argument("name", nargs="?", default="all",
+                    help="thrust-map, agility, efficiency, baseline or all (default all)")
+    es.add_argument("--speeds", metavar="V,V,...", help="efficiency: cruise speeds [m/s] (default 2,4,6,8,10)")
     es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
     es.add_argument("--seed", type=int, default=0)
     es.add_argument("--airframe", default="xwing-naca0015")
@@ -555,13 +557,18 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
     _airframe(args.airframe)
     names = list(STUDIES) if args.name == "all" else [args.name]
+    speeds = None
+    if args.speeds:
+        speeds = tuple(_floats(args.speeds, "--speeds", None))
+        if not all(0.5 <= v <= 20.0 for v in speeds):
+            raise UsageError(f"--speeds: each within 0.5..20 m/s (got {args.speeds})")
     if any(n not in STUDIES for n in names):
         raise UsageError(f"unknown experiment '{args.name}' ({', '.join(STUDIES)}, all)")
     results = {}
     for n in names:
         print(f"xwing experiments: {n} ...", file=sys.stderr, flush=True)
         try:
-            results[n] = run_study(n, args.out, args.seed, args.airframe, args.bench_csv)
+            results[n] = run_study(n, args.out, args.seed, args.airframe, args.bench_csv, speeds)
         except StudyError as err:
             raise UsageError(str(err)) from None
         except OSError as err:

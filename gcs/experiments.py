@@ -169,6 +169,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     e_last = 0.0
     dist = 0.0
     lift = 0.0
+    coll = need = 0.0
+    sqrt_ = math.sqrt
     res2 = 0.0
     last_p = None
     t_window_start = None
@@ -257,6 +259,9 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
                 a_max = a2
             if any(out.saturated):
                 sat += 1
+            coll += out.collective
+            rax, ray, raz = ref.acceleration
+            need += sqrt_(rax * rax + ray * ray + (raz + GRAVITY) * (raz + GRAVITY))
             rx, ry, rz = out.residual
             res2 += rx * rx + ry * ry + rz * rz
             if last_p is not None:
@@ -273,6 +278,11 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     sim_s = n_steps * plant.dt
     span = (t_window_end - t_window_start) if t_window_start is not None else 0.0
     energy = (e_last - e0) if e0 is not None else 0.0
+    if n:
+        # Thesis 8.4.3: the collective thrust the controller commanded against what a wingless quad of the same
+        # mass needs to fly the reference (m |a_ref + g|, from flatness).
+        extra["mean_collective"] = coll / n
+        extra["mean_wingless_thrust"] = af.mass * need / n
     return ExperimentResult(
         name=spec.name, airframe=af.name, controller=params.variant, seed=spec.seed, noise=spec.noise,
         window=(w0, w1), window_note=note,

@@ -6,6 +6,9 @@ and ``DIR/NAME.html`` (table and plots, self-contained: plotly inlined, opens of
 - ``thrust-map`` (thesis 8.1): a simulated bench sweep of one rotor on a load cell, and the fits of the
   thesis (thrust vs RPM quadratic, RPM vs command linear) against the airframe's true map.
 - ``agility`` (8.2): 3 g circles, RMS position and altitude error and control effort, ``indi`` vs ``ndi``.
+- ``efficiency`` (8.4): power and J/m against speed on a racetrack in the thesis's 60 m x 45 m hall for
+  ``xwing-naca0015``, ``xwing-ag25`` and ``quad``; saving from passive lift; commanded thrust against what a
+  wingless quad needs.
 - ``baseline`` (8.5): {indi, ndi} x {wings (xwing-naca0015), no wings (quad)} on the same trajectories.
 """
 
@@ -23,7 +26,7 @@ from flight.airframe import Airframe, get_airframe
 from sim.battery import Battery
 from sim.rotor import Rotors
 
-STUDIES = ("thrust-map", "agility", "baseline")
+STUDIES = ("thrust-map", "agility", "efficiency", "baseline")
 
 
 class StudyError(ValueError):
@@ -283,6 +286,97 @@ def baseline_html(res: dict) -> str:
     return _page("baseline: INDI against NDI, with and without wings (thesis 8.5)", table, [fig])
 
 
+# ---- efficiency (8.4) ------------------------------------------------------------------------------
+EFFICIENCY_AIRFRAMES = ("xwing-naca0015", "xwing-ag25", "quad")
+EFFICIENCY_SPEEDS = (2.0, 4.0, 6.0, 8.0, 10.0)
+HALL = (60.0, 45.0)
+"""The thesis's flight hall [m]; the racetrack is 55 m x 20 m inside it (23 m straights, 10 m turns)."""
+TRACK = {"length": 55.0, "width": 20.0, "laps": 1.0, "altitude": 2.0}
+DEPARTED = 1.0
+"""A run whose position error exceeds this [m] left its trajectory: its power is not a cruise figure."""
+
+
+def efficiency_study(seed: int = 0, speeds=EFFICIENCY_SPEEDS, airframes=EFFICIENCY_AIRFRAMES,
+                     controller: str = "indi") -> dict:
+    """Power and J/m against speed on a hall racetrack, closed loop, beside the trim sweep's steady level flight."""
+    from flight.control.params import controller_params
+    from flight.traj import builtins
+    from gcs.experiments import ExperimentSpec, fly
+    from sim.plant import Plant, PlantConfig
+    from sim.trim import trim
+    from sim.wind import WindParams
+
+    rows = []
+    for name in airframes:
+        af = get_airframe(name)
+        for v in speeds:
+            tr = builtins.racetrack(speed=v, **TRACK)
+            m = tr.metadata
+            t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
+            plant = Plant(af, PlantConfig(seed=seed, wind=WindParams(), ground=False))
+            r = fly(plant, tr, controller_params(variant=controller), (t_ramp, tr.duration - t_ramp),
+                    "the constant-speed lap", ExperimentSpec(name="racetrack", airframe=name, controller=controller))
+            tp = trim(af, v)
+            departed = r.max_position_error > DEPARTED
+            rows.append({
+                "airframe": name, "speed": v, "controller": controller, "departed": departed,
+                "rms_position_error": r.rms_position_error, "max_position_error": r.max_position_error,
+                "mean_power": r.mean_power, "energy_per_metre": r.energy_per_metre,
+                "wing_lift_share": r.wing_lift_share, "saturation_share": r.saturation_share,
+                "mean_collective": r.extra.get("mean_collective"),
+                "mean_wingless_thrust": r.extra.get("mean_wingless_thrust"),
+                "trim_power": tp.electrical_power if tp else None,
+                "trim_energy_per_metre": tp.energy_per_metre if tp else None,
+                "trim_lift_share": tp.lift_share if tp else None,
+            })
+    quad = {r["speed"]: r for r in rows if r["airframe"] == "quad"}
+    for r in rows:
+        q = quad.get(r["speed"])
+        ok = q and not q["departed"] and not r["departed"] and r["mean_power"] > 0
+        r["saving_vs_quad"] = 1.0 - r["mean_power"] / q["mean_power"] if ok else None
+        r["thrust_vs_wingless"] = (r["mean_collective"] / r["mean_wingless_thrust"]
+                                   if r["mean_collective"] and r["mean_wingless_thrust"] else None)
+    return {"study": "efficiency", "seed": seed, "controller": controller, "hall": list(HALL), "track": TRACK,
+            "rows": rows}
+
+
+def efficiency_html(res: dict) -> str:
+    import plotly.graph_objects as go
+
+    def f(x, fmt, scale=1.0):
+        return "-" if x is None else format(scale * x, fmt)
+
+    rows = "".join(
+        f"<tr><td>{r['airframe']}</td><td>{r['speed']:g}</td><td>{'departed' if r['departed'] else 'yes'}</td>"
+        f"<td>{f(r['rms_position_error'], '.1f', 100)}</td><td>{f(r['mean_power'], '.0f')}</td>"
+        f"<td>{f(r['energy_per_metre'], '.1f')}</td><td>{f(r['saving_vs_quad'], '.0f', 100)}</td>"
+        f"<td>{f(r['wing_lift_share'], '.0f', 100)}</td><td>{f(r['mean_collective'], '.1f')}</td>"
+        f"<td>{f(r['mean_wingless_thrust'], '.1f')}</td><td>{f(r['thrust_vs_wingless'], '.2f')}</td>"
+        f"<td>{f(r['trim_power'], '.0f')}</td><td>{f(r['trim_lift_share'], '.0f', 100)}</td></tr>"
+        for r in res["rows"])
+    table = ("<table><tr><th>airframe</th><th>speed m/s</th><th>tracked</th><th>RMS cm</th><th>power W</th>"
+             "<th>J/m</th><th>saving vs quad %</th><th>wing lift %</th><th>thrust N</th><th>wingless quad N</th>"
+             "<th>ratio</th><th>trim W</th><th>trim lift %</th></tr>" + rows + "</table>")
+    t = res["track"]
+    note = (f"<p>Closed loop ({res['controller']}, noise on) on a {t['length']:g} m x {t['width']:g} m racetrack "
+            f"inside the {res['hall'][0]:g} m x {res['hall'][1]:g} m hall, one lap at constant speed after a "
+            "ramp; power is the battery's, turns included. 'thrust N' is the collective the controller commanded, "
+            "'wingless quad N' what a quad of the same mass needs for the same reference (m |a_ref + g|, thesis "
+            "8.4.3); a ratio below 1 is thrust the wings carried. 'trim' is `xwing trim`'s steady level flight at "
+            f"that speed (straight, minimum power). A run whose error exceeded {DEPARTED:g} m departed from its "
+            "trajectory (docs/efficiency.md explains where and why).</p>")
+    figs = []
+    for key, label in (("mean_power", "mean electrical power [W]"), ("energy_per_metre", "energy per metre [J/m]")):
+        fig = go.Figure()
+        for name in sorted({r["airframe"] for r in res["rows"]}):
+            pts = [r for r in res["rows"] if r["airframe"] == name and not r["departed"]]
+            fig.add_trace(go.Scatter(x=[r["speed"] for r in pts], y=[r[key] for r in pts], mode="lines+markers",
+                                     name=name))
+        fig.update_layout(height=380, xaxis_title="speed [m/s]", yaxis_title=label)
+        figs.append(fig)
+    return _page("efficiency: power against speed in the hall (thesis 8.4)", note + table, figs)
+
+
 # ---- pages -------------------------------------------------------------------------------------------
 def _page(title: str, body: str, figures) -> str:
     from plotly.io import to_html
@@ -294,7 +388,7 @@ def _page(title: str, body: str, figures) -> str:
 
 
 def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-naca0015",
-              bench_csv: str | None = None) -> dict:
+              bench_csv: str | None = None, speeds=None) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if name == "thrust-map":
@@ -306,6 +400,9 @@ def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-na
     elif name == "baseline":
         res = baseline_study(seed)
         html = baseline_html(res)
+    elif name == "efficiency":
+        res = efficiency_study(seed, speeds or EFFICIENCY_SPEEDS)
+        html = efficiency_html(res)
     else:
         raise StudyError(f"unknown study '{name}' ({', '.join(STUDIES)}, all)")
     (out_dir / f"{name}.json").write_text(json.dumps(res, indent=1))

@@ -65,11 +65,22 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
     from playwright.sync_api import sync_playwright
 
     out = tmp_path / "reports"
-    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "all", "--out", str(out), "--json"],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "all", "--out", str(out), "--json",
+                        "--speeds", "4,8"], capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["agility"]["indi_error_cut"] >= 0.70
+    eff = {(r["airframe"], r["speed"]): r for r in res["efficiency"]["rows"]}
+    assert len(eff) == 6
+    for key in (("xwing-naca0015", 4.0), ("xwing-naca0015", 8.0), ("quad", 4.0), ("quad", 8.0)):
+        e = eff[key]
+        # Closed loop on the hall's racetrack (turns included) against straight steady trim: within 15 %.
+        assert not e["departed"] and e["rms_position_error"] < 0.05, (key, e)
+        assert e["mean_power"] == pytest.approx(e["trim_power"], rel=0.15), (key, e)
+    # Below the wing-borne speed the wings are weight and drag: the quad needs less power (63-69 % by trim).
+    assert eff[("quad", 8.0)]["mean_power"] < 0.75 * eff[("xwing-naca0015", 8.0)]["mean_power"]
+    # ... though they carry a share of it at 8 m/s, as trim says (12 %).
+    assert eff[("xwing-naca0015", 8.0)]["wing_lift_share"] == pytest.approx(0.124, abs=0.04)
     base = {(r["trajectory"], r["wings"], r["controller"]): r["error"] for r in res["baseline"]["rows"]}
     for wings in ("wings", "no wings"):  # section 8.5: INDI ahead of NDI, with and without wings
         assert base[("3 g circle r 2.5 m", wings, "indi")] < 0.5 * base[("3 g circle r 2.5 m", wings, "ndi")]
