@@ -69,14 +69,21 @@ class Bus:
         self._lock = threading.Lock()
 
     def publish(self, key: str, payload: bytes, reliable: bool = False) -> None:
-        """Publish; streams drop under congestion, ``reliable`` messages (events, status: rare) wait."""
+        """Publish; never waits on a congested link. ``reliable`` messages (events, status: rare) go ahead of
+        the streams (a higher priority) and are re-sent by their producers (status at 5 Hz).
+
+        Nothing is published with Zenoh's BLOCK congestion control: a blocked message stalls the whole
+        pipeline it shares, for as long as Zenoh waits on a dead peer (seconds, until the link is closed).
+        With BLOCK status messages, a gcs killed mid-flight stalled the router's forwarding and the flight
+        processes lost their mocap (tests/test_fleet.py).
+        """
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
-                # Streams drop rather than block when a subscriber is slow: a real-time loop must never wait
-                # on a consumer that cannot keep up; express: no batching delay.
-                cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-                pub = self._pubs.get(key) or self.session.declare_publisher(key, congestion_control=cc, express=True)
+                # Express: no batching delay.
+                prio = zenoh.Priority.DATA_HIGH if reliable else zenoh.Priority.DATA
+                pub = self._pubs.get(key) or self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP, priority=prio, express=True)
                 self._pubs[key] = pub
         pub.put(payload)
 

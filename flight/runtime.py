@@ -38,6 +38,8 @@ from flight.traj.trajectory import Trajectory, TrajectoryFormatError
 
 TAKEOFF_HEIGHT = 1.0
 """Takeoff climbs this far above the start [m]."""
+HOLD_DECEL = 3.0
+"""Peak deceleration of a hold entered in motion [m/s^2] (about 0.3 g: no sag, no overshoot)."""
 IMU_PERIOD = 0.002
 
 
@@ -189,16 +191,22 @@ class FlightProcess:
         p = tuple(self.est.p)
         w, x, y, z = self.est.q
         yaw_deg = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # keep the heading
+        # Entered in motion (a hold or a landing from tracking): brake smoothly to a stop first.
+        v0, a0 = tuple(self.est.v), (0.0, 0.0, 0.0)
+        if self.ref_traj is not None and before in (Mode.TRACKING, Mode.TAKEOFF, Mode.LANDING, Mode.HOLD,
+                                                    Mode.FAILSAFE_HOLD):
+            a0 = self.ref_traj.reference(self.fc_now - self.ref_t0).acceleration
         if mode == Mode.TAKEOFF:
             self.ref_traj = builtins.takeoff(height=TAKEOFF_HEIGHT, speed=0.5, position=p, yaw_deg=yaw_deg)
         elif mode in (Mode.HOLD, Mode.FAILSAFE_HOLD):
-            self.ref_traj = builtins.hover(p, 3600.0, yaw_deg=yaw_deg)
+            self.ref_traj = builtins.brake(p, v0, HOLD_DECEL, yaw_deg=yaw_deg, acceleration=a0)
         elif mode == Mode.TRACKING:
             self.ref_traj = self.trajectory
         elif mode in (Mode.LANDING, Mode.FAILSAFE_LAND):
             ground = self.af.params.geometry.chord * 0.75 + 0.02 - 0.05
             ground = min(ground, p[2] - 0.06)
-            self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4, yaw_deg=yaw_deg)
+            self.ref_traj = builtins.land(position=p, ground=ground, speed=0.4, yaw_deg=yaw_deg, velocity=v0,
+                                          acceleration=a0, decel=HOLD_DECEL)
         else:
             self.ref_traj = None
         # The reference runs on the FC's clock (the vehicle's physical time): a host that falls behind

@@ -39,7 +39,9 @@ class Mode(StrEnum):
 
 
 FLYING = {Mode.TAKEOFF, Mode.HOLD, Mode.TRACKING, Mode.LANDING, Mode.FAILSAFE_HOLD, Mode.FAILSAFE_LAND}
-SEVERITY = {Mode.DISARMED: 0, Mode.ARMED: 0, Mode.TAKEOFF: 0, Mode.HOLD: 0, Mode.TRACKING: 0, Mode.LANDING: 1,
+# A landing already does what a hold would lead to: the gcs link lost or a fence touched while landing, it
+# lands on (it used to stop and hover, in failsafe-hold, until the next failsafe landed it anyway).
+SEVERITY = {Mode.DISARMED: 0, Mode.ARMED: 0, Mode.TAKEOFF: 0, Mode.HOLD: 0, Mode.TRACKING: 0, Mode.LANDING: 2,
             Mode.FAILSAFE_HOLD: 2, Mode.FAILSAFE_LAND: 3, Mode.KILLED: 4}
 
 

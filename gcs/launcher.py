@@ -8,8 +8,10 @@ and ``xwing flight`` (the onboard process), wired by MAVLink over a loopback UDP
     gcs     listens on its own endpoint and connects to both
 
 so the vehicle's own traffic (mocap into flight) never passes through the gcs, and a gcs restart leaves the
-vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode)
-every process is instead a Zenoh client of the router, as in the docker compose stack. A process that dies
+vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode) the
+router takes the gcs's place as the hub; the vehicle's processes stay peers of each other, so a new session
+joining the router (a restarted gcs) never delays the mocap into flight (it did, through the router, for long
+enough to lose the estimate: tests/test_fleet.py). A process that dies
 unexpectedly is reported and restarted (``max_restarts`` times, with a back-off); a vehicle can be switched to
 another airframe or, for a real airframe, to a flight process on a real link.
 """
@@ -100,15 +102,11 @@ class Launcher:
                 raise ValueError(f"vehicle '{spec.id}' is already running")
             py = [self.python, "-m", "gcs.cli"]
             p_fl = free_port()
-            if self.router:
-                via_router = ["--zenoh-mode", "client", *(a for ep in self.router for a in ("--zenoh-connect", ep))]
-                flight_zenoh, sim_zenoh, endpoints = via_router, via_router, list(self.router)
-            else:
-                flight_zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", "--zenoh-connect", self.gcs_endpoint]
-                sim_zenoh, endpoints = None, [f"tcp/127.0.0.1:{p_fl}"]
-            procs = []
+            # The hub every process of the vehicle connects to: the gcs (peer mode) or the router.
+            hub = [a for ep in (self.router or [self.gcs_endpoint]) for a in ("--zenoh-connect", ep)]
+            procs, endpoints = [], [f"tcp/127.0.0.1:{p_fl}"]
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
-                           "--controller", spec.controller, *flight_zenoh]
+                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub]
             if self.onboard_dir is not None:
                 flight_argv += ["--log-dir", str(self.onboard_dir)]
             if spec.geofence is not None:
@@ -117,13 +115,11 @@ class Launcher:
                 p_sim = free_port()
                 fc = f"udp:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
                 sim_argv = [*py, "sim", "--vehicle", spec.id, "--airframe", spec.airframe, "--fc", fc,
-                            "--seed", str(spec.seed)]
-                if sim_zenoh is None:
-                    sim_zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", "--zenoh-connect", self.gcs_endpoint]
-                    flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}"]
-                    endpoints.append(f"tcp/127.0.0.1:{p_sim}")
-                procs.append(_Proc("sim", [*sim_argv, *sim_zenoh], self.run_dir / f"{spec.id}-sim.log"))
-                flight_argv += ["--fc", fc]
+                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub]
+                procs.append(_Proc("sim", sim_argv, self.run_dir / f"{spec.id}-sim.log"))
+                # The vehicle's own traffic (mocap into flight) on a direct link, never through the hub.
+                flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}", "--fc", fc]
+                endpoints.append(f"tcp/127.0.0.1:{p_sim}")
             else:
                 flight_argv += ["--fc", spec.fc]
             procs.append(_Proc("flight", flight_argv, self.run_dir / f"{spec.id}-flight.log"))

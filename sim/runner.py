@@ -115,8 +115,9 @@ class SimProcess:
                     u, spinning = fc.motor_output(p.t)
                     self.applied = u if spinning else (0.0, 0.0, 0.0, 0.0)
                     p.step(u, armed=spinning)
-                    for out in fc.sample(p, p.t):
-                        link.send(out)
+                    out = fc.sample(p, p.t)
+                    if out:  # one datagram for what is due at this step (IMU + ESC): half the syscalls
+                        link.send(out[0] if len(out) == 1 else b"".join(out))
                     if p.sensors.mocap_new:
                         m = p.sensors.mocap
                         bus.publish(self.keys["mocap"], S.encode(S.Mocap(

@@ -22,7 +22,7 @@ def free_port() -> int:
 
 class GcsRig:
     def __init__(self, home: Path, vehicles: int = 1, scene: bool = False, extra=(), router: str | None = None,
-                 command: str = "up", port: int | None = None):
+                 command: str = "up", port: int | None = None, nice: int = 0):
         """``router``: the gcs and its vehicles are Zenoh clients of it (else peers, the gcs listening)."""
         self.home = Path(home)
         self.port = port or free_port()
@@ -36,7 +36,15 @@ class GcsRig:
         self.log_path = self.home / "gcs.out"
         self.home.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - the child's for its lifetime
-        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=env)
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=env,
+                                     start_new_session=bool(nice))
+        if nice:
+            # Linux groups a session's processes for the scheduler (autogroup): nice alone only ranks a
+            # process within its session, so the session's group is niced too.
+            try:
+                Path(f"/proc/{self.proc.pid}/autogroup").write_text(str(nice))
+            except OSError:
+                pass
         self.url = f"http://127.0.0.1:{self.port}"
         self._wait_up()
         tokens = json.loads((self.home / "tokens.json").read_text())

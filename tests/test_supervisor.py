@@ -177,3 +177,16 @@ def test_gcs_back_lets_the_operator_leave_failsafe_hold():
 def test_bad_supervisor_parameter_is_refused():
     with pytest.raises(ValueError, match="gcs_timeout"):
         SupervisorParams(gcs_timeout=0.0)
+
+
+def test_a_landing_lands_on_when_the_gcs_link_is_lost():
+    sup = Supervisor()
+    t = airborne(sup)
+    assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted and sup.mode == Mode.LANDING
+    # gcs silent for 3 s (hold would come after 0.5 s): still landing, the event is recorded.
+    dt = run_until(sup, t, lambda tt: inputs(tt, position=(0, 0, 1.0), gcs_heartbeat_t=t), 3.0)
+    assert dt == math.inf and sup.mode == Mode.LANDING
+    assert any("gcs heartbeat lost" in text for _, kind, text in sup.drain_events() if kind == "failsafe")
+    # A graver failsafe still takes over: the estimate lost -> the blind descent.
+    sup.update(t + 3.1, inputs(t + 3.1, position=(0, 0, 1.0), gcs_heartbeat_t=t, estimate_valid=False))
+    assert sup.mode == Mode.FAILSAFE_LAND

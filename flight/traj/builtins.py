@@ -50,6 +50,48 @@ def hover(position=(0.0, 0.0, 1.0), duration: float = 5.0, yaw_deg: float = 0.0)
                       {"name": "hover", "builtin": "hover", "start": p.tolist(), "yaw": "fixed"})
 
 
+class Chain:
+    """Trajectories flown one after the other, each from where the previous one ended at rest (the onboard
+    reference of a brake then a landing; what the control loop needs of a trajectory: duration, reference)."""
+
+    def __init__(self, parts, metadata: dict):
+        self.parts = tuple(parts)
+        self.starts = np.cumsum([0.0, *(q.duration for q in self.parts)])
+        self.metadata = metadata
+
+    @property
+    def duration(self) -> float:
+        return float(self.starts[-1])
+
+    def reference(self, t: float):
+        i = min(int(np.searchsorted(self.starts, t, side="right")) - 1, len(self.parts) - 1)
+        i = max(i, 0)
+        t0 = float(self.starts[i])
+        return self.parts[i].reference(t - t0)._replace(t=min(max(t, 0.0), self.duration))
+
+
+def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, acceleration=(0.0, 0.0, 0.0)) -> Trajectory:
+    """From ``position`` moving at ``velocity`` to rest with a peak deceleration of about ``decel``, then hold.
+
+    What a hold entered in motion flies (a failsafe-hold from tracking): a step of the reference to the
+    current position with zero velocity would brake as hard as the gains allow and sag or overshoot in
+    altitude; this stops on a smooth path straight ahead (minimum snap, start velocity given, end at rest).
+    """
+    p = _vec("position", position)
+    v = _vec("velocity", velocity)
+    _check("decel", decel, 0.5, 30.0)
+    speed = float(np.linalg.norm(v))
+    if speed < 0.05:
+        return hover(p, 3600.0, yaw_deg)
+    T = max(0.3, 2.2 * speed / decel)
+    start = np.zeros((3, 3))
+    start[0] = v
+    start[1] = _vec("acceleration", acceleration)  # e.g. a turn's: no step in the acceleration asked for
+    opts = PlanOptions(v_max=max(speed, 0.1), a_max=decel, yaw="fixed", yaw_deg=yaw_deg)
+    return plan_points(np.stack([p, p + v * (T / 2.0)]), np.array([T]), Constraints(start=start), opts,
+                       name="brake", extra_meta={"builtin": "brake", "speed": speed})
+
+
 def _vertical(name: str, start: np.ndarray, end: np.ndarray, speed: float, yaw_deg: float) -> Trajectory:
     d = float(np.linalg.norm(end - start))
     T = REST_TO_REST_PEAK * d / speed
@@ -66,13 +108,26 @@ def takeoff(height: float = 1.0, speed: float = 0.5, position=(0.0, 0.0, 0.0), y
     return _vertical("takeoff", p, p + [0.0, 0.0, height], speed, yaw_deg)
 
 
-def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_deg: float = 0.0) -> Trajectory:
-    """Descend from ``position`` to the height ``ground`` with a peak sink rate of ``speed``."""
+def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_deg: float = 0.0,
+         velocity=(0.0, 0.0, 0.0), acceleration=(0.0, 0.0, 0.0), decel: float = 3.0) -> Trajectory:
+    """Descend from ``position`` to the height ``ground`` with a peak sink rate of ``speed``.
+
+    Entered in motion (``velocity``: a land commanded while tracking), it first brakes as :func:`brake` does and
+    descends from where it stops: touching down with the speed it had would tip the vehicle over.
+    """
     p = _vec("position", position)
     _check("speed", speed, 0.05, 3.0)
     if not (math.isfinite(ground) and ground < p[2] - 0.05):
         raise PlanError(f"ground {ground:g} must be finite and at least 0.05 m below the start height {p[2]:g}")
-    return _vertical("land", p, np.array([p[0], p[1], ground]), speed, yaw_deg)
+    v = _vec("velocity", velocity)
+    moving = float(np.linalg.norm(v))
+    if moving < 0.2:
+        return _vertical("land", p, np.array([p[0], p[1], ground]), speed, yaw_deg)
+    b = brake(p, v, decel, yaw_deg, acceleration)
+    stop = np.asarray(b.reference(b.duration).position)
+    stop[2] = max(stop[2], ground + 0.1)
+    return Chain((b, _vertical("land", stop, np.array([stop[0], stop[1], ground]), speed, yaw_deg)),
+                 {"name": "land", "builtin": "land", "braked_from": moving})
 
 
 def line(start=(0.0, 0.0, 1.0), end=(5.0, 0.0, 1.0), v_max: float = 2.0, a_max: float = 3.0,
