@@ -8,6 +8,9 @@ aero vectors, prop spin, trail) are rate-limited here.
 Frames: world ENU (z up), positions [m]; quaternions (w, x, y, z) rotate body FLU vectors into the world.
 Scene tree: ``/vehicles/<id>`` is the body frame (everything on the airframe hangs under it), and the
 world-frame overlays are ``/trails/<id>``, ``/aero/<id>``, ``/paths/<id>`` and ``/geofence``.
+
+A replayed flight (gcs/replay.py) is drawn as another vehicle, ``add_vehicle(..., replay=True)``: translucent
+cyan wings and hub, a cyan trail, a violet planned path and a label, so it cannot be taken for a live one.
 """
 
 from __future__ import annotations
@@ -58,6 +61,11 @@ _AERO_COLOR = (200, 40, 200)
 _TRAIL_COLOR = (255, 140, 0)
 _PATH_COLOR = (30, 100, 255)
 _FENCE_COLOR = (220, 30, 30)
+_REPLAY_HUB_COLOR = (0, 150, 200)
+_REPLAY_WING_COLOR = (90, 210, 255)
+_REPLAY_OPACITY = 0.6
+_REPLAY_TRAIL_COLOR = (60, 230, 255)
+_REPLAY_PATH_COLOR = (190, 120, 255)
 
 # Display-only sections (thickness and camber as fractions of the chord, camber position); the physics
 # uses the polars in sim/airfoils, not this shape.
@@ -189,6 +197,8 @@ class _Vehicle:
     last_detail: float = -math.inf
     next_detail: float = -math.inf
     next_trail: float = -math.inf
+    trail_color: tuple[int, int, int] = _TRAIL_COLOR
+    path_color: tuple[int, int, int] = _PATH_COLOR
 
 
 class Scene:
@@ -230,9 +240,14 @@ class Scene:
         """The underlying viser server (read its scene handles in tests; do not re-bind it)."""
         return self._server
 
-    def add_vehicle(self, vehicle_id: str, airframe: Airframe) -> None:
-        """Draw a vehicle at the origin, level; replaces a vehicle of the same id."""
+    def add_vehicle(self, vehicle_id: str, airframe: Airframe, *, replay: bool = False,
+                    label: str | None = None) -> None:
+        """Draw a vehicle at the origin, level; replaces a vehicle of the same id.
+
+        ``replay``: drawn as a replayed flight (translucent cyan, its own trail and path colours);
+        ``label``: a text shown above the vehicle."""
         _check_id(vehicle_id)
+        opacity = _REPLAY_OPACITY if replay else None
         g = airframe.params.geometry
         root = f"/vehicles/{vehicle_id}"
         with self._lock:
@@ -241,16 +256,18 @@ class Scene:
             sc = self._server.scene
             frame = sc.add_frame(root, show_axes=False)
             hub_z = airframe.hub_z + airframe.quarter_chord_z
-            sc.add_box(f"{root}/hub", color=_HUB_COLOR, dimensions=g.hub_size, position=(0.0, 0.0, hub_z))
+            sc.add_box(f"{root}/hub", color=_REPLAY_HUB_COLOR if replay else _HUB_COLOR, dimensions=g.hub_size,
+                       position=(0.0, 0.0, hub_z), opacity=opacity)
             # Shows which way body x points: the pose is otherwise nearly symmetric.
             sc.add_box(f"{root}/nose", color=_NOSE_COLOR, dimensions=(0.04, 0.03, 0.03),
                        position=(0.5 * g.hub_size[0] + 0.02, 0.0, hub_z))
-            color = _WING_COLOR if airframe.has_wings else _ARM_COLOR
+            color = _REPLAY_WING_COLOR if replay else _WING_COLOR if airframe.has_wings else _ARM_COLOR
             props, tilts = [], []
             prop_r = 0.5 * airframe.params.rotor.prop_diameter
             for m in airframe.motors:
                 verts, faces = wing_mesh(airframe, m.index)
-                sc.add_mesh_simple(f"{root}/wing{m.index}", verts, faces, color=color, side="double")
+                sc.add_mesh_simple(f"{root}/wing{m.index}", verts, faces, color=color, side="double",
+                                   opacity=opacity)
                 tilt = _quat_z_to(m.thrust_axis)
                 tilts.append(tilt)
                 h = max(g.motor_gap, 0.01)
@@ -272,9 +289,13 @@ class Scene:
             axes = [m.thrust_axis for m in airframe.motors]
             zero = np.asarray([[p, p] for p in positions], dtype=np.float32)
             thrust = sc.add_line_segments(f"{root}/thrust", zero, _THRUST_COLOR, thickness=0.012)
+            if label:
+                sc.add_label(f"{root}/label", label[:120], position=(0.0, 0.0, 0.35), anchor="bottom-center")
             self._vehicles[vehicle_id] = _Vehicle(
                 frame=frame, props=props, thrust=thrust, mass=airframe.mass, motor_positions=positions,
                 thrust_axes=axes, prop_tilts=tilts, spins=[m.spin for m in airframe.motors],
+                trail_color=_REPLAY_TRAIL_COLOR if replay else _TRAIL_COLOR,
+                path_color=_REPLAY_PATH_COLOR if replay else _PATH_COLOR,
             )
 
     def remove_vehicle(self, vehicle_id: str) -> None:
@@ -315,6 +336,32 @@ class Scene:
                     v.last_detail = now
                 self._extend_trail(vehicle_id, v, now, p)
 
+    def pose(self, vehicle_id: str) -> tuple[Vec3, tuple[float, float, float, float]]:
+        """Where the scene shows a vehicle: position [m] and q_wxyz; KeyError for an unknown vehicle."""
+        with self._lock:
+            v = self._vehicles.get(vehicle_id)
+            if v is None:
+                raise KeyError(f"unknown vehicle {vehicle_id!r}")
+            p, q = v.frame.position, v.frame.wxyz
+            return (float(p[0]), float(p[1]), float(p[2])), (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+    def vehicle_ids(self) -> list[str]:
+        with self._lock:
+            return list(self._vehicles)
+
+    def clear_trail(self, vehicle_id: str) -> None:
+        """Forget a vehicle's flown trail (a replay that jumps in time); unknown ids are ignored."""
+        with self._lock:
+            self._check_open()
+            v = self._vehicles.get(vehicle_id)
+            if v is None:
+                return
+            v.trail.clear()
+            v.next_trail = -math.inf
+            if v.trail_handle is not None:
+                self._server.scene.remove_by_name(f"/trails/{vehicle_id}")
+                v.trail_handle = None
+
     def set_path(self, vehicle_id: str, points: np.ndarray | None) -> None:
         """Draw the planned path of a vehicle, an (N, 3) polyline [m, world], N >= 2; None clears it."""
         name = f"/paths/{vehicle_id}"
@@ -331,8 +378,9 @@ class Scene:
             if points is None:
                 self._server.scene.remove_by_name(name)
             else:
+                v = self._vehicles.get(vehicle_id)
                 self._server.scene.add_line_segments(
-                    name, segments, _PATH_COLOR, thickness=3.0, thickness_units="screen"
+                    name, segments, v.path_color if v else _PATH_COLOR, thickness=3.0, thickness_units="screen"
                 )
 
     def set_geofence(self, box: Sequence[float] | None) -> None:
@@ -425,7 +473,7 @@ class Scene:
         segments = np.asarray(list(zip(pts[:-1], pts[1:], strict=True)), dtype=np.float32)
         if v.trail_handle is None:
             v.trail_handle = self._server.scene.add_line_segments(
-                f"/trails/{vehicle_id}", segments, _TRAIL_COLOR, thickness=2.5, thickness_units="screen"
+                f"/trails/{vehicle_id}", segments, v.trail_color, thickness=2.5, thickness_units="screen"
             )
         else:
             v.trail_handle.points = segments

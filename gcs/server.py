@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Body, Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import Body, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
@@ -25,7 +25,8 @@ from flight.airframe import AIRFRAME_DIR, get_airframe
 from flight.control.params import ControllerParams, ControllerParamsError, controller_params
 from flight.supervisor import SupervisorParams
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
-from gcs import mission
+from gcs import mission, replay
+from gcs.analyze import LogError
 from gcs.auth import OPERATOR, VIEWER, ControlLeases, Tokens
 from gcs.fleet import CommandTimeout, Fleet
 from gcs.launcher import Launcher, VehicleSpec
@@ -54,6 +55,10 @@ class Gcs:
     recorder: Any = None
     """gcs.recorder.Recorder, or None."""
     started: float = field(default_factory=time.time)
+    replays: replay.ReplaySessions = field(default_factory=replay.ReplaySessions)
+    """The consoles' replay sessions (one per ``/api/replay`` WebSocket)."""
+    log_cache: replay.LogCache = field(default_factory=replay.LogCache)
+    """Parsed flight logs for replay, by file and mtime."""
 
 
 # ---- request models ------------------------------------------------------------------------------
@@ -78,6 +83,16 @@ class SourceRequest(_Body):
     simulated: bool | None = None
 
 
+class ReplayControl(_Body):
+    """A message of the console over ``/api/replay``: any of these, applied in the order log, speed, t, playing."""
+
+    log: str | None = Field(None, max_length=255, description="flight log to replay (a name from GET /api/logs)")
+    speed: float | None = Field(None, ge=replay.SPEED_MIN, le=replay.SPEED_MAX,
+                                description="replay seconds per second")
+    t: float | None = Field(None, description="seek to this replay time [s], within 0..duration")
+    playing: bool | None = None
+
+
 class UploadRequest(mission.PlanRequest):
     """A plan request, or ``trajectory``: an already planned trajectory JSON (``xwing plan -o``)."""
 
@@ -94,6 +109,11 @@ def _token(request: Request) -> str | None:
 
 def _console(request: Request) -> str:
     return (request.headers.get("x-xwing-console") or "default")[:64]
+
+
+def _safe_label(text: str) -> str:
+    """A console id as shown in the shared 3D view: letters, digits and ``_.-`` only, at most 64."""
+    return "".join(c for c in text if c.isascii() and (c.isalnum() or c in "_.-"))[:64] or "console"
 
 
 def _reply_or_raise(reply: dict) -> dict:
@@ -397,18 +417,53 @@ def create_app(gcs: Gcs) -> FastAPI:
             raise HTTPException(404, detail=f"no log '{name}'")
         return FileResponse(p, filename=name, media_type="application/octet-stream")
 
+    def flight_log(name: str) -> Path | None:
+        # Only names the listing holds: a path ('..', '/') never matches one, so nothing outside the log
+        # folders is reachable.
+        p = log_files().get(name)
+        return p if p is not None and p.suffix == ".mcap" else None
+
+    @app.get("/api/logs/{name}/replay", tags=["logs"])
+    def log_replay(name: str, rate: Annotated[float, Query(
+            ge=replay.RATE_MIN, le=replay.RATE_MAX,
+            description="states and telemetry per second at most [Hz]")] = replay.RATE_DEFAULT):
+        """A recorded flight for replay: states and telemetry decimated to ``rate``, events, the trajectories'
+        paths and the metadata; ``t`` [s] counts from the first state (``t0``, UNIX s)."""
+        p = flight_log(name)
+        if p is None:
+            raise HTTPException(404, detail=f"no flight log '{name}' (an .mcap listed by GET /api/logs)")
+        try:
+            data = gcs.log_cache.get(p)
+        except LogError as err:
+            raise HTTPException(422, detail=f"log '{name}': {err}") from None
+        except OSError as err:
+            raise HTTPException(404, detail=f"log '{name}': {err.strerror}") from None
+        return replay.replay_json(data, rate)
+
+    @app.get("/api/replay", tags=["logs"])
+    async def replay_sessions():
+        """The consoles' replay sessions: log, clock (t, speed, playing) and the ghost's pose in the 3D scene."""
+        now = time.monotonic()
+        return [s.summary(now) for s in gcs.replays.all()]
+
     # ---- live streams -------------------------------------------------------------------------------
+    async def ws_allowed(ws: WebSocket) -> bool:
+        """The handshake checks of every WebSocket: an allowed origin and a viewer or operator token."""
+        origin = ws.headers.get("origin")
+        if origin is not None and origin not in gcs.allowed_origins:
+            await ws.close(code=1008, reason="origin not allowed")
+            return False
+        if gcs.tokens.role(ws.query_params.get("token")) not in (OPERATOR, VIEWER):
+            await ws.close(code=1008, reason="token required")
+            return False
+        return True
+
     @app.websocket("/api/vehicles/{vid}/stream")
     async def stream(ws: WebSocket, vid: str, rate: float = 50.0):
         """state, telemetry, status and events of one vehicle as JSON text frames; ``?token=`` required.
 
         ``rate`` caps the state and telemetry frames per second (status and events always pass)."""
-        origin = ws.headers.get("origin")
-        if origin is not None and origin not in gcs.allowed_origins:
-            await ws.close(code=1008, reason="origin not allowed")
-            return
-        if gcs.tokens.role(ws.query_params.get("token")) not in (OPERATOR, VIEWER):
-            await ws.close(code=1008, reason="token required")
+        if not await ws_allowed(ws):
             return
         await ws.accept()
         loop = asyncio.get_running_loop()
@@ -454,6 +509,79 @@ def create_app(gcs: Gcs) -> FastAPI:
         finally:
             gcs.fleet.remove_listener(listener)
             receiver.cancel()
+
+    @app.websocket("/api/replay")
+    async def replay_socket(ws: WebSocket, console: str = "console"):
+        """One console's replay session while the socket is open; ``?token=`` (viewer enough) required.
+
+        The console sends ReplayControl messages; the gcs runs the playback clock, moves the session's ghost
+        (``replay.<n>``) through the 3D scene at 30 Hz and answers each message, and 15 times a second while
+        playing, with ``{kind: "replay", t, duration, speed, playing, position, q_wxyz, mode, ...}``. A refused
+        message gets ``{kind: "error", status, field, detail}`` (status as HTTP would: 422 bad input, 404 no
+        such log, 409 nothing loaded); the answer to a message carries ``ack: true``."""
+        if not await ws_allowed(ws):
+            return
+        session = gcs.replays.open(_safe_label(console), gcs.scene)
+        if session is None:
+            await ws.close(code=1013, reason=f"{gcs.replays.max_sessions} replays run already; try later")
+            return
+        await ws.accept()
+        loop = asyncio.get_running_loop()
+
+        def error(field_name: str, detail: str, status: int = 422) -> str:
+            return json.dumps({"kind": "error", "status": status, "field": field_name, "detail": detail})
+
+        async def handle(text: str) -> str:
+            if len(text) > 4096:
+                return error("body", "message longer than 4096 characters")
+            try:
+                req = ReplayControl.model_validate_json(text)
+            except ValidationError as err:
+                e = err.errors()[0]
+                where = ".".join(str(x) for x in e["loc"]) or "body"
+                return error(where, f"{where}: {e['msg']}")
+            try:
+                if req.log is not None:
+                    p = flight_log(req.log)
+                    if p is None:
+                        return error("log", f"no flight log '{req.log}' (an .mcap listed by GET /api/logs)", 404)
+                    try:
+                        data = await asyncio.to_thread(gcs.log_cache.get, p)
+                    except LogError as err:
+                        return error("log", f"log '{req.log}': {err}")
+                    except OSError as err:
+                        return error("log", f"log '{req.log}': {err.strerror}", 404)
+                    session.load(data, time.monotonic())
+                if req.speed is not None or req.t is not None or req.playing is not None:
+                    session.apply(time.monotonic(), t=req.t, speed=req.speed, playing=req.playing)
+            except replay.ReplayInputError as err:
+                return error(err.field, err.detail, err.status)
+            return json.dumps({**session.message(time.monotonic()), "ack": True})
+
+        receiver = asyncio.ensure_future(ws.receive_text())
+        try:
+            next_tick = loop.time()
+            while True:
+                playing = session.clock is not None and session.clock.playing
+                timeout = max(0.0, next_tick - loop.time()) if playing else None
+                done, _ = await asyncio.wait({receiver}, timeout=timeout)
+                if receiver in done:
+                    text = receiver.result()  # raises WebSocketDisconnect when the console left
+                    receiver = asyncio.ensure_future(ws.receive_text())
+                    await ws.send_text(await handle(text))
+                    next_tick = loop.time() + replay.TICK
+                    continue
+                next_tick = max(next_tick + replay.TICK, loop.time())  # a stalled loop skips, never bunches
+                now = time.monotonic()
+                session.draw(now)
+                session.ticks += 1
+                if session.ticks % replay.PUSH_EVERY == 0 or not session.clock.playing:
+                    await ws.send_text(json.dumps(session.message(now)))
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            receiver.cancel()
+            gcs.replays.close(session)
 
     # ---- the console --------------------------------------------------------------------------------
     @app.get("/vendor/plotly.min.js", include_in_schema=False)

@@ -151,7 +151,9 @@ class GroundStation:
         if kind == "status" and vid not in self._known:
             self._known.add(vid)
             try:
-                self.scene.add_vehicle(vid, get_airframe((v.status or {}).get("airframe", "xwing-naca0015")))
+                # Labelled with its id: the fleet shares one view.
+                self.scene.add_vehicle(vid, get_airframe((v.status or {}).get("airframe", "xwing-naca0015")),
+                                       label=vid)
             except Exception:  # noqa: BLE001 - an unknown airframe name draws nothing, the rest still works
                 self._known.discard(vid)
         elif kind == "state" and vid in self._known and v.state is not None:

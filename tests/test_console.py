@@ -351,6 +351,10 @@ def test_console_is_read_only_without_the_operator_token(rig, browser):
         page.click("#btn-check")
         expect(page.locator("#message")).to_contain_text("check refused (HTTP 422)")
         expect(page.locator("#event-log li.error").first).to_contain_text("check refused (HTTP 422)")
+        # Replay needs a token too (its session drives the shared 3D view), like the live stream.
+        replay_buttons = page.locator("[data-testid=replay-btn]")
+        for i in range(replay_buttons.count()):
+            expect(replay_buttons.nth(i)).to_be_disabled()
         shot(page, "10-readonly")
 
         # The viewer token: still read-only, but with the live stream.
@@ -358,5 +362,196 @@ def test_console_is_read_only_without_the_operator_token(rig, browser):
         expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
         expect(page.locator("#btn-arm")).to_be_disabled()
         expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
+    finally:
+        context.close()
+
+
+# ---- replay of the flown flight ------------------------------------------------------------------------------
+def flight_log(rig: GcsRig) -> str:
+    """The newest flight log: the mission's, or a short take-off and landing flown here when this test runs alone."""
+    def newest():
+        with rig.http() as c:
+            logs = sorted((e for e in c.get("/api/logs").json() if e["name"].endswith(".mcap")),
+                          key=lambda e: e["modified"])
+        return logs[-1]["name"] if logs else None
+
+    name = newest()
+    if name is not None:
+        return name
+    with rig.http(rig.operator, "replay-test") as c:
+        rig.wait_vehicle("x1")
+        for verb, mode, timeout in (("arm", "armed", 5), ("takeoff", "hold", 20), ("land", "disarmed", 30)):
+            assert c.post(f"/api/vehicles/x1/{verb}").status_code == 200, verb
+            end = time.monotonic() + timeout
+            while time.monotonic() < end and c.get("/api/vehicles/x1").json()["mode"] != mode:
+                time.sleep(0.2)
+            if mode == "hold":
+                time.sleep(5.0)  # a log long enough to replay 6 s of it from the take-off
+        c.delete("/api/vehicles/x1/control")
+    end = time.monotonic() + 10
+    while time.monotonic() < end and newest() is None:
+        time.sleep(0.5)
+    time.sleep(2.0)  # the recorder's 1 s tail, then the file is closed
+    return newest()
+
+
+def replay_reading(page: Page) -> dict:
+    """The replay bar's clock and pose as the page shows them, when the page got them (``received``, UNIX s) and
+    when they were read here (``wall``, monotonic s)."""
+    r = page.evaluate("""() => {
+        const t = document.getElementById("replay-time").dataset, p = document.getElementById("replay-pose").dataset;
+        return {t: Number(t.t), playing: t.playing === "true", x: Number(p.x), y: Number(p.y), z: Number(p.z),
+                received: Number(t.receivedMs) / 1000, mode: document.getElementById("replay-mode").textContent};
+    }""")
+    r["wall"] = time.monotonic()
+    return r
+
+
+def seek(page: Page, t: float) -> None:
+    """What a drag of the seek slider ends with: its value, then input and change events."""
+    page.evaluate("""t => {
+        const s = document.getElementById("replay-seek");
+        s.value = String(t);
+        s.dispatchEvent(new Event("input", {bubbles: true}));
+        s.dispatchEvent(new Event("change", {bubbles: true}));
+    }""", t)
+
+
+def wait_replay_time(page: Page, t: float, tol: float, timeout: float = 5.0) -> dict:
+    end = time.monotonic() + timeout
+    r = replay_reading(page)
+    while time.monotonic() < end:
+        r = replay_reading(page)
+        if abs(r["t"] - t) <= tol:
+            return r
+        time.sleep(0.05)
+    raise AssertionError(f"replay readout {r['t']:.3f} s, not {t:.3f} +- {tol} s within {timeout} s")
+
+
+def logged_position(states: list[dict], t: float) -> np.ndarray:
+    ts = np.array([s["t"] for s in states])
+    p = np.array([s["p"] for s in states])
+    return np.array([np.interp(t, ts, p[:, k]) for k in range(3)])
+
+
+def ghost(rig: GcsRig) -> dict:
+    with rig.http() as c:
+        sessions = c.get("/api/replay").json()
+    assert len(sessions) == 1, sessions
+    return sessions[0]
+
+
+def test_console_replays_the_flown_flight(rig, browser):
+    name = flight_log(rig)
+    assert name, "no flight log"
+    with rig.http() as c:
+        log = c.get(f"/api/logs/{name}/replay", params={"rate": 200}).json()
+    modes = {m["mode"]: m["t"] for m in reversed(log["modes"])}  # the first time of each mode
+    t_move = modes.get("tracking", modes.get("takeoff"))
+    assert t_move is not None, log["modes"]
+    context = browser.new_context(viewport=VIEWPORT)
+    # The measurements want a responsive page: the 3D view (software WebGL) comes on at the end for the picture.
+    context.add_init_script("localStorage.setItem('xwing.view3d', 'off')")
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        opened_ms = time.time() * 1000
+        page.goto(f"{rig.url}/?token={rig.viewer}")  # a viewer may replay: it moves no vehicle
+        expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
+        button = page.locator(f"[data-testid=replay-btn][data-log='{name}']")
+        expect(button).to_be_enabled(timeout=10_000)
+        button.click()
+        expect(page.locator("#replay-bar")).to_be_visible()
+        expect(page.locator("#replay-flag")).to_be_visible()
+        expect(page.locator("#replay-flag")).to_contain_text("REPLAY")
+        expect(page.locator("#plots-title")).to_have_text("Replay")
+        expect(page.locator("#replay-time")).to_have_attribute("data-duration", re.compile(r"^\d"), timeout=5_000)
+        duration = float(page.get_attribute("#replay-time", "data-duration"))
+        assert duration == pytest.approx(log["duration"], abs=1e-3) and duration > 10, duration
+        wait_replay_time(page, 0.0, 1e-9)
+        assert ghost(rig)["console"].startswith("web-")
+
+        # Seek to just before the vehicle starts to move: the readout jumps there.
+        target = max(0.0, t_move - 0.5)
+        seek(page, target)
+        r0 = wait_replay_time(page, target, 0.2)
+        print(f"seek to {target:.2f} s: readout {r0['t']:.3f} s")
+        page.select_option("#replay-speed", "2")
+        page.click("#btn-replay-play")
+        expect(page.locator("#replay-time")).to_have_attribute("data-playing", "true", timeout=3_000)
+        first = replay_reading(page)
+        readings, scene = [first], [ghost(rig)["scene"]["position"]]
+        while time.monotonic() - first["wall"] < 4.0:
+            time.sleep(0.2)
+            readings.append(replay_reading(page))
+            scene.append(ghost(rig)["scene"]["position"])
+        last = readings[-1]
+        # The slope of the readout against time, here and as the page got it: one late frame does not decide it.
+        rate = float(np.polyfit([r["wall"] for r in readings], [r["t"] for r in readings], 1)[0])
+        rate_page = float(np.polyfit([r["received"] for r in readings], [r["t"] for r in readings], 1)[0])
+        pts = np.array([[r["x"], r["y"], r["z"]] for r in readings])
+        path = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        spread = float(np.max(np.linalg.norm(pts - pts[0], axis=1)))
+        scene_spread = float(np.max(np.linalg.norm(np.array(scene) - scene[0], axis=1)))
+        worst = max(float(np.linalg.norm(logged_position(log["states"], r["t"]) - [r["x"], r["y"], r["z"]]))
+                    for r in readings)
+        print(f"replay at 2x: {last['t'] - first['t']:.2f} s of log in {last['wall'] - first['wall']:.2f} s, "
+              f"{len(readings)} readings, slope {rate:.3f}x ({rate_page:.3f}x on the page's clock); the page's "
+              f"pose went {path:.2f} m (at most {spread:.2f} m from the start), the scene's "
+              f"ghost {scene_spread:.2f} m; page pose vs log at the page's t: worst {100 * worst:.1f} cm")
+        assert rate_page == pytest.approx(2.0, abs=0.15) and rate == pytest.approx(2.0, abs=0.25), (
+            [(round(r["wall"] - first["wall"], 2), r["t"], r["playing"]) for r in readings], duration)
+        # From just before the move, 8 s of log: the climb to 1.2 m at least (the circle, after the mission).
+        assert spread >= 0.8 and scene_spread >= 0.8, (spread, scene_spread, scene)
+        assert worst <= 0.05, worst  # and it is the logged flight, at the time the page shows
+        if "tracking" in modes:
+            assert "tracking" in {r["mode"] for r in readings}, [r["mode"] for r in readings]
+        # The status strip still shows the live vehicle (on the ground), not the replayed one.
+        expect(page.locator("#st-mode")).to_have_text(rest_mode(rig))
+        # Pause: the clock stops, in the page and on the gcs.
+        page.click("#btn-replay-play")
+        expect(page.locator("#replay-time")).to_have_attribute("data-playing", "false", timeout=3_000)
+        p1, g1 = replay_reading(page), ghost(rig)
+        time.sleep(1.0)
+        p2, g2 = replay_reading(page), ghost(rig)
+        print(f"paused: readout {p1['t']:.3f} -> {p2['t']:.3f} s over 1 s")
+        assert abs(p2["t"] - p1["t"]) <= 0.05 and g2["t"] == g1["t"] and not g2["playing"]
+        # The plots show the log, stamped with its own times (before this page was opened), not the live stream.
+        alt = trace(page, "altitude-0")
+        assert len(alt["x"]) >= 20, len(alt["x"])
+        t0_ms = log["t0"] * 1000
+        assert all(t0_ms - 1 <= x <= t0_ms + 1000 * duration + 1 for x in alt["x"]), (alt["x"][:3], t0_ms)
+        assert alt["x"][-1] < opened_ms
+        z_log = logged_position(log["states"], (alt["x"][-1] - t0_ms) / 1000)[2]
+        assert alt["y"][-1] == pytest.approx(z_log, abs=0.02), (alt["y"][-1], z_log)
+        assert trace(page, "thrust-0")["x"], "no replayed thrust"
+        shot(page, "11-replay")
+
+        # Seek backwards while paused: the readout, the scene and the plots' window follow.
+        seek(page, 2.0)
+        wait_replay_time(page, 2.0, 0.2)
+        time.sleep(0.3)
+        assert ghost(rig)["t"] == pytest.approx(2.0, abs=1e-6)
+        assert max(trace(page, "altitude-0")["x"]) <= t0_ms + 2000 + 1
+
+        page.check("#view3d-toggle")
+        seek(page, t_move + 1.0)
+        wait_3d_rendered(page, "3d-replay", timeout=60.0)
+        shot(page, "12-replay-3d")
+
+        page.click("#btn-replay-live")
+        expect(page.locator("#replay-bar")).to_be_hidden()
+        expect(page.locator("#replay-flag")).to_be_hidden()
+        expect(page.locator("#plots-title")).to_have_text("Live")
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            with rig.http() as c:
+                if not c.get("/api/replay").json():
+                    break
+            time.sleep(0.1)
+        with rig.http() as c:
+            assert c.get("/api/replay").json() == []  # the session ended and its ghost left the scene
+        assert not errors, errors
     finally:
         context.close()

@@ -439,3 +439,16 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     path_px, fence_px = near(view, (44, 106, 227)), near(view, (220, 30, 30), 40)
     dark_px = int((view.max(axis=2) < 90).sum())
     assert path_px > 800 and fence_px > 450 and dark_px > 150, (path_px, fence_px, dark_px)
+
+
+def test_a_fleet_shares_the_view_each_vehicle_labelled_and_moved_alone(local_scene, naca, quad):
+    scene, clock = local_scene
+    for i, (vid, af) in enumerate((("x1", naca), ("x2", naca), ("x3", quad))):
+        scene.add_vehicle(vid, af, label=vid)
+        scene.update_state(vid, (float(i), 0.0, 1.0), POSE)
+    assert node(scene, "/vehicles/x3/label").text == "x3"
+    clock.t += 0.1
+    scene.update_state("x2", (1.0, 4.0, 2.0), POSE)
+    where = {vid: tuple(node(scene, f"/vehicles/{vid}").position) for vid in ("x1", "x2", "x3")}
+    assert np.allclose(where["x1"], (0.0, 0.0, 1.0)) and np.allclose(where["x3"], (2.0, 0.0, 1.0))
+    assert np.allclose(where["x2"], (1.0, 4.0, 2.0))

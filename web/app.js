@@ -4,6 +4,7 @@ import { ApiError, consoleId, del, describeDetail, get, post, streamUrl, token }
 import { holdToConfirm } from "./hold.js";
 import { refreshLogs } from "./logs.js";
 import { LivePlots } from "./plots.js";
+import { Replay } from "./replay.js";
 import { initSimPanel } from "./sim.js";
 import { TrajectoryPanel } from "./trajectory.js";
 
@@ -186,6 +187,7 @@ function selectVehicle(vid) {
   app.latency = null;
   app.energy = { armed: false, dist: 0, e0: null, last: null, epm: null };
   plots.clear();
+  replay.refill();
   clearEvents();
   applyEnabled();
   connect();
@@ -274,6 +276,7 @@ function onState(st) {
     en.dist += Math.hypot(st.position[0] - en.last[0], st.position[1] - en.last[1], st.position[2] - en.last[2]);
   }
   en.last = st.position;
+  if (replay.active) return;  // the plots show the replay; the status strip stays live
   const x = st.wall * 1000;
   plots.add("poserr", x, [st.position_error]);
   plots.add("altitude", x, [st.position[2], st.ref_position[2]]);
@@ -286,6 +289,7 @@ function onTelemetry(tel) {
   const en = app.energy;
   if (en.armed && en.e0 == null) en.e0 = tel.energy;
   en.epm = en.armed && en.e0 != null && en.dist >= EPM_MIN_DISTANCE ? (tel.energy - en.e0) / en.dist : en.epm;
+  if (replay.active) return;
   const x = tel.wall * 1000;
   plots.add("thrust", x, tel.motor_thrust);
   plots.add("battery", x, [tel.battery_voltage, tel.battery_current]);
@@ -522,6 +526,16 @@ function initView3d() {
 
 // ---- start ----------------------------------------------------------------------------------------
 const plots = new LivePlots($("live-plots"));
+const replay = new Replay({
+  plots,
+  report,
+  onChange: (on) => {
+    logEvent({ wall: Date.now() / 1000, level: "info", topic: "console",
+      text: on ? `replay of ${replay.name}: the plots and the cyan 3D ghost show the log` : "back to live" });
+    refreshLogList();
+  },
+});
+let refreshLogList = () => {};
 const trajectory = new TrajectoryPanel({
   post,
   vehicle: () => app.vid,
@@ -548,7 +562,12 @@ async function main() {
     if (!document.hidden) renderStatus();
   }, RENDER_PERIOD_MS);
   const logList = $("log-list");
-  const logs = () => refreshLogs(logList, (err) => refused("logs", err));
+  const logs = () => refreshLogs(logList, (err) => refused("logs", err), {
+    start: (name) => replay.start(name),
+    canReplay: () => Boolean(token),
+    current: () => replay.name,
+  });
+  refreshLogList = logs;
   logs();
   setInterval(logs, LOGS_PERIOD_MS);
   plots.start((hz) => {
