@@ -20,12 +20,11 @@ COPY flight flight
 COPY sim sim
 COPY gcs gcs
 COPY web web
-# The server finds the console at gcs/../web (gcs/server.py WEB_DIR) and the wheel does not carry web/:
-# put it beside the installed gcs package.
+# The wheel carries the console under share/xwing/web (pyproject data-files), where gcs/server.py looks.
 WORKDIR /
 RUN pip install --only-binary=:all: /tmp/xwing-src \
- && cp -r /tmp/xwing-src/web "$(python -c 'import pathlib, gcs; print(pathlib.Path(gcs.__file__).resolve().parent.parent)')/web" \
  && rm -rf /tmp/xwing-src \
+ && test -f /usr/local/share/xwing/web/index.html \
  && xwing gcs --help >/dev/null
 
 USER 10001:10001

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,17 @@ from gcs.auth import OPERATOR, VIEWER, ControlLeases, Tokens
 from gcs.fleet import CommandTimeout, Fleet
 from gcs.launcher import Launcher, VehicleSpec
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+def _web_dir() -> Path:
+    """The console's files: beside the packages in a checkout (or an editable install), else where a wheel
+    installs them (``share/xwing/web`` under the environment's prefix, pyproject's data-files)."""
+    here = Path(__file__).resolve().parent.parent / "web"
+    if (here / "index.html").exists():
+        return here
+    return Path(sys.prefix) / "share" / "xwing" / "web"
+
+
+WEB_DIR = _web_dir()
 VERBS = ("arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "start")
 STREAM_KINDS = ("state", "telemetry", "status", "events")
 

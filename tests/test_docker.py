@@ -388,12 +388,11 @@ def test_dockerfile(role):
         res = subprocess.run([hadolint, "--no-color", str(path)], capture_output=True, text=True, timeout=60)
         assert res.returncode == 0, f"hadolint {path.name}: {res.stdout}{res.stderr}"
     if role == "gcs":
-        # The console: gcs/server.py serves WEB_DIR, i.e. the web/ folder beside the gcs package, which the
-        # wheel does not carry; the image copies it there.
+        # The console: the wheel installs web/ as data files under PREFIX/share/xwing/web, where gcs/server.py
+        # looks outside a checkout; the image checks the file is there (python:3.11-slim's prefix: /usr/local).
         server = (REPO / "gcs" / "server.py").read_text()
-        assert 'WEB_DIR = Path(__file__).resolve().parent.parent / "web"' in server
-        assert any("cp -r /tmp/xwing-src/web" in r and "pathlib.Path(gcs.__file__).resolve().parent.parent" in r
-                   for r in runs), path.name
+        assert 'Path(sys.prefix) / "share" / "xwing" / "web"' in server
+        assert any("test -f /usr/local/share/xwing/web/index.html" in r for r in runs), path.name
         (health,) = [a for k, a in ins if k == "HEALTHCHECK"]
         assert "http://127.0.0.1:8000/api/health" in health and '"/api/health"' in server
 
@@ -407,3 +406,17 @@ def test_the_build_context_holds_the_sources_and_no_secrets():
                 "tests/conftest.py", "flight/__pycache__/bus.cpython-311.pyc", "xwing.egg-info/PKG-INFO", ".ci/run",
                 "docs/deployment.md"):
         assert dockerignore_excludes(rel), f".dockerignore lets {rel} into the images"
+
+
+def test_the_wheel_carries_the_console(tmp_path):
+    """A non-editable install (the images') has the browser console: pip builds the wheel from this checkout."""
+    import zipfile
+
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w",
+                          str(tmp_path), str(REPO)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (wheel,) = tmp_path.glob("xwing-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    web = {p.name for p in (REPO / "web").iterdir() if p.suffix in (".html", ".js", ".css")}
+    data = {n.rsplit("/", 1)[1] for n in names if "/data/share/xwing/web/" in n}
+    assert web == data and "index.html" in data, sorted(web ^ data)
