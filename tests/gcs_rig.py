@@ -96,3 +96,20 @@ class GcsRig:
                 self.proc.kill()
                 self.proc.wait(5.0)
         self._log.close()
+
+
+def ws_refused(url: str, **kw):
+    """The close or refusal a WebSocket at ``url`` meets (None if it was accepted and sent a frame)."""
+    import asyncio
+
+    import websockets
+
+    async def attempt():
+        try:
+            async with websockets.connect(url, open_timeout=5, **kw) as ws:
+                await asyncio.wait_for(ws.recv(), 3)
+        except (websockets.exceptions.InvalidStatus, websockets.exceptions.ConnectionClosed) as err:
+            return err
+        return None
+
+    return asyncio.run(attempt())

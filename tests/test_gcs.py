@@ -10,7 +10,7 @@ import time
 import httpx
 import pytest
 import websockets
-from gcs_rig import GcsRig
+from gcs_rig import GcsRig, ws_refused
 
 from gcs.client import Client, GcsError
 
@@ -68,14 +68,6 @@ def test_security_every_state_changing_route_needs_the_operator(rig):
 def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one(rig):
     ws_url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream"
 
-    async def refused(url, **kw):
-        try:
-            async with websockets.connect(url, open_timeout=5, **kw) as ws:
-                await asyncio.wait_for(ws.recv(), 3)
-        except (websockets.exceptions.InvalidStatus, websockets.exceptions.ConnectionClosed) as err:
-            return err
-        return None
-
     async def receive(n):
         kinds = {}
         async with websockets.connect(f"{ws_url}?token={rig.viewer}", origin=rig.url, open_timeout=5) as ws:
@@ -85,9 +77,9 @@ def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one
                 kinds[msg["kind"]] = kinds.get(msg["kind"], 0) + 1
             return kinds, time.monotonic() - t0
 
-    assert asyncio.run(refused(ws_url)) is not None  # no token
-    assert asyncio.run(refused(f"{ws_url}?token=not-a-token-at-all")) is not None
-    assert asyncio.run(refused(f"{ws_url}?token={rig.viewer}", origin="http://evil.example")) is not None
+    assert ws_refused(ws_url) is not None  # no token
+    assert ws_refused(f"{ws_url}?token=not-a-token-at-all") is not None
+    assert ws_refused(f"{ws_url}?token={rig.viewer}", origin="http://evil.example") is not None
     kinds, dt = asyncio.run(receive(200))
     assert kinds.get("state", 0) > 50 and kinds.get("telemetry", 0) > 50 and kinds.get("status", 0) >= 1, kinds
     # 100 Hz state + 50 Hz telemetry capped at 50 Hz each: 200 frames take about 2 s (not 1.3 s).

@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from gcs_rig import GcsRig
+from gcs_rig import GcsRig, ws_refused
 
 from flight import schemas as S
 from flight.rotation import quat_from_axis_angle
@@ -337,17 +337,9 @@ def _scene(rig: GcsRig) -> dict:
 
 
 def test_replay_socket_refuses_without_token_or_from_a_foreign_origin(rig):
-    async def closed(url, **kw):
-        try:
-            async with websockets.connect(url, open_timeout=5, **kw) as ws:
-                await asyncio.wait_for(ws.recv(), 3)
-        except (websockets.exceptions.InvalidStatus, websockets.exceptions.ConnectionClosed) as err:
-            return err
-        return None
-
     for url, kw in ((_ws_url(rig, None), {}), (_ws_url(rig, "wrong"), {}),
                     (_ws_url(rig, rig.viewer), {"origin": "http://evil.example"})):
-        err = asyncio.run(closed(url, **kw))
+        err = ws_refused(url, **kw)
         assert err is not None, url
         code = getattr(getattr(err, "rcvd", None), "code", None) or getattr(getattr(err, "response", None),
                                                                             "status_code", None)
