@@ -534,13 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     es = sub.add_parser("experiments", help="the thesis's chapter 8 experiments as reports (HTML + JSON)",
                         description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), "
-                                    "efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html (self-contained) "
-                                    "and DIR/NAME.json; 'all' also an index page.",
+                                    "aero-id, efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html "
+                                    "(self-contained) and DIR/NAME.json; 'all' also an index page.",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  xwing experiments all --out reports/\n"
                                "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
     es.add_argument("name", nargs="?", default="all",
-                    help="thrust-map, agility, efficiency, baseline or all (default all)")
+                    help="thrust-map, agility, aero-id, efficiency, baseline or all (default all)")
     es.add_argument("--speeds", metavar="V,V,...", help="efficiency: cruise speeds [m/s] (default 2,4,6,8,10)")
     es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
     es.add_argument("--seed", type=int, default=0)

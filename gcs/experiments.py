@@ -144,7 +144,10 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
     return fly(plant, traj, params, window, note, spec)
 
 
-def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: ExperimentSpec) -> ExperimentResult:
+def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: ExperimentSpec,
+        record: list | None = None) -> ExperimentResult:
+    """Fly ``traj`` in lockstep and measure it over ``window``; ``record``: a list that gets, per controller
+    tick, what the flight process logs (t, estimated v, q, filtered gyro, aero acceleration estimate, kRPM)."""
     af = plant.af
     ctrl = Controller(af, params)
     est = Estimator()
@@ -230,6 +233,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             volt = plant.battery.voltage
         out = update(est.p, est.v, est.q, gyro, accel, krpm, volt, ref)
         commands = out.commands
+        if record is not None:
+            record.append((tr, *est.v, *est.q, *gyro, *out.aero_accel, *krpm))
         # Metrics on the truth.
         pt = plant.p
         rp = ref.position

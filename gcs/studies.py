@@ -6,6 +6,8 @@ and ``DIR/NAME.html`` (table and plots, self-contained: plotly inlined, opens of
 - ``thrust-map`` (thesis 8.1): a simulated bench sweep of one rotor on a load cell, and the fits of the
   thesis (thrust vs RPM quadratic, RPM vs command linear) against the airframe's true map.
 - ``agility`` (8.2): 3 g circles, RMS position and altitude error and control effort, ``indi`` vs ``ndi``.
+- ``aero-id``: the wings' lift slope identified from logged flight data alone (gcs/aero_id.py) against the
+  simulator's polar, with and without sensor noise, three seeds.
 - ``efficiency`` (8.4): power and J/m against speed on a racetrack in the thesis's 60 m x 45 m hall for
   ``xwing-naca0015``, ``xwing-ag25`` and ``quad``; saving from passive lift; commanded thrust against what a
   wingless quad needs.
@@ -26,7 +28,7 @@ from flight.airframe import Airframe, get_airframe
 from sim.battery import Battery
 from sim.rotor import Rotors
 
-STUDIES = ("thrust-map", "agility", "efficiency", "baseline")
+STUDIES = ("thrust-map", "agility", "aero-id", "efficiency", "baseline")
 
 
 class StudyError(ValueError):
@@ -377,6 +379,32 @@ def efficiency_html(res: dict) -> str:
     return _page("efficiency: power against speed in the hall (thesis 8.4)", note + table, figs)
 
 
+# ---- aero-id ----------------------------------------------------------------------------------------
+def aero_id_html(res: dict) -> str:
+    import plotly.graph_objects as go
+
+    rows = "".join(
+        f"<tr><td>{r['seed']}</td><td>{'on' if r['noise'] else 'off'}</td><td>{r['cl_alpha']:.3f}</td>"
+        f"<td>{r['truth']:.3f}</td><td>{100 * r['error']:+.1f} %</td><td>{r['samples']}</td>"
+        f"<td>{r['alpha_range_deg']:.1f}</td><td>{r['r2']:.3f}</td>"
+        f"<td>{100 * r['rms_position_error']:.1f}</td></tr>"
+        for r in res["runs"])
+    table = ("<table><tr><th>seed</th><th>noise</th><th>CL_alpha /rad</th><th>truth /rad</th><th>error</th>"
+             "<th>samples</th><th>|alpha| max deg</th><th>R<sup>2</sup></th><th>RMS cm</th></tr>"
+             + rows + "</table>")
+    note = ("<p>The manoeuvre: a vertical yo-yo at about 3 m/s with a slower sideways sway, so the air meets the "
+            "wings along the chord with a sweeping angle of attack. The regression uses only what the flight "
+            "process logs (estimated velocity, attitude, body rates, rotor speeds and its aero acceleration "
+            "estimate) and the wing geometry; the truth is the slope of the simulator's finite-span polar at the "
+            f"flight's Reynolds number. Samples with a wing beyond {res['alpha_max_deg']:g} deg are left out.</p>")
+    fig = go.Figure([go.Bar(x=[f"seed {r['seed']}, noise {'on' if r['noise'] else 'off'}" for r in res["runs"]],
+                            y=[r["cl_alpha"] for r in res["runs"]], name="identified"),
+                     go.Scatter(x=[f"seed {r['seed']}, noise {'on' if r['noise'] else 'off'}" for r in res["runs"]],
+                                y=[r["truth"] for r in res["runs"]], mode="markers", name="truth")])
+    fig.update_layout(height=380, yaxis_title="lift slope [1/rad]")
+    return _page("aero-id: the lift slope from flight data", note + table, [fig])
+
+
 # ---- pages -------------------------------------------------------------------------------------------
 def _page(title: str, body: str, figures) -> str:
     from plotly.io import to_html
@@ -400,6 +428,11 @@ def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-na
     elif name == "baseline":
         res = baseline_study(seed)
         html = baseline_html(res)
+    elif name == "aero-id":
+        from gcs.aero_id import aero_id_study
+
+        res = aero_id_study(airframe)
+        html = aero_id_html(res)
     elif name == "efficiency":
         res = efficiency_study(seed, speeds or EFFICIENCY_SPEEDS)
         html = efficiency_html(res)

@@ -106,3 +106,16 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
             assert n_traces >= 1
         browser.close()
     assert not errors, errors
+
+
+def test_aero_id_recovers_the_lift_slope_from_noisy_flight_data():
+    from gcs.aero_id import aero_id_study
+
+    res = aero_id_study(seeds=(0, 1, 2))
+    assert len(res["runs"]) == 6
+    for r in res["runs"]:
+        # The yo-yo was flown (not a departure), in attached flow, with enough samples.
+        assert r["rms_position_error"] < 0.05 and r["samples"] > 800 and r["alpha_range_deg"] <= 10.0, r
+        assert abs(r["error"]) < (0.10 if r["noise"] else 0.02), r  # measured: noisy 1.6-9.1 %, clean 0.6 %
+    truth = res["runs"][0]["truth"]
+    assert 3.0 < truth < 5.5  # the finite-span polar's slope [1/rad] (2 pi / (1 + 2 / AR) territory)

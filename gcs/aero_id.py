@@ -1,0 +1,185 @@
+"""Identify the wings' lift slope from flight data alone: the ``aero-id`` study (thesis chapter 8).
+
+What the flight process logs is enough: the estimated velocity, attitude and body rates, the rotor speeds and
+its aero acceleration estimate a_aero = R (f_T,f / m e_3 - a_B,f) (the term of eq 6.3: what the air does, from
+the filtered accelerometer and the filtered rotor thrusts). Nothing of the simulator's polars is used.
+
+The manoeuvre: the wings only show their lift slope in attached flow, with the air along the chord (the thrust
+axis). Curved flight and slow cruise meet them across it (alpha 60-90 deg), so the study flies a "yo-yo and
+sway": a vertical oscillation (1 m in 3 s, 2.1 m/s at its fastest: air along the chord) with a slower
+sideways sway (air across it), which sweeps every wing's angle of attack through about +-15 deg.
+
+The model, per wing i at mid span (arm a_i, normal n_i = z x a_i, chord along body z), from the logged state:
+the strip's velocity through the air u = v_B + omega x r_i without its spanwise part, chord and normal parts
+v_c, v_n, alpha = atan2(-v_n, v_c), K = 1/2 rho S |u|; lift and drag as sim/aero.py defines them
+    F = K CL (v_c n - v_n z) - K CD (v_n n + v_c z),  CL = CL_alpha alpha,  CD = CD0 + k alpha^2.
+The regression: the body-x/y components of m a_aero (z is left out: a static thrust map is biased in climb)
+against the lift, drag, rotor H-force (sum of rotor speed squared times the in-plane velocity) and body-drag terms,
+each regressor passed through the same first-order filter as the accelerometer so that both sides carry the
+same lag. Samples where any wing is beyond ``alpha_max`` or the air is slow are left out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flight.airframe import NU_AIR, RHO_AIR, get_airframe
+
+ALPHA_MAX_DEG = 10.0
+"""Samples with a wing beyond this angle of attack are left out (attached flow only) [deg]."""
+MIN_SPEED = 1.0
+"""... and those where a wing's chord-plane airspeed is below this [m/s]."""
+
+
+def yoyo(amp_z: float = 1.0, period_z: float = 3.0, amp_y: float = 0.7, period_y: float = 5.3,
+         duration: float = 40.0, altitude: float = 2.2, dt: float = 0.2):
+    """The identification manoeuvre: z = altitude + amp_z sin(2 pi t / period_z), y a slower sway; both
+    ramped in and out over one sway period. Min snap through samples every ``dt``."""
+    from flight.traj.minsnap import Constraints
+    from flight.traj.planner import PlanOptions, plan_points
+
+    ts = np.arange(0.0, duration + 1e-9, dt)
+    ramp = np.clip(np.minimum(ts, duration - ts) / period_y, 0.0, 1.0)
+    ramp = ramp * ramp * (3.0 - 2.0 * ramp)
+    pts = np.stack([np.zeros_like(ts), ramp * amp_y * np.sin(2 * math.pi * ts / period_y),
+                    altitude + ramp * amp_z * np.sin(2 * math.pi * ts / period_z)], axis=1)
+    opts = PlanOptions(v_max=6.0, a_max=15.0, yaw="fixed", yaw_deg=0.0)
+    return plan_points(pts, np.full(len(ts) - 1, dt), Constraints(), opts, name="aero-id yo-yo",
+                       extra_meta={"builtin": "aero-id", "amp_z": amp_z, "amp_y": amp_y})
+
+
+def _lpf(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
+    """The controller's first-order filter, applied along axis 0."""
+    a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+    y = np.empty_like(x)
+    acc = x[0].copy()
+    for i in range(len(x)):
+        acc += a * (x[i] - acc)
+        y[i] = acc
+    return y
+
+
+def regressors(af, rec: np.ndarray):
+    """Per sample: the regressor matrix rows for the body x and y force, and the worst |alpha| [rad].
+
+    rec columns: t, v (3, world), q (4, wxyz), gyro (3), aero_accel (3, world), krpm (4)."""
+    g = af.params.geometry
+    v_w, q, w, krpm = rec[:, 1:4], rec[:, 4:8], rec[:, 8:11], rec[:, 14:18]
+    R = _rotations(q)
+    v_b = np.einsum("nji,nj->ni", R, v_w)  # R^T v: the body's velocity through still air
+    r_mid = g.hub_radius + 0.5 * g.wing_length
+    area = g.chord * g.wing_length
+    ez = np.array([0.0, 0.0, 1.0])
+    lift = np.zeros((len(rec), 3))
+    drag0 = np.zeros((len(rec), 3))
+    drag2 = np.zeros((len(rec), 3))
+    worst = np.zeros(len(rec))
+    slow = np.zeros(len(rec), bool)
+    for m in af.motors:
+        a, n = np.array(m.arm), np.array(m.normal)
+        r = a * r_mid + ez * af.quarter_chord_z
+        u = v_b + np.cross(w, r)
+        u = u - np.outer(u @ a, a)
+        vc, vn = u @ ez, u @ n
+        speed = np.hypot(vc, vn)
+        alpha = np.arctan2(-vn, vc)
+        k = 0.5 * RHO_AIR * area * speed
+        lift += (k * alpha)[:, None] * (np.outer(vc, n) - np.outer(vn, ez))
+        d = np.outer(vn, n) + np.outer(vc, ez)
+        drag0 -= k[:, None] * d
+        drag2 -= (k * alpha * alpha)[:, None] * d
+        worst = np.maximum(worst, np.abs(alpha))
+        slow |= speed < MIN_SPEED
+    vxy = v_b.copy()
+    vxy[:, 2] = 0.0
+    h_force = -(krpm * krpm).sum(axis=1)[:, None] * vxy  # c_H T v_edge, T ~ krpm^2
+    # In the normal direction, at small alpha, lift and the profile drag are the same function of the state
+    # (K v_c (CL_alpha + CD0) alpha): only their sum is seen there, and CD0 is 0.3 % of it. The drag terms
+    # are kept for the chord direction, which the fit leaves out.
+    # Body drag (C_D A 0.012 m^2: 0.02 N here, 3 % of the lift) is left out: in this manoeuvre it is the same
+    # function of the state as the lift (|v| times the sideways speed) and the two cannot be told apart.
+    cols = np.stack([lift, h_force], axis=2)  # (n, 3, 2)
+    return cols, worst, slow, R
+
+
+def _rotations(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
+    ], axis=1)
+
+
+def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG) -> dict:
+    """Least squares on the body-x/y force; returns the coefficients, the samples used and the fit's R^2."""
+    cols, worst, slow, R = regressors(af, rec)
+    f_w = af.mass * rec[:, 11:14]
+    f_b = np.einsum("nji,nj->ni", R, f_w)
+    X = _lpf(cols.reshape(len(rec), -1), accel_cutoff_hz, dt).reshape(cols.shape)
+    use = (worst < math.radians(alpha_max_deg)) & ~slow
+    use[: int(2.0 / dt)] = False  # the filters' start-up
+    A = np.concatenate([X[use, 0, :], X[use, 1, :]])
+    b = np.concatenate([f_b[use, 0], f_b[use, 1]])
+    # A constant per axis absorbs accelerometer bias.
+    bias = np.zeros((len(A), 2))
+    bias[: use.sum(), 0] = 1.0
+    bias[use.sum():, 1] = 1.0
+    A = np.hstack([A, bias])
+    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    fit = A @ coef
+    r2 = 1.0 - float(np.sum((b - fit) ** 2) / max(np.sum((b - b.mean()) ** 2), 1e-12))
+    names = ("cl_alpha", "h_force", "bias_x", "bias_y")
+    return {"coefficients": dict(zip(names, (float(c) for c in coef), strict=True)), "samples": int(use.sum()),
+            "r2": r2, "alpha_range_deg": float(math.degrees(worst[use].max())) if use.any() else None}
+
+
+def true_lift_slope(af, speed: float) -> float:
+    """The simulator's lift slope (finite-span polar of the airframe's section at the flight's Reynolds
+    number), per radian, from +-3 deg."""
+    from sim.aero import wing_aspect_ratio
+    from sim.polars import section_polar
+
+    wp = af.params.wing
+    re = speed * af.params.geometry.chord / NU_AIR
+    p = section_polar(wp.airfoil, re, wing_aspect_ratio(af) if wp.finite_span else None, wp.oswald)
+    cl_hi, cl_lo = p.at(3.0)[0], p.at(-3.0)[0]
+    return float((cl_hi - cl_lo) / math.radians(6.0))
+
+
+def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool = True,
+                  controller: str = "indi", **manoeuvre) -> dict:
+    from flight.control.params import controller_params
+    from gcs.experiments import ExperimentSpec, fly
+    from sim.plant import Plant, PlantConfig
+    from sim.sensors import SensorParams
+    from sim.wind import WindParams
+
+    af = get_airframe(airframe)
+    if af.params.wing is None:
+        raise ValueError(f"airframe '{airframe}' has no wings to identify")
+    params = controller_params(variant=controller)
+    traj = yoyo(**manoeuvre)
+    runs = []
+    for seed in seeds:
+        for noisy in ((True, False) if noise else (False,)):
+            rec: list = []
+            plant = Plant(af, PlantConfig(seed=seed, wind=WindParams(), ground=False,
+                                          sensors=SensorParams() if noisy else SensorParams(noise=False)))
+            r = fly(plant, traj, params, (0.0, traj.duration), "the whole manoeuvre",
+                    ExperimentSpec(name="aero-id", airframe=airframe, seed=seed, noise=noisy), record=rec)
+            data = np.asarray(rec, float)
+            res = identify(af, data, params.accel_cutoff_hz, 1.0 / params.rate_hz)
+            speeds = np.linalg.norm(data[:, 1:4], axis=1)
+            truth = true_lift_slope(af, float(np.median(speeds[speeds > MIN_SPEED])))
+            est = res["coefficients"]["cl_alpha"]
+            runs.append({"seed": seed, "noise": noisy, "cl_alpha": est, "truth": truth,
+                         "error": est / truth - 1.0, "samples": res["samples"], "r2": res["r2"],
+                         "alpha_range_deg": res["alpha_range_deg"], "coefficients": res["coefficients"],
+                         "rms_position_error": r.rms_position_error})
+    noisy = [r["error"] for r in runs if r["noise"]]
+    return {"study": "aero-id", "airframe": airframe, "manoeuvre": traj.metadata.get("name"),
+            "alpha_max_deg": ALPHA_MAX_DEG, "runs": runs,
+            "max_abs_error_noisy": max(abs(e) for e in noisy) if noisy else None}
