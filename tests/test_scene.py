@@ -393,21 +393,28 @@ def test_websocket_refuses_foreign_origins_and_passes_close_codes(stack):
 
 
 def screenshot(url: str, out: Path, profile: Path) -> None:
-    """Headless Chromium screenshot of ``url`` (Chromium ends after --virtual-time-budget; 120 s at most: a cold
+    """Headless Chromium screenshot of ``url`` (Chromium ends after --virtual-time-budget; 150 s at most: a cold
     start on a loaded 2-core machine has taken more than 60)."""
     out.unlink(missing_ok=True)
-    proc = subprocess.Popen(
-        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", url],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )
-    try:
-        proc.wait(timeout=120)
-    finally:
-        # Chromium leaves GPU and renderer children behind if the parent dies: end its whole session.
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    assert out.exists(), f"chromium wrote no screenshot (exit {proc.returncode})"
+    # A second, fresh start when the first hangs: a CI run saw one headless Chromium never end (its virtual
+    # time never ran out) while the next started normally. The page and every threshold stay the same.
+    for attempt in range(2):
+        proc = subprocess.Popen(
+            [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}-{attempt}", f"--screenshot={out}", url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+        )
+        try:
+            proc.wait(timeout=150)
+        except subprocess.TimeoutExpired:
+            pass
+        finally:
+            # Chromium leaves GPU and renderer children behind if the parent dies: end its whole session.
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        if out.exists():
+            break
+    assert out.exists(), f"chromium wrote no screenshot in two starts (exit {proc.returncode})"
 
 
 def pixels(path: Path) -> np.ndarray:
