@@ -17,6 +17,8 @@ from pathlib import Path
 import zenoh
 
 MODES = ("peer", "client", "router")
+TX_QUEUE_BATCHES = 16
+"""Batches per transmit queue of the priorities xwing publishes on (Zenoh's maximum)."""
 
 
 def make_config(mode: str | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
@@ -47,6 +49,11 @@ def make_config(mode: str | None = None, listen: Sequence[str] = (), connect: Se
     # Off unless asked for here, even under a config file (Zenoh's own default is on): a stray peer on the
     # LAN must not join a vehicle's session by accident.
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    # Room in the transmit queues: nothing is published with BLOCK (see Bus.publish), so a burst (a mode
+    # change: status and two events at once, express) must fit; Zenoh's default of 2 batches for DATA_HIGH
+    # dropped an event under load.
+    for prio in ("data_high", "data"):
+        cfg.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(TX_QUEUE_BATCHES))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
