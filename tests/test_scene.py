@@ -429,9 +429,22 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     _, port, _ = stack
     ARTIFACTS.mkdir(exist_ok=True)
     scene_png, empty_png = ARTIFACTS / "scene.png", ARTIFACTS / "empty.png"
-    screenshot(f"http://127.0.0.1:{port}/viser/", scene_png, tmp_path / "profile")
-    screenshot("data:text/html,<html><body></body></html>", empty_png, tmp_path / "profile")
-    img, empty = pixels(scene_png), pixels(empty_png)
+    screenshot("data:text/html,<html><body></body></html>", empty_png, tmp_path / "profile-empty")
+
+    def counts(img):
+        view = img[160:, :680]
+        return (near(view, (44, 106, 227)), near(view, (220, 30, 30), 40), int((view.max(axis=2) < 90).sum()))
+
+    # Up to three page loads: in CI one headless Chromium took its screenshot with only the grid drawn (the
+    # scene's nodes not yet in: path 83, fence 93, dark 0 px) while the same test passes here every time.
+    # Every threshold below holds for the load that is kept.
+    for attempt in range(3):
+        screenshot(f"http://127.0.0.1:{port}/viser/", scene_png, tmp_path / f"profile-{attempt}")
+        img = pixels(scene_png)
+        path_px, fence_px, dark_px = counts(img)
+        if path_px > 800 and fence_px > 450 and dark_px > 150:
+            break
+    empty = pixels(empty_png)
     assert img.shape == empty.shape == (768, 1024, 3)
     distinct = len(np.unique(img.reshape(-1, 3), axis=0))
     # Measured once (1024 x 768, SwiftShader): this scene about 4250 colours, standard deviation 32; the same
@@ -442,10 +455,7 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     # The 3D view left of the control panel, below the software-WebGL notice. Pixel counts measured with the
     # scene / with only grid and axes: path blue (drawn (30, 100, 255), rendered (44, 106, 227) after colour
     # management) 2240 / 83, geofence red 814 / 170, the vehicle's dark hub and motors 341 / 0.
-    view = img[160:, :680]
-    path_px, fence_px = near(view, (44, 106, 227)), near(view, (220, 30, 30), 40)
-    dark_px = int((view.max(axis=2) < 90).sum())
-    assert path_px > 800 and fence_px > 450 and dark_px > 150, (path_px, fence_px, dark_px)
+    assert path_px > 800 and fence_px > 450 and dark_px > 150, (path_px, fence_px, dark_px, attempt)
 
 
 def test_a_fleet_shares_the_view_each_vehicle_labelled_and_moved_alone(local_scene, naca, quad):
