@@ -73,8 +73,6 @@ def regressors(af, rec: np.ndarray):
     area = g.chord * g.wing_length
     ez = np.array([0.0, 0.0, 1.0])
     lift = np.zeros((len(rec), 3))
-    drag0 = np.zeros((len(rec), 3))
-    drag2 = np.zeros((len(rec), 3))
     worst = np.zeros(len(rec))
     slow = np.zeros(len(rec), bool)
     for m in af.motors:
@@ -87,17 +85,14 @@ def regressors(af, rec: np.ndarray):
         alpha = np.arctan2(-vn, vc)
         k = 0.5 * RHO_AIR * area * speed
         lift += (k * alpha)[:, None] * (np.outer(vc, n) - np.outer(vn, ez))
-        d = np.outer(vn, n) + np.outer(vc, ez)
-        drag0 -= k[:, None] * d
-        drag2 -= (k * alpha * alpha)[:, None] * d
         worst = np.maximum(worst, np.abs(alpha))
         slow |= speed < MIN_SPEED
     vxy = v_b.copy()
     vxy[:, 2] = 0.0
     h_force = -(krpm * krpm).sum(axis=1)[:, None] * vxy  # c_H T v_edge, T ~ krpm^2
     # In the normal direction, at small alpha, lift and the profile drag are the same function of the state
-    # (K v_c (CL_alpha + CD0) alpha): only their sum is seen there, and CD0 is 0.3 % of it. The drag terms
-    # are kept for the chord direction, which the fit leaves out.
+    # (K v_c (CL_alpha + CD0) alpha): only their sum is seen there, and CD0 is 0.3 % of it; the drag shows
+    # in the chord direction, which the fit leaves out, so no drag term is regressed.
     # Body drag (C_D A 0.012 m^2: 0.02 N here, 3 % of the lift) is left out: in this manoeuvre it is the same
     # function of the state as the lift (|v| times the sideways speed) and the two cannot be told apart.
     cols = np.stack([lift, h_force], axis=2)  # (n, 3, 2)
