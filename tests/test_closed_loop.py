@@ -16,8 +16,11 @@ def circle_3g():
     return {c: run(ExperimentSpec(controller=c, **spec)) for c in ("indi", "ndi")}
 
 
-def test_3g_circle_indi_within_5_cm_and_70_percent_better_than_ndi(circle_3g):
+def test_3g_circle_indi_within_5_cm_and_70_percent_better_than_ndi(circle_3g, record_property):
     indi, ndi = circle_3g["indi"], circle_3g["ndi"]
+    record_property("indi_rms_m", indi.rms_position_error)
+    record_property("ndi_rms_m", ndi.rms_position_error)
+    record_property("indi_max_accel_g", indi.max_accel_g)
     assert indi.max_accel_g == pytest.approx(3.0, abs=0.15)  # the vehicle really pulled 3 g
     assert indi.rms_position_error <= 0.05
     assert indi.rms_position_error <= 0.30 * ndi.rms_position_error
@@ -31,8 +34,10 @@ def test_circle_with_3_m_s_mean_wind_indi_within_10_cm():
     assert r.rms_position_error <= 0.10
 
 
-def test_hover_side_gust_step_of_5_m_s():
+def test_hover_side_gust_step_of_5_m_s(record_property):
     r = run(ExperimentSpec(name="gust", controller="indi", gust=5.0, duration=4.0))
+    record_property("max_deviation_m", r.extra["max_deviation"])
+    record_property("recovered_after_s", r.extra["recovered_after"])
     assert r.extra["max_deviation"] <= 0.25
     assert r.extra["recovered_after"] is not None and r.extra["recovered_after"] <= 2.0
     assert r.final_position_error <= 0.05

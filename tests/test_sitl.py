@@ -113,7 +113,7 @@ def rig():
     r.close()
 
 
-def test_takeoff_hover_circle_land_disarm(rig):
+def test_takeoff_hover_circle_land_disarm(rig, record_property):
     rig.airborne()
     time.sleep(10.0)  # hover 10 s
     hover = [m["position_error"] for t, m in rig.log["state"][-500:] if m["mode"] == "hold"]
@@ -139,6 +139,9 @@ def test_takeoff_hover_circle_land_disarm(rig):
             "imu_missed": tel["imu_missed"], "p99_ms": tel["loop_p99_ms"],
             "err_profile": [round(s["position_error"], 3) for _, s in rig.log["state"]
                             if s["mode"] == "tracking"][::50]}
+    record_property("hover_max_error_m", max(hover))
+    record_property("circle_rms_m", rms)
+    record_property("lockstep_rms_m", lock)
     assert rms <= 2.0 * lock + 0.005, diag  # estimate-based error against the lockstep's truth-based
     assert time.monotonic() - t_start < circle.duration + 10.0
     assert rig.cmd("land")["accepted"]
@@ -162,24 +165,27 @@ def test_arming_refused_with_every_reason_when_mocap_missing_and_battery_low():
         r.close()
 
 
-def test_gcs_heartbeat_loss_holds_within_half_a_second(rig):
+def test_gcs_heartbeat_loss_holds_within_half_a_second(rig, record_property):
     rig.airborne()
     rig.heartbeat = False
     assert rig.wait(lambda: rig.mode() == "failsafe-hold", 3.0, step=0.005)
     # The status message of the switch carries how long the gcs had been silent on the vehicle's clock.
     first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-hold")
+    record_property("hold_at_gcs_age_s", first["gcs_age"])
     assert first["gcs_age"] <= 0.5 + 0.01
     # Still silent: land 5 s after the hold.
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 7.0)
     land = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
+    record_property("land_at_gcs_age_s", land["gcs_age"])
     assert 5.5 <= land["gcs_age"] <= 5.5 + 0.03
 
 
-def test_mocap_loss_lands(rig):
+def test_mocap_loss_lands(rig, record_property):
     rig.airborne()
     assert rig.sim_control(mocap_lost=True)["accepted"]
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0, step=0.005)
     first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
+    record_property("land_at_mocap_age_s", first["mocap_age"])
     assert 0.25 <= first["mocap_age"] <= 0.25 + 0.03  # the 250 ms threshold + loop jitter, vehicle clock
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)  # blind descent to the floor
     assert rig.wait(lambda: rig.last("truth")["on_ground"], 1.0)
@@ -193,7 +199,7 @@ def _sim_time_of_zero_motors(rig, after_index):
     return None
 
 
-def test_kill_stops_the_motors_within_20_ms(rig):
+def test_kill_stops_the_motors_within_20_ms(rig, record_property):
     rig.airborne()
     i0 = len(rig.log["truth"])
     t_before = rig.log["truth"][-1][1]["t"]  # plant time just before the command
@@ -201,17 +207,19 @@ def test_kill_stops_the_motors_within_20_ms(rig):
     assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
     # Measured on the plant's clock: from the last truth before the command to the first at zero. Truth
     # comes every 10 ms, so the bound includes one period.
+    record_property("kill_to_zero_s", _sim_time_of_zero_motors(rig, i0) - t_before)
     assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.020 + 0.010
     assert rig.mode() == "killed"
 
 
-def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig):
+def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig, record_property):
     rig.airborne()
     i0 = len(rig.log["truth"])
     t_before = rig.log["truth"][-1][1]["t"]
     os.kill(rig.fl.pid, signal.SIGKILL)
     assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
     # On the plant's clock: the FC emulator's 100 ms timeout plus one truth period.
+    record_property("kill9_to_zero_s", _sim_time_of_zero_motors(rig, i0) - t_before)
     assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.100 + 0.010 + 0.005
 
 
@@ -225,7 +233,7 @@ def test_malformed_commands_are_rejected_with_a_reason(rig):
     assert not r["accepted"] and "field" in r["reason"]
 
 
-def test_fc_link_loss_is_reported_and_lands(rig):
+def test_fc_link_loss_is_reported_and_lands(rig, record_property):
     rig.airborne()
     assert rig.sim_control(link_lost=True)["accepted"]
     assert rig.wait(lambda: any("FC link lost" in e["text"] for _, e in rig.log["events"]), 3.0)
@@ -233,15 +241,18 @@ def test_fc_link_loss_is_reported_and_lands(rig):
     first = next(m for _, m in rig.log["status"] if m["mode"] == "failsafe-land")
     # Never later than the IMU threshold (plus the 20 ms idle tick); often earlier: without motor commands
     # the vehicle drops and the mocap-estimate divergence (0.5 m) may fire first.
+    record_property("land_at_imu_age_s", first["imu_age"])
     assert first["imu_age"] <= 0.5 + 0.03
     # Without commands the emulator's timeout stops the motors: the vehicle falls from 1.2 m.
     assert rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 1.0)
 
 
-def test_sixty_seconds_of_real_time_flight_no_missed_imu_p99_under_1_ms(rig):
+def test_sixty_seconds_of_real_time_flight_no_missed_imu_p99_under_1_ms(rig, record_property):
     rig.airborne()
     time.sleep(60.0)
     tel = rig.last("telemetry")
+    for k in ("imu_received", "imu_missed", "loop_p99_ms"):
+        record_property(k, tel[k])
     assert tel["imu_received"] > 0.95 * 500 * 60
     assert tel["imu_missed"] == 0
     assert tel["loop_p99_ms"] < 1.0
@@ -257,7 +268,7 @@ def _first_status_time(rig, mode):
 
 
 @pytest.mark.parametrize(("drain", "latch", "below"), [(60.0, "battery_low", 3.5), (180.0, "battery_critical", 3.3)])
-def test_battery_low_and_critical_in_flight_land(drain, latch, below):
+def test_battery_low_and_critical_in_flight_land(drain, latch, below, record_property):
     r = Rig(sim_args=("--battery-soc", "0.22"))
     try:
         r.airborne()
@@ -267,12 +278,13 @@ def test_battery_low_and_critical_in_flight_land(drain, latch, below):
         word = latch.split("_")[1]
         text = next(e["text"] for _, e in r.log["events"] if f"battery {word} (" in e["text"])
         cell = float(text.split(f"battery {word} (")[1].split(" V/cell")[0])
+        record_property("cell_v", cell)
         assert cell < below  # triggered below its threshold (after the 1 s filter)
     finally:
         r.close()
 
 
-def test_geofence_breach_holds_then_lands_after_2_s():
+def test_geofence_breach_holds_then_lands_after_2_s(record_property):
     r = Rig(flight_args=("--geofence", "-1,-1,0,1,1,3"))
     try:
         r.airborne()
@@ -283,6 +295,7 @@ def test_geofence_breach_holds_then_lands_after_2_s():
         assert r.wait(lambda: r.mode() == "failsafe-hold", 10.0), r.last("status")
         assert r.wait(lambda: r.mode() == "failsafe-land", 5.0)
         dt = _first_status_time(r, "failsafe-land") - _first_status_time(r, "failsafe-hold")
+        record_property("hold_to_land_s", dt)
         assert dt == pytest.approx(2.0, abs=0.05)
     finally:
         r.close()
