@@ -262,7 +262,7 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             a2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
             if a2 > a_max:
                 a_max = a2
-            if any(out.saturated):
+            if True in out.saturated:
                 sat += 1
             coll += out.collective
             rax, ray, raz = ref.acceleration
@@ -270,7 +270,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             rx, ry, rz = out.residual
             res2 += rx * rx + ry * ry + rz * rz
             if last_p is not None:
-                dist += math.sqrt((pt[0] - last_p[0]) ** 2 + (pt[1] - last_p[1]) ** 2 + (pt[2] - last_p[2]) ** 2)
+                dx, dy, dz = pt[0] - last_p[0], pt[1] - last_p[1], pt[2] - last_p[2]
+                dist += sqrt_(dx * dx + dy * dy + dz * dz)
             last_p = (pt[0], pt[1], pt[2])
             # Wing lift: world z of the wing force.
             wf = plant.wing_force

@@ -130,7 +130,7 @@ class Piecewise:
         pw = (1.0, tau, t2, t2 * tau, t4, t4 * tau, t4 * t2, t4 * t2 * tau)
         if m != 8:
             pw = tuple(tau**j for j in range(m))
-        return (M @ np.array(pw)).tolist()
+        return M.dot(np.array(pw)).tolist()  # ndarray.dot: half the call overhead of the @ operator here
 
     def eval_scalar(self, t: float, derivatives: int) -> list[list[float]]:
         """Plain-float sample at one time (clamped): out[d][axis] for d = 0..derivatives."""

@@ -120,13 +120,12 @@ class Trajectory:
             t = self.position.duration
         if self._combined is not None:
             v = self._combined.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z, yaw), flat
-            tc = min(max(t, 0.0), self.position.duration)
-            return FlatReference(tc, (v[0], v[1], v[2]), (v[4], v[5], v[6]), (v[8], v[9], v[10]),
+            return FlatReference(t, (v[0], v[1], v[2]), (v[4], v[5], v[6]), (v[8], v[9], v[10]),
                                  (v[12], v[13], v[14]), (v[16], v[17], v[18]), v[3], v[7])
         else:
-            r = self.position.eval_scalar(t, 4)
-            vx, vy = r[1][0], r[1][1]
-            ax, ay = r[2][0], r[2][1]
+            v = self.position.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z), flat
+            vx, vy = v[3], v[4]
+            ax, ay = v[6], v[7]
             hold = None
             holds = self.yaw.holds
             if holds:
@@ -139,8 +138,8 @@ class Trajectory:
                 sp2 = vx * vx + vy * vy
                 yaw = math.atan2(vy, vx)
                 rate = (vx * ay - vy * ax) / sp2 if sp2 > 1e-12 else 0.0
-        tc = min(max(t, 0.0), self.duration)
-        return FlatReference(tc, tuple(r[0]), tuple(r[1]), tuple(r[2]), tuple(r[3]), tuple(r[4]), yaw, rate)
+        return FlatReference(t, (v[0], v[1], v[2]), (vx, vy, v[5]), (ax, ay, v[8]), (v[9], v[10], v[11]),
+                             (v[12], v[13], v[14]), yaw, rate)
 
     # ---- wire format ----------------------------------------------------------------------------
     def to_dict(self) -> dict:
