@@ -100,7 +100,8 @@ def main(argv=None) -> int:
     # At least three closed-loop runs: one run on these shared machines can be off by a third.
     lock = [lockstep_factor() for _ in range(max(3, args.repeats // 2))]
     res = {"controller_us_median": statistics.median(ours), "controller_target_us": 20.0,
-           "lockstep_realtime_factor_median": statistics.median(lock), "lockstep_target": 20.0}
+           "lockstep_realtime_factor_median": statistics.median(lock), "lockstep_realtime_factor_best": max(lock),
+           "lockstep_target": 20.0}
     if peer:
         res["rotorpy_se3_us_median"] = statistics.median(peer)
         res["controller_ratio"] = res["rotorpy_se3_us_median"] / res["controller_us_median"]
@@ -114,7 +115,8 @@ def main(argv=None) -> int:
     if peer:
         print(f"rotorpy SE3Control.update:   {res['rotorpy_se3_us_median']:.1f} us")
         print(f"ratio:                       {res['controller_ratio']:.1f}x (target >= 9x)")
-    print(f"xwing lockstep 3 g circle:   {res['lockstep_realtime_factor_median']:.1f}x real time (target >= 20x)")
+    print(f"xwing lockstep 3 g circle:   {res['lockstep_realtime_factor_median']:.1f}x real time, median of {len(lock)} "
+          f"(best {res['lockstep_realtime_factor_best']:.1f}x; target >= 20x)")
     if peer and res.get("rotorpy_closed_loop_realtime_factor"):
         print(f"rotorpy closed loop (1 kHz): {res['rotorpy_closed_loop_realtime_factor']:.2f}x real time; "
               f"xwing {res['lockstep_ratio']:.0f}x faster")
