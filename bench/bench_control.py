@@ -115,8 +115,8 @@ def main(argv=None) -> int:
     if peer:
         print(f"rotorpy SE3Control.update:   {res['rotorpy_se3_us_median']:.1f} us")
         print(f"ratio:                       {res['controller_ratio']:.1f}x (target >= 9x)")
-    print(f"xwing lockstep 3 g circle:   {res['lockstep_realtime_factor_median']:.1f}x real time, median of {len(lock)} "
-          f"(best {res['lockstep_realtime_factor_best']:.1f}x; target >= 20x)")
+    print(f"xwing lockstep 3 g circle:   {res['lockstep_realtime_factor_median']:.1f}x real time, "
+          f"median of {len(lock)} (best {res['lockstep_realtime_factor_best']:.1f}x; target >= 20x)")
     if peer and res.get("rotorpy_closed_loop_realtime_factor"):
         print(f"rotorpy closed loop (1 kHz): {res['rotorpy_closed_loop_realtime_factor']:.2f}x real time; "
               f"xwing {res['lockstep_ratio']:.0f}x faster")

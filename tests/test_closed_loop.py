@@ -108,3 +108,17 @@ def test_estimator_tracks_the_truth_in_flight():
     assert rms[1] < 0.05  # velocity within 5 cm/s
     assert rms[2] < math.radians(0.5)  # attitude within half a degree
     assert builtins is not None
+
+
+def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_property):
+    # 12 m/s straight: with 6.3 as written (aero_lateral_hz 0) the feedforward cancels the wings' side-force
+    # damping one filter lag late and the vehicle departs sideways; slowed across the path it cruises.
+    spec = dict(name="cruise", controller="indi", speed=12.0, distance=40.0)
+    ours = run(ExperimentSpec(**spec))
+    thesis = run(ExperimentSpec(**spec, params={"aero_lateral_hz": 0.0}))
+    record_property("rms_m", ours.rms_position_error)
+    record_property("rms_thesis_ff_m", thesis.rms_position_error)
+    record_property("power_w", ours.mean_power)
+    assert ours.rms_position_error < 0.02  # measured 0.8 cm
+    assert ours.mean_power < 700.0  # measured 597 W; departed: ~1.5 kW
+    assert thesis.rms_position_error > 0.20  # measured 86 cm

@@ -118,6 +118,7 @@ class Controller:
         self.f_min = p.thrust_min
         self.a_indi = _lpf_alpha(p.indi_cutoff_hz, self.dt)
         self.a_acc = _lpf_alpha(p.accel_cutoff_hz, self.dt)
+        self._a_lat = _lpf_alpha(p.aero_lateral_hz, self.dt) if p.aero_lateral_hz > 0.0 else 0.0
         self.use_indi = p.variant in ("indi", "indi-noaero")
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
@@ -126,7 +127,7 @@ class Controller:
         # several times a tuple's unpacking).
         self._gains = (p.kp_xy, p.kv_xy, p.kp_z, p.kv_z, p.katt_xy, p.katt_z, p.krate_xy, p.krate_z,
                        p.rate_feedforward, p.indi_yaw, p.indi_min_height, p.aero_min_height, p.heading_speed,
-                       p.heading_from_velocity, p.aero_accel_limit)
+                       p.heading_from_velocity, p.aero_accel_limit, p.aero_lateral_speed, p.aero_turn_accel)
         self._J_flat = tuple(x for row in self.J for x in row)
         self._axes_flat = tuple(x for axis in self.axes for x in axis)
         self._G_moments = tuple(x for row in self.G[1:] for x in row)
@@ -141,6 +142,38 @@ class Controller:
         self.w_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
         self.omega_ff_prev = None
         self._flip = False
+        self._lat_f = None  # slow-filtered cross-path aero acceleration
+
+    def _cross_path(self, aex, aey, vdx, vdy, adx, ady):
+        """The aero feedforward's horizontal component across the reference path, slowed in fast straight flight.
+
+        In straight flight the air's force across the path comes from the vehicle's own sideslip: it is the
+        stalled wings' side-force damping, and cancelling it one filter lag late (6.3 as it stands) makes a
+        lateral departure above ~9 m/s. In a turn the reference itself makes a cross-path aero force that
+        the feedforward must cancel, and at low speed there is little damping to lose. So the cross-path part
+        passes a slow filter (``aero_lateral_hz``) in straight flight from the reference speed
+        ``aero_lateral_speed`` on, and is used as measured below half that speed or from a reference lateral
+        acceleration of ``aero_turn_accel``, blended linearly in between. The filter runs all the time, so
+        the blend never steps; the along-path and vertical parts are untouched."""
+        vh2 = vdx * vdx + vdy * vdy
+        if vh2 < 1e-4:
+            self._lat_f = None
+            return aex, aey
+        vh = math.sqrt(vh2)
+        lx, ly = -vdy / vh, vdx / vh
+        d = aex * lx + aey * ly
+        f = self._lat_f
+        f = d if f is None else f + self._a_lat * (d - f)
+        self._lat_f = f
+        v_full = self._gains[15]
+        s = vh / v_full * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
+        if s <= 0.0:
+            return aex, aey
+        w = (1.0 if s > 1.0 else s) * (1.0 - abs(adx * lx + ady * ly) / self._gains[16])
+        if w <= 0.0:
+            return aex, aey
+        k = w * (f - d)
+        return aex + k * lx, aey + k * ly
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
@@ -149,7 +182,7 @@ class Controller:
         motor_krpm: measured speeds 1..4 [kRPM]; voltage [V]; ``height`` above ground for the mode switches
         (default: est_p z)."""
         (kp_xy, kv_xy, kp_z, kv_z, katt_xy, katt_z, krate_xy, krate_z, rate_ff, indi_yaw, indi_min_height,
-         aero_min_height, heading_speed, heading_from_velocity, aero_accel_limit) = self._gains
+         aero_min_height, heading_speed, heading_from_velocity, aero_accel_limit, _, _) = self._gains
         dt = self.dt
         m = self.mass
         j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._J_flat
@@ -241,8 +274,10 @@ class Controller:
             aex, aey, aez = aex * k, aey * k, aez * k
         aero_active = self.use_aero and h > aero_min_height
         if aero_active:
-            acx -= aex
-            acy -= aey
+            # The health output keeps the estimate as measured; the feedforward may slow its cross-path part.
+            ffx, ffy = self._cross_path(aex, aey, vdx, vdy, adx, ady) if self._a_lat else (aex, aey)
+            acx -= ffx
+            acy -= ffy
             acz -= aez
         # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal).
         if acz < 0.1 * GRAVITY:

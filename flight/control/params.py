@@ -53,6 +53,18 @@ class ControllerParams(BaseModel):
     )
     degeneracy_deg: float = Field(5.0, ge=0.1, le=45.0, description="anti-degeneracy angle (6.4) [deg]")
     aero_accel_limit: float = Field(30.0, ge=0.0, le=100.0, description="clamp of the aero feedforward [m/s^2]")
+    aero_lateral_hz: float = Field(
+        0.3, ge=0.0, le=100.0,
+        description="LPF of the aero feedforward across the path in straight flight [Hz] (0: off, the thesis's 6.3)",
+    )
+    aero_lateral_speed: float = Field(
+        4.0, gt=0.0, le=50.0,
+        description="reference speed from which the cross-path filter applies in full (none below half of it) [m/s]",
+    )
+    aero_turn_accel: float = Field(
+        4.9, gt=0.0, le=100.0,
+        description="reference lateral acceleration from which the cross-path feedforward is unfiltered [m/s^2]",
+    )
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
     # Actuators.
     thrust_min: float = Field(0.3, ge=0.0, le=10.0, description="lowest motor thrust in flight [N]")
