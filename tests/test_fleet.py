@@ -127,7 +127,9 @@ def _wait(c: httpx.Client, vid: str, modes: tuple[str, ...], timeout: float) -> 
         if v["mode"] in modes:
             return v
         time.sleep(0.1)
-    raise AssertionError(f"{vid} not in {modes} within {timeout} s: {v['mode']}; events {v['events'][-5:]}")
+    st = v.get("state") or {}
+    raise AssertionError(f"{vid} not in {modes} within {timeout} s: {v['mode']}; events {v['events'][-5:]}; "
+                         f"position {st.get('position')}, velocity {st.get('velocity')}, status {v.get('status')}")
 
 
 def test_three_vehicles_fly_different_trajectories_and_commands_reach_only_their_vehicle(fleet):
@@ -234,7 +236,13 @@ def test_a_gcs_restart_leaves_the_vehicles_flying_and_the_new_gcs_picks_them_up(
             r = c2.post(f"/api/vehicles/{vid}/land")
             assert r.status_code == 200, r.text
         for vid in VEHICLES:
-            _wait(c2, vid, ("disarmed",), 30.0)
+            try:
+                _wait(c2, vid, ("disarmed",), 30.0)
+            except AssertionError as err:  # what the test's own session saw of this vehicle since the kill
+                with watch.lock:
+                    seen = [(round(t - killed, 2), text) for t, text in watch.events[vid] if t > killed - 30.0]
+                    z = [(round(t - killed, 1), round(h, 2)) for t, h in watch.z[vid] if t > killed][::50]
+                raise AssertionError(f"{err}; events seen {seen}; z {z}") from None
     finally:
         rig2.close()
 
