@@ -122,3 +122,9 @@ def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_propert
     assert ours.rms_position_error < 0.02  # measured 0.8 cm
     assert ours.mean_power < 700.0  # measured 597 W; departed: ~1.5 kW
     assert thesis.rms_position_error > 0.20  # measured 86 cm
+    # And in turns: the hall racetrack at 10 m/s (10 m turns, 1 g), where the full cross-path feedforward departed.
+    from gcs.studies import efficiency_study
+
+    lap = efficiency_study(speeds=(10.0,), airframes=("xwing-naca0015",))["rows"][0]
+    record_property("racetrack_10_rms_m", lap["rms_position_error"])
+    assert not lap["departed"] and lap["rms_position_error"] < 0.05  # measured 2.3 cm (57 cm, departed, before)

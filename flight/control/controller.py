@@ -169,7 +169,8 @@ class Controller:
         s = vh / v_full * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
         if s <= 0.0:
             return aex, aey
-        w = (1.0 if s > 1.0 else s) * (1.0 - abs(adx * lx + ady * ly) / self._gains[16])
+        turn = (abs(adx * lx + ady * ly) - self._gains[16]) / GRAVITY + 1.0  # 0 one g below the threshold, 1 at it
+        w = (1.0 if s > 1.0 else s) * (1.0 - (0.0 if turn < 0.0 else (1.0 if turn > 1.0 else turn)))
         if w <= 0.0:
             return aex, aey
         k = w * (f - d)

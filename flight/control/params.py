@@ -62,8 +62,9 @@ class ControllerParams(BaseModel):
         description="reference speed from which the cross-path filter applies in full (none below half of it) [m/s]",
     )
     aero_turn_accel: float = Field(
-        4.9, gt=0.0, le=100.0,
-        description="reference lateral acceleration from which the cross-path feedforward is unfiltered [m/s^2]",
+        24.5, ge=9.81, le=100.0,
+        description="reference lateral acceleration from which the cross-path feedforward is unfiltered (filtered "
+                    "in full 1 g below it) [m/s^2]",
     )
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
     # Actuators.
