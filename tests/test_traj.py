@@ -68,6 +68,23 @@ def test_takeoff_land_hover():
     assert r.position == (1.0, 2.0, 3.0) and r.yaw == pytest.approx(math.pi / 2) and r.velocity == (0.0, 0.0, 0.0)
 
 
+@pytest.mark.parametrize(("position", "velocity"), [((0, 0, 1.2), (1.2, 0, 0)), ((0, 0, 1.0), (3, 0, -1)),
+                                                    ((0, 0, 0.4), (0.5, 0, -2)), ((0, 0, 0.25), (0, 0, -1))])
+def test_land_from_motion_brakes_and_descends_without_a_step_or_the_floor(position, velocity):
+    # A land commanded while moving (even descending fast near the floor): the reference starts with the
+    # vehicle's velocity, never steps, never goes below the ground, and ends at rest on it.
+    ground = 0.1575
+    land = builtins.land(position=position, ground=ground, velocity=velocity)
+    t = np.arange(0.0, land.duration + 1e-9, 0.001)
+    refs = [land.reference(x) for x in t]
+    p = np.array([r.position for r in refs])
+    assert refs[0].velocity == pytest.approx(velocity, abs=1e-9)
+    assert np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) < 0.005  # 1 ms apart: under 5 m/s everywhere
+    assert p[:, 2].min() >= ground - 1e-3
+    assert p[-1].tolist() == pytest.approx([p[-1][0], p[-1][1], ground], abs=1e-6)
+    assert np.linalg.norm(refs[-1].velocity) < 1e-6
+
+
 def test_follow_yaw_is_the_coordinated_turn():
     traj = builtins.circle(accel_g=1.0, radius=2.0, laps=1)
     t = np.linspace(0.5, traj.duration - 0.5, 500)

@@ -70,12 +70,15 @@ class Chain:
         return self.parts[i].reference(t - t0)._replace(t=min(max(t, 0.0), self.duration))
 
 
-def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, acceleration=(0.0, 0.0, 0.0)) -> Trajectory:
+def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, acceleration=(0.0, 0.0, 0.0),
+          min_height: float | None = None) -> Trajectory:
     """From ``position`` moving at ``velocity`` to rest with a peak deceleration of about ``decel``, then hold.
 
     What a hold entered in motion flies (a failsafe-hold from tracking): a step of the reference to the
     current position with zero velocity would brake as hard as the gains allow and sag or overshoot in
     altitude; this stops on a smooth path straight ahead (minimum snap, start velocity given, end at rest).
+    ``min_height``: stop no lower than this (a fast descent near the floor): the path is shortened to stop
+    there, braking harder than ``decel`` when it must.
     """
     p = _vec("position", position)
     v = _vec("velocity", velocity)
@@ -84,6 +87,10 @@ def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, accelera
     if speed < 0.05:
         return hover(p, 3600.0, yaw_deg)
     T = max(0.3, 2.2 * speed / decel)
+    if min_height is not None and v[2] < 0.0 and p[2] + v[2] * T / 2.0 < min_height:
+        # The stop straight ahead would be below min_height: the time that covers only the height there is
+        # to lose (never less than 50 ms, so a vehicle already at min_height still has a path to stop on).
+        T = max(0.05, 2.0 * max(p[2] - min_height, 0.0) / -v[2])
     start = np.zeros((3, 3))
     start[0] = v
     start[1] = _vec("acceleration", acceleration)  # e.g. a turn's: no step in the acceleration asked for
@@ -123,11 +130,14 @@ def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_
     moving = float(np.linalg.norm(v))
     if moving < 0.2:
         return _vertical("land", p, np.array([p[0], p[1], ground]), speed, yaw_deg)
-    b = brake(p, v, decel, yaw_deg, acceleration)
+    # Brake to a stop no lower than 0.1 m above the ground (or where it is, if lower), then descend from there:
+    # the descent starts exactly where the brake ends, so the reference never steps.
+    b = brake(p, v, decel, yaw_deg, acceleration, min_height=min(ground + 0.1, p[2]))
     stop = np.asarray(b.reference(b.duration).position)
-    stop[2] = max(stop[2], ground + 0.1)
-    return Chain((b, _vertical("land", stop, np.array([stop[0], stop[1], ground]), speed, yaw_deg)),
-                 {"name": "land", "builtin": "land", "braked_from": moving})
+    meta = {"name": "land", "builtin": "land", "braked_from": moving}
+    if stop[2] - ground < 0.02:
+        return Chain((b,), meta)
+    return Chain((b, _vertical("land", stop, np.array([stop[0], stop[1], ground]), speed, yaw_deg)), meta)
 
 
 def line(start=(0.0, 0.0, 1.0), end=(5.0, 0.0, 1.0), v_max: float = 2.0, a_max: float = 3.0,
