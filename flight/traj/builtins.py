@@ -10,6 +10,7 @@ straight joined to a half circle has a curvature step no smooth trajectory can f
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -56,18 +57,18 @@ class Chain:
 
     def __init__(self, parts, metadata: dict):
         self.parts = tuple(parts)
-        self.starts = np.cumsum([0.0, *(q.duration for q in self.parts)])
+        self.starts = [float(x) for x in np.cumsum([0.0, *(q.duration for q in self.parts)])]
         self.metadata = metadata
 
     @property
     def duration(self) -> float:
-        return float(self.starts[-1])
+        return self.starts[-1]
 
     def reference(self, t: float):
-        i = min(int(np.searchsorted(self.starts, t, side="right")) - 1, len(self.parts) - 1)
+        # Per control tick: bisect on a list of floats (np.searchsorted costs microseconds on a scalar).
+        i = min(bisect_right(self.starts, t) - 1, len(self.parts) - 1)
         i = max(i, 0)
-        t0 = float(self.starts[i])
-        return self.parts[i].reference(t - t0)._replace(t=min(max(t, 0.0), self.duration))
+        return self.parts[i].reference(t - self.starts[i])._replace(t=min(max(t, 0.0), self.starts[-1]))
 
 
 def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, acceleration=(0.0, 0.0, 0.0),
