@@ -145,30 +145,31 @@ class Controller:
         self._lat_f = None  # slow-filtered cross-path aero acceleration
 
     def _cross_path(self, aex, aey, vdx, vdy, adx, ady):
-        """The aero feedforward's horizontal component across the reference path, slowed in fast straight flight.
+        """The aero feedforward's horizontal component across the reference path, slowed in fast flight.
 
         In straight flight the air's force across the path comes from the vehicle's own sideslip: it is the
         stalled wings' side-force damping, and cancelling it one filter lag late (6.3 as it stands) makes a
-        lateral departure above ~9 m/s. In a turn the reference itself makes a cross-path aero force that
-        the feedforward must cancel, and at low speed there is little damping to lose. So the cross-path part
-        passes a slow filter (``aero_lateral_hz``) in straight flight from the reference speed
-        ``aero_lateral_speed`` on, and is used as measured below half that speed or from a reference lateral
-        acceleration of ``aero_turn_accel``, blended linearly in between. The filter runs all the time, so
-        the blend never steps; the along-path and vertical parts are untouched."""
+        lateral departure above ~9 m/s, straight and in 1 g turns. In a hard turn the reference itself makes a
+        large cross-path aero force that the feedforward must cancel, and at low speed there is little damping
+        to lose. So the cross-path part passes a slow filter (``aero_lateral_hz``): not at all below half of
+        the reference speed ``aero_lateral_speed`` (the filter then just follows), fully from that speed on,
+        and not at or above a reference lateral acceleration of ``aero_turn_accel``, both blended linearly (the
+        turn over the 1 g below the threshold), so the feedforward never steps. The along-path and vertical
+        parts are untouched."""
         vh2 = vdx * vdx + vdy * vdy
-        if vh2 < 1e-4:
+        if vh2 < 1e-4:  # no path direction
             self._lat_f = None
             return aex, aey
         vh = math.sqrt(vh2)
         lx, ly = -vdy / vh, vdx / vh
         d = aex * lx + aey * ly
+        s = vh / self._gains[15] * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
         f = self._lat_f
-        f = d if f is None else f + self._a_lat * (d - f)
-        self._lat_f = f
-        v_full = self._gains[15]
-        s = vh / v_full * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
-        if s <= 0.0:
+        if s <= 0.0 or f is None:
+            self._lat_f = d
             return aex, aey
+        f += self._a_lat * (d - f)
+        self._lat_f = f
         turn = (abs(adx * lx + ady * ly) - self._gains[16]) / GRAVITY + 1.0  # 0 one g below the threshold, 1 at it
         w = (1.0 if s > 1.0 else s) * (1.0 - (0.0 if turn < 0.0 else (1.0 if turn > 1.0 else turn)))
         if w <= 0.0:
