@@ -428,11 +428,20 @@ def create_app(gcs: Gcs) -> FastAPI:
             raise HTTPException(404, detail=f"no log '{name}'")
         return FileResponse(p, filename=name, media_type="application/octet-stream")
 
-    def flight_log(name: str) -> Path | None:
-        # Only names the listing holds: a path ('..', '/') never matches one, so nothing outside the log
-        # folders is reachable.
+    def flight_log(name: str):
+        """A listed flight log parsed for replay (cached); ReplayInputError with the status HTTP would give.
+
+        Only names the listing holds: a path ('..', '/') never matches one, so nothing outside the log
+        folders is reachable."""
         p = log_files().get(name)
-        return p if p is not None and p.suffix == ".mcap" else None
+        if p is None or p.suffix != ".mcap":
+            raise replay.ReplayInputError("log", f"no flight log '{name}' (an .mcap listed by GET /api/logs)", 404)
+        try:
+            return gcs.log_cache.get(p)
+        except LogError as err:
+            raise replay.ReplayInputError("log", f"log '{name}': {err}") from None
+        except OSError as err:
+            raise replay.ReplayInputError("log", f"log '{name}': {err.strerror}", 404) from None
 
     @app.get("/api/logs/{name}/replay", tags=["logs"])
     def log_replay(name: str, rate: Annotated[float, Query(
@@ -440,15 +449,10 @@ def create_app(gcs: Gcs) -> FastAPI:
             description="states and telemetry per second at most [Hz]")] = replay.RATE_DEFAULT):
         """A recorded flight for replay: states and telemetry decimated to ``rate``, events, the trajectories'
         paths and the metadata; ``t`` [s] counts from the first state (``t0``, UNIX s)."""
-        p = flight_log(name)
-        if p is None:
-            raise HTTPException(404, detail=f"no flight log '{name}' (an .mcap listed by GET /api/logs)")
         try:
-            data = gcs.log_cache.get(p)
-        except LogError as err:
-            raise HTTPException(422, detail=f"log '{name}': {err}") from None
-        except OSError as err:
-            raise HTTPException(404, detail=f"log '{name}': {err.strerror}") from None
+            data = flight_log(name)
+        except replay.ReplayInputError as err:
+            raise HTTPException(err.status, detail=err.detail) from None
         return replay.replay_json(data, rate)
 
     @app.get("/api/replay", tags=["logs"])
@@ -553,16 +557,7 @@ def create_app(gcs: Gcs) -> FastAPI:
                 return error(where, f"{where}: {e['msg']}")
             try:
                 if req.log is not None:
-                    p = flight_log(req.log)
-                    if p is None:
-                        return error("log", f"no flight log '{req.log}' (an .mcap listed by GET /api/logs)", 404)
-                    try:
-                        data = await asyncio.to_thread(gcs.log_cache.get, p)
-                    except LogError as err:
-                        return error("log", f"log '{req.log}': {err}")
-                    except OSError as err:
-                        return error("log", f"log '{req.log}': {err.strerror}", 404)
-                    session.load(data, time.monotonic())
+                    session.load(await asyncio.to_thread(flight_log, req.log), time.monotonic())
                 if req.speed is not None or req.t is not None or req.playing is not None:
                     session.apply(time.monotonic(), t=req.t, speed=req.speed, playing=req.playing)
             except replay.ReplayInputError as err:
