@@ -52,7 +52,9 @@ def yoyo(amp_z: float = 1.0, period_z: float = 3.0, amp_y: float = 0.7, period_y
 
 def _lpf(x: np.ndarray, cutoff_hz: float, dt: float) -> np.ndarray:
     """The controller's first-order filter, applied along axis 0."""
-    a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+    from flight.control.controller import lpf_alpha
+
+    a = lpf_alpha(cutoff_hz, dt)
     y = np.empty_like(x)
     acc = x[0].copy()
     for i in range(len(x)):

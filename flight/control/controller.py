@@ -72,7 +72,8 @@ class ControlOutput(NamedTuple):
     """Moment of the filtered rotor thrusts G f_f [N m]."""
 
 
-def _lpf_alpha(cutoff_hz: float, dt: float) -> float:
+def lpf_alpha(cutoff_hz: float, dt: float) -> float:
+    """Gain of the first-order low-pass y += alpha (x - y) at ``cutoff_hz`` for a step ``dt`` (every filter here)."""
     return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
 
 
@@ -116,9 +117,9 @@ class Controller:
         self._off_over_slope = tm.rpm_offset / tm.rpm_slope
         self.f_max = airframe.thrust_map.max_thrust(airframe.params.rotor.v_ref) * p.thrust_max_fraction
         self.f_min = p.thrust_min
-        self.a_indi = _lpf_alpha(p.indi_cutoff_hz, self.dt)
-        self.a_acc = _lpf_alpha(p.accel_cutoff_hz, self.dt)
-        self._a_lat = _lpf_alpha(p.aero_lateral_hz, self.dt) if p.aero_lateral_hz > 0.0 else 0.0
+        self.a_indi = lpf_alpha(p.indi_cutoff_hz, self.dt)
+        self.a_acc = lpf_alpha(p.accel_cutoff_hz, self.dt)
+        self._a_lat = lpf_alpha(p.aero_lateral_hz, self.dt) if p.aero_lateral_hz > 0.0 else 0.0
         self.use_indi = p.variant in ("indi", "indi-noaero")
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
