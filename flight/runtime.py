@@ -335,6 +335,12 @@ class FlightProcess:
                 loop_p50_ms=1e3 * pt[len(pt) // 2],
                 loop_p99_ms=1e3 * pt[min(len(pt) - 1, int(0.99 * len(pt)))], imu_missed=self.imu_missed,
                 imu_received=self.imu_received)))
+        # Events first: the event that explains a change of mode leaves before the status that shows it.
+        with self.lock:
+            events = self.sup.drain_events()
+        for _ev_t, kind, text in events:
+            bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
+                **self._common(), level="warning" if kind == "failsafe" else "info", topic=kind, text=text)))
         status_key = (self.sup.mode, tuple(sorted(self.sup.latched)))
         if t >= nx["status"] or status_key != self._last_status:
             nx["status"] = t + 0.2
@@ -349,11 +355,6 @@ class FlightProcess:
                 mocap_age=age(self.mocap_t), gcs_age=age(self.gcs_t), airframe=self.af.name,
                 controller=self.ctrl.p.variant,
                 trajectory=self.trajectory.metadata.get("name") if self.trajectory else None)))
-        with self.lock:
-            events = self.sup.drain_events()
-        for _ev_t, kind, text in events:
-            bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
-                **self._common(), level="warning" if kind == "failsafe" else "info", topic=kind, text=text)))
         if t >= nx["hb"]:
             nx["hb"] = t + 1.0
             self.link.send(self.codec.heartbeat(self.sup.mode not in (Mode.DISARMED, Mode.KILLED)))

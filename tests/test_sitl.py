@@ -276,7 +276,13 @@ def test_battery_low_and_critical_in_flight_land(drain, latch, below, record_pro
         assert r.wait(lambda: r.mode() == "failsafe-land", 10.0), r.last("status")
         assert latch in r.last("status")["latched"], r.last("status")
         word = latch.split("_")[1]
-        text = next(e["text"] for _, e in r.log["events"] if f"battery {word} (" in e["text"])
+
+        def texts():
+            return [e["text"] for _, e in list(r.log["events"]) if f"battery {word} (" in e["text"]]
+
+        # the event and the status leave in the same tick on different keys: either may arrive first
+        assert r.wait(lambda: texts(), 2.0), [e for _, e in r.log["events"]]
+        text = texts()[0]
         cell = float(text.split(f"battery {word} (")[1].split(" V/cell")[0])
         record_property("cell_v", cell)
         assert cell < below  # triggered below its threshold (after the 1 s filter)
@@ -319,7 +325,7 @@ def test_estimate_divergence_lands(rig):
     rig.airborne()
     assert rig.sim_control(mocap_offset=(0.0, 0.8, 0.0))["accepted"]  # the mocap jumps 0.8 m sideways
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 3.0), rig.last("status")
-    assert any("diverging" in e["text"] for _, e in rig.log["events"])
+    assert rig.wait(lambda: any("diverging" in e["text"] for _, e in list(rig.log["events"])), 2.0)
 
 
 def test_parameters_validated_applied_on_the_ground_refused_in_flight(rig):
