@@ -7,7 +7,7 @@
 FROM python:3.11-slim-bookworm
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    XWING_HOME=/home/xwing/.xwing
+    XWING_HOME=/home/xwing/.xwing NUMBA_CACHE_DIR=/home/xwing/.cache/numba
 
 RUN groupadd --gid 10001 xwing \
  && useradd --uid 10001 --gid xwing --create-home --home-dir /home/xwing --shell /usr/sbin/nologin xwing \
@@ -19,9 +19,13 @@ COPY flight flight
 COPY sim sim
 COPY gcs gcs
 WORKDIR /
+# The trim run compiles the wings' numba kernel into NUMBA_CACHE_DIR, handed to the image's user (numba wants a
+# cache folder it can write), so a container's first simulated step does not wait a second for the compiler.
 RUN pip install --only-binary=:all: /tmp/xwing-src \
  && rm -rf /tmp/xwing-src \
- && xwing sim --help >/dev/null
+ && xwing sim --help >/dev/null \
+ && xwing trim --airframe xwing-naca0015 --speed 12 >/dev/null \
+ && chown -R xwing:xwing /home/xwing/.cache
 
 USER 10001:10001
 WORKDIR /home/xwing

@@ -17,9 +17,9 @@ CM q S c acts about -sigma a (nose-up moves the leading edge towards +n').
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 
 import numpy as np
+from numba import njit
 
 from flight.airframe import NU_AIR, RHO_AIR, Airframe
 from sim.polars import polar_lookup
@@ -67,93 +67,91 @@ class Wings:
         )
         self.mid = len(self.radii) // 2
         self.edges2 = self.lookup.edges_speed2(self.re_per_speed)
-        # Per-wing diagnostics are recomputed on demand from the last call's inputs (off the per-step path).
-        self._last = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self._detail_for = None
-        self._mid_flow: list = []
-        self._wing_force: list = []
+        # The compiled kernel's inputs (arrays of float64) and its per-wing output of the last call.
+        self._tables = np.array(self.lookup.tables, dtype=np.float64)
+        self._edges = np.array(self.edges2, dtype=np.float64)
+        self._strip_rk = np.array(self.strips, dtype=np.float64).reshape(-1, 2)
+        self._arms = np.array(self.arms, dtype=np.float64)
+        self._consts = np.array([self.lookup.inv_step, self.z_qc, self.chord, self.radii[self.mid]])
+        self._per_wing = np.zeros((len(self.arms), 5))
+        # Compile (or load from numba's cache) now, not in the first step of a real-time loop.
+        self.forces(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def alpha_mid(self) -> list[float]:
         """Angle of attack of each wing at mid span in the last :meth:`forces` call [rad]."""
-        self._detail()
-        return [math.atan2(-vn, vc) for vn, vc in self._mid_flow]
+        return [math.atan2(-vn, vc) for vn, vc in self._per_wing[:, 0:2].tolist()]
 
     @property
     def wing_force(self) -> list[tuple[float, float, float]]:
         """Force of each wing in the last :meth:`forces` call, body frame [N]."""
-        self._detail()
-        return self._wing_force
-
-    def _detail(self) -> None:
-        if self._detail_for is not self._last:
-            self._mid_flow, self._wing_force = [], []
-            self._loads(*self._last, True)
-            self._detail_for = self._last
+        return [tuple(f) for f in self._per_wing[:, 2:5].tolist()]
 
     def forces(self, vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
         """Total wing force and moment about the CG, body frame [N, N m].
 
         (vx, vy, vz): body velocity relative to the air [m/s]; (wx, wy, wz): body rates [rad/s].
         """
-        self._last = (vx, vy, vz, wx, wy, wz)
-        return self._loads(vx, vy, vz, wx, wy, wz, False)
+        return _loads(vx, vy, vz, wx, wy, wz, self._tables, self._edges, self._strip_rk, self._arms, self._consts,
+                      self._per_wing)
 
-    def _loads(self, vx, vy, vz, wx, wy, wz, detail: bool):
-        tables = self.lookup.tables
-        edges = self.edges2
-        inv_step = self.lookup.inv_step
-        offset = math.pi * inv_step
-        atan2 = math.atan2
-        sqrt = math.sqrt
-        to_int = int
-        z = self.z_qc
-        chord = self.chord
-        strips = self.strips
-        mid_r = self.radii[self.mid]
-        fx = fy = fz = mx = my = mz = 0.0
-        for ax, ay, nx, ny, sig in self.arms:
-            # (nx, ny): the upper-side normal n' = sigma n; rates enter through the geometric normal.
-            vn_base = nx * vx + ny * vy - sig * z * (wx * ax + wy * ay)
-            wzs = sig * wz
-            wn = sig * (wx * nx + wy * ny)
-            # The chord-plane flow at mid span picks the Reynolds-number table (spanwise flow excluded).
-            vn_m = vn_base + wzs * mid_r
-            vc_m = vz - mid_r * wn
-            tab = tables[bisect_right(edges, vn_m * vn_m + vc_m * vc_m)]
-            # The strip loop runs on u = -v_n (what atan2 takes) and sums -F_chord; both negations are exact,
-            # so the sums are the same bit for bit as with v_n and F_chord.
-            u_base = -vn_base
-            u_rate = -wzs
-            s_gc = s_fn = s_rgc = s_rfn = s_m = 0.0
-            for r, kj in strips:
-                u = u_base + u_rate * r
-                vc = vz - r * wn
-                v2 = u * u + vc * vc
-                x = atan2(u, vc) * inv_step + offset
-                i = to_int(x)
-                f = x - i
-                l0, dl, d0, dd, m0, dm = tab[i]
-                cl = l0 + f * dl
-                cd = d0 + f * dd
-                s_m += kj * (m0 + f * dm) * v2
-                kq = kj * sqrt(v2)
-                g_c = kq * (cd * vc - cl * u)
-                f_n = kq * (cl * vc + cd * u)
-                s_gc += g_c
-                s_fn += f_n
-                s_rgc += r * g_c
-                s_rfn += r * f_n
-            wfx = s_fn * nx
-            wfy = s_fn * ny
-            if detail:
-                self._mid_flow.append((vn_m, vc_m))
-                self._wing_force.append((wfx, wfy, -s_gc))
-            fx += wfx
-            fy += wfy
-            fz -= s_gc
-            pitch = sig * (z * s_fn + chord * s_m)
-            mx += sig * s_rgc * nx - pitch * ax
-            my += sig * s_rgc * ny - pitch * ay
-            mz += sig * s_rfn
-        return fx, fy, fz, mx, my, mz
+
+@njit(cache=True)
+def _loads(vx, vy, vz, wx, wy, wz, tables, edges, strip_rk, arms, consts, per_wing):
+    """The strip sums of every wing (compiled; the same code runs interpreted under NUMBA_DISABLE_JIT=1).
+
+    tables[bin, i] = (cl, dcl, cd, dcd, cm, dcm) on the uniform alpha grid from -pi; edges: squared chord-plane
+    speeds of the Reynolds bins; strip_rk[j] = (r_j, 1/2 rho S_j); arms[w] = (a_x, a_y, n'_x, n'_y, sigma);
+    consts = (1 / grid step, z_qc, chord, mid-span radius). per_wing[w] gets (v_n, v_c at mid span, force).
+    """
+    inv_step, z, chord, mid_r = consts[0], consts[1], consts[2], consts[3]
+    offset = math.pi * inv_step
+    fx = fy = fz = mx = my = mz = 0.0
+    for w in range(arms.shape[0]):
+        ax, ay, nx, ny, sig = arms[w, 0], arms[w, 1], arms[w, 2], arms[w, 3], arms[w, 4]
+        # (nx, ny): the upper-side normal n' = sigma n; rates enter through the geometric normal.
+        vn_base = nx * vx + ny * vy - sig * z * (wx * ax + wy * ay)
+        wzs = sig * wz
+        wn = sig * (wx * nx + wy * ny)
+        # The chord-plane flow at mid span picks the Reynolds-number table (spanwise flow excluded).
+        vn_m = vn_base + wzs * mid_r
+        vc_m = vz - mid_r * wn
+        b = np.searchsorted(edges, vn_m * vn_m + vc_m * vc_m, side="right")
+        # The strip loop runs on u = -v_n (what atan2 takes) and sums -F_chord.
+        u_base = -vn_base
+        u_rate = -wzs
+        s_gc = s_fn = s_rgc = s_rfn = s_m = 0.0
+        for j in range(strip_rk.shape[0]):
+            r, kj = strip_rk[j, 0], strip_rk[j, 1]
+            u = u_base + u_rate * r
+            vc = vz - r * wn
+            v2 = u * u + vc * vc
+            x = math.atan2(u, vc) * inv_step + offset
+            i = int(x)
+            f = x - i
+            row = tables[b, i]
+            cl = row[0] + f * row[1]
+            cd = row[2] + f * row[3]
+            s_m += kj * (row[4] + f * row[5]) * v2
+            kq = kj * math.sqrt(v2)
+            g_c = kq * (cd * vc - cl * u)
+            f_n = kq * (cl * vc + cd * u)
+            s_gc += g_c
+            s_fn += f_n
+            s_rgc += r * g_c
+            s_rfn += r * f_n
+        wfx = s_fn * nx
+        wfy = s_fn * ny
+        per_wing[w, 0] = vn_m
+        per_wing[w, 1] = vc_m
+        per_wing[w, 2] = wfx
+        per_wing[w, 3] = wfy
+        per_wing[w, 4] = -s_gc
+        fx += wfx
+        fy += wfy
+        fz -= s_gc
+        pitch = sig * (z * s_fn + chord * s_m)
+        mx += sig * s_rgc * nx - pitch * ax
+        my += sig * s_rgc * ny - pitch * ay
+        mz += sig * s_rfn
+    return fx, fy, fz, mx, my, mz
