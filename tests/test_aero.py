@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight.airframe import RHO_AIR, derive, load_airframe
+from flight.airframe import RHO_AIR, derive, get_airframe, load_airframe
 from sim.aero import Wings, wing_aspect_ratio
 from sim.polars import section_polar
 
@@ -123,3 +123,22 @@ def test_broadside_dash_is_an_air_brake_and_wing_borne_flow_lifts(naca):
     fx, fy, fz, *_ = wings.forces(12.0 * math.cos(th), 0.0, 12.0 * math.sin(th), 0.0, 0.0, 0.0)
     world_up = -fx * math.sin(th) + fz * math.cos(th)  # world z of the body force for R_y(80 deg)
     assert world_up > 15.0
+
+
+@pytest.mark.parametrize("name", ["xwing-naca0015", "xwing-ag25", "quad"])
+def test_the_compiled_strip_sums_equal_the_interpreted_code_bit_for_bit(name):
+    """numba compiles sim/aero.py's _loads; its forces must be the plain-Python function's, not just close."""
+    from sim import aero
+
+    wings = Wings(get_airframe(name))
+    assert aero._loads.signatures, "the kernel did not compile"
+    rng = np.random.default_rng(7)
+    args = (wings._tables, wings._edges, wings._strip_rk, wings._arms, wings._consts)
+    for state in rng.normal(0.0, 8.0, (400, 6)).tolist():
+        compiled = wings.forces(*state)
+        per_wing = wings._per_wing.copy()
+        out = np.zeros_like(per_wing)
+        interpreted = aero._loads.py_func(*state, *args, out)
+        assert compiled == interpreted, state
+        assert np.array_equal(per_wing, out), state
+
