@@ -151,11 +151,11 @@ class FlightProcess:
             before = self.sup.mode
             r = self.sup.command(t, verb, inp)
             if r.accepted:
+                if verb in ("disarm", "kill"):
+                    self._stop_motors()  # first: nothing (closing the onboard log, a new reference) goes before it
                 self._enter(self.sup.mode, before, t)
                 if verb == "arm":
                     self.link.send(self.codec.arm(True))
-                elif verb in ("disarm", "kill"):
-                    self._stop_motors()
             return self._reply(verb, r.accepted, r.reason, r.failing)
 
     def _set_params(self, args: dict) -> bytes:
@@ -262,9 +262,9 @@ class FlightProcess:
             before = self.sup.mode
             mode = self.sup.update(t, self._inputs(t))
             if mode != before:
-                self._enter(mode, before, t)
                 if mode in (Mode.KILLED, Mode.DISARMED):
                     self._stop_motors()
+                self._enter(mode, before, t)
             action = self.sup.action()
             if action in (Action.FLY, Action.BLIND_DESCENT) and est.initialised and self.ref_traj is not None:
                 ref = self.ref_traj.reference(msg.t - self.ref_t0)

@@ -65,7 +65,10 @@ class Rig:
         return json.loads(r[0])
 
     def sim_control(self, **kw):
+        # The flight process may report before the sim is up: its queryable answers once its truth flows.
+        assert self.wait(lambda: self.log["truth"], 20.0), "the sim published no truth in 20 s"
         r = self.bus.query("xwing/x1/sim/control", json.dumps(kw).encode(), timeout=5.0)
+        assert r, f"no reply to sim/control {kw}"
         return json.loads(r[0])
 
     def last(self, kind):
@@ -203,12 +206,15 @@ def test_kill_stops_the_motors_within_20_ms(rig, record_property):
     rig.airborne()
     i0 = len(rig.log["truth"])
     t_before = rig.log["truth"][-1][1]["t"]  # plant time just before the command
+    w0 = time.monotonic()
     assert rig.cmd("kill")["accepted"]
+    reply_s = time.monotonic() - w0  # the command's round trip, for the message below
     assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
     # Measured on the plant's clock: from the last truth before the command to the first at zero. Truth
     # comes every 10 ms, so the bound includes one period.
     record_property("kill_to_zero_s", _sim_time_of_zero_motors(rig, i0) - t_before)
-    assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.020 + 0.010
+    assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.020 + 0.010, {
+        "reply_s": reply_s, "truth_after": [(m["t"], m["motor_command"]) for _, m in rig.log["truth"][i0:i0 + 30]]}
     assert rig.mode() == "killed"
 
 
