@@ -128,3 +128,24 @@ def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_propert
     lap = efficiency_study(speeds=(10.0,), airframes=("xwing-naca0015",))["rows"][0]
     record_property("racetrack_10_rms_m", lap["rms_position_error"])
     assert not lap["departed"] and lap["rms_position_error"] < 0.05  # measured 2.3 cm (57 cm, departed, before)
+
+
+def test_ag25_cruise_holds_with_the_longitudinal_feedforward_slowed(record_property):
+    # The AG25 at 8 m/s: with 6.3 along the path and vertically (aero_longitudinal_hz 0), cancelling the
+    # wings' drag and lift changes the angle of attack the thrust axis sets, a loop with a gain above one: the
+    # pitch swings at ~4 Hz and the vehicle tumbles. Slowed to 1 Hz it cruises, the wings carrying 43 %.
+    spec = dict(name="cruise", airframe="xwing-ag25", controller="indi", speed=8.0, distance=40.0)
+    ours = run(ExperimentSpec(**spec))
+    unslowed = run(ExperimentSpec(**spec, params={"aero_longitudinal_hz": 0.0}))
+    record_property("rms_m", ours.rms_position_error)
+    record_property("rms_unslowed_m", unslowed.rms_position_error)
+    record_property("power_w", ours.mean_power)
+    record_property("lift_share", ours.wing_lift_share)
+    assert ours.rms_position_error < 0.02  # measured 0.5 cm
+    assert ours.mean_power < 500.0 and ours.wing_lift_share > 0.3  # measured 404 W, 43 %; departed: 1344 W
+    assert unslowed.rms_position_error > 0.20  # measured 63 cm (max 1.5 m)
+    from gcs.studies import efficiency_study
+
+    lap = efficiency_study(speeds=(8.0,), airframes=("xwing-ag25",))["rows"][0]
+    record_property("racetrack_8_rms_m", lap["rms_position_error"])
+    assert not lap["departed"] and lap["rms_position_error"] < 0.05  # measured 1.9 cm (departed before)

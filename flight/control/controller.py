@@ -120,6 +120,8 @@ class Controller:
         self.a_indi = lpf_alpha(p.indi_cutoff_hz, self.dt)
         self.a_acc = lpf_alpha(p.accel_cutoff_hz, self.dt)
         self._a_lat = lpf_alpha(p.aero_lateral_hz, self.dt) if p.aero_lateral_hz > 0.0 else 0.0
+        self._a_lon = lpf_alpha(p.aero_longitudinal_hz, self.dt) if p.aero_longitudinal_hz > 0.0 else 0.0
+        self._slow = bool(self._a_lat or self._a_lon)
         self.use_indi = p.variant in ("indi", "indi-noaero")
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
@@ -143,40 +145,55 @@ class Controller:
         self.w_hist = [(0.0, 0.0, 0.0)] * (self.p.indi_sync_ticks + 1)
         self.omega_ff_prev = None
         self._flip = False
-        self._lat_f = None  # slow-filtered cross-path aero acceleration
+        self._path_f = None  # slow-filtered aero acceleration in the path frame (across, along, up)
 
-    def _cross_path(self, aex, aey, vdx, vdy, adx, ady):
-        """The aero feedforward's horizontal component across the reference path, slowed in fast flight.
+    def _slowed(self, aex, aey, aez, vdx, vdy, adx, ady):
+        """The aero feedforward in fast, straight-ish flight: each component in the path frame through its own
+        slow filter (cross-path ``aero_lateral_hz``; along-path and vertical ``aero_longitudinal_hz``; 0 Hz:
+        unfiltered, the thesis's 6.3).
 
-        In straight flight the air's force across the path comes from the vehicle's own sideslip: it is the
-        stalled wings' side-force damping, and cancelling it one filter lag late (6.3 as it stands) makes a
-        lateral departure above ~9 m/s, straight and in 1 g turns. In a hard turn the reference itself makes a
-        large cross-path aero force that the feedforward must cancel, and at low speed there is little damping
-        to lose. So the cross-path part passes a slow filter (``aero_lateral_hz``): not at all below half of
-        the reference speed ``aero_lateral_speed`` (the filter then just follows), fully from that speed on,
-        and not at or above a reference lateral acceleration of ``aero_turn_accel``, both blended linearly (the
-        turn over the 1 g below the threshold), so the feedforward never steps. The along-path and vertical
-        parts are untouched."""
+        Why. Across the path, the air's force in straight flight comes from the vehicle's own sideslip: it is
+        the stalled wings' side-force damping, and cancelling it one filter lag late makes a lateral departure
+        above ~9 m/s, straight and in 1 g turns. Along the path and vertically, the wings' force depends on the
+        attitude the feedforward itself commands (the thrust axis is the chord: tilting to cancel drag or
+        lift changes the angle of attack, hence the drag and lift): at speed, with the wings near or past
+        stall, that loop's gain exceeds one and it oscillates at ~4 Hz until the vehicle departs (the AG25 from
+        8 m/s, the pitch swinging 30-53 deg before it tumbles). Slowed, the position and velocity loops settle
+        the trim first and the feedforward follows it.
+
+        Where. Not at all below half of the reference speed ``aero_lateral_speed`` (the filters then just
+        follow), fully from that speed on, and not at or above a reference lateral acceleration of
+        ``aero_turn_accel``, where a hard turn makes large aero forces the feedforward must cancel at once;
+        both blended linearly (the turn over the 1 g below the threshold), so the feedforward never steps."""
         vh2 = vdx * vdx + vdy * vdy
         if vh2 < 1e-4:  # no path direction
-            self._lat_f = None
-            return aex, aey
+            self._path_f = None
+            return aex, aey, aez
         vh = math.sqrt(vh2)
-        lx, ly = -vdy / vh, vdx / vh
+        lx, ly = -vdy / vh, vdx / vh  # across the path (left); along it: (ly, -lx)
         d = aex * lx + aey * ly
+        e = aex * ly - aey * lx
         s = vh / self._gains[15] * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
-        f = self._lat_f
-        if s <= 0.0 or f is None:
-            self._lat_f = d
-            return aex, aey
-        f += self._a_lat * (d - f)
-        self._lat_f = f
+        prev = self._path_f
+        if s <= 0.0 or prev is None:
+            self._path_f = (d, e, aez)
+            return aex, aey, aez
+        fd, fe, fz = prev
+        a_lat, a_lon = self._a_lat, self._a_lon
+        fd = fd + a_lat * (d - fd) if a_lat else d
+        if a_lon:
+            fe += a_lon * (e - fe)
+            fz += a_lon * (aez - fz)
+        else:
+            fe, fz = e, aez
+        self._path_f = (fd, fe, fz)
         turn = (abs(adx * lx + ady * ly) - self._gains[16]) / GRAVITY + 1.0  # 0 one g below the threshold, 1 at it
         w = (1.0 if s > 1.0 else s) * (1.0 - (0.0 if turn < 0.0 else (1.0 if turn > 1.0 else turn)))
         if w <= 0.0:
-            return aex, aey
-        k = w * (f - d)
-        return aex + k * lx, aey + k * ly
+            return aex, aey, aez
+        kd = w * (fd - d)
+        ke = w * (fe - e)
+        return aex + kd * lx + ke * ly, aey + kd * ly - ke * lx, aez + w * (fz - aez)
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
@@ -277,11 +294,11 @@ class Controller:
             aex, aey, aez = aex * k, aey * k, aez * k
         aero_active = self.use_aero and h > aero_min_height
         if aero_active:
-            # The health output keeps the estimate as measured; the feedforward may slow its cross-path part.
-            ffx, ffy = self._cross_path(aex, aey, vdx, vdy, adx, ady) if self._a_lat else (aex, aey)
+            # The health output keeps the estimate as measured; the feedforward is slowed in fast flight.
+            ffx, ffy, ffz = self._slowed(aex, aey, aez, vdx, vdy, adx, ady) if self._slow else (aex, aey, aez)
             acx -= ffx
             acy -= ffy
-            acz -= aez
+            acz -= ffz
         # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal).
         if acz < 0.1 * GRAVITY:
             acz = 0.1 * GRAVITY

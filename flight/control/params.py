@@ -57,13 +57,17 @@ class ControllerParams(BaseModel):
         0.3, ge=0.0, le=100.0,
         description="LPF of the aero feedforward across the path in straight flight [Hz] (0: off, the thesis's 6.3)",
     )
+    aero_longitudinal_hz: float = Field(
+        1.0, ge=0.0, le=100.0,
+        description="LPF of the aero feedforward along the path and vertically in fast flight [Hz] (0: off, 6.3)",
+    )
     aero_lateral_speed: float = Field(
         4.0, gt=0.0, le=50.0,
-        description="reference speed from which the cross-path filter applies in full (none below half of it) [m/s]",
+        description="reference speed from which the slow aero filters apply in full (none below half of it) [m/s]",
     )
     aero_turn_accel: float = Field(
         24.5, ge=9.81, le=100.0,
-        description="reference lateral acceleration from which the cross-path feedforward is unfiltered (filtered "
+        description="reference lateral acceleration from which the aero feedforward is unfiltered (slowed "
                     "in full 1 g below it) [m/s^2]",
     )
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
