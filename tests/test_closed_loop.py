@@ -111,11 +111,11 @@ def test_estimator_tracks_the_truth_in_flight():
 
 
 def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_property):
-    # 12 m/s straight: with 6.3 as written (aero_lateral_hz 0) the feedforward cancels the wings' side-force
+    # 12 m/s straight: with 6.3 as written (both slow filters at 0 Hz) the feedforward cancels the wings' side-force
     # damping one filter lag late and the vehicle departs sideways; slowed across the path it cruises.
     spec = dict(name="cruise", controller="indi", speed=12.0, distance=40.0)
     ours = run(ExperimentSpec(**spec))
-    thesis = run(ExperimentSpec(**spec, params={"aero_lateral_hz": 0.0}))
+    thesis = run(ExperimentSpec(**spec, params={"aero_lateral_hz": 0.0, "aero_longitudinal_hz": 0.0}))
     record_property("rms_m", ours.rms_position_error)
     record_property("rms_thesis_ff_m", thesis.rms_position_error)
     record_property("power_w", ours.mean_power)
