@@ -1,4 +1,4 @@
-"""Wing aerodynamics by spanwise strips, in plain floats (per-step code).
+"""Wing aerodynamics by spanwise strips (per-step code: the strip sums are compiled with numba).
 
 Each wing spans along its arm ``a`` (body xy plane) from the hub radius to the motor; its chord is along
 body z (leading edge up, towards the thrust) and its normal is n = z x a. A strip at radius r sits on the
@@ -51,7 +51,6 @@ class Wings:
         self.radii = tuple(float(g.hub_radius + half * (1.0 + x)) for x in nodes)
         self.strip_k = tuple(float(0.5 * RHO_AIR * g.chord * half * w) for w in weights)
         """1/2 rho S_j of each strip [kg/m]."""
-        self.strips = tuple(zip(self.radii, self.strip_k, strict=True))
         self.chord = g.chord
         self.z_qc = airframe.quarter_chord_z
         self.re_per_speed = g.chord / NU_AIR
@@ -66,11 +65,10 @@ class Wings:
             for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),)
         )
         self.mid = len(self.radii) // 2
-        self.edges2 = self.lookup.edges_speed2(self.re_per_speed)
         # The compiled kernel's inputs (arrays of float64) and its per-wing output of the last call.
-        self._tables = np.array(self.lookup.tables, dtype=np.float64)
-        self._edges = np.array(self.edges2, dtype=np.float64)
-        self._strip_rk = np.array(self.strips, dtype=np.float64).reshape(-1, 2)
+        self._tables = self.lookup.tables  # shared by every Wings of this section, read only
+        self._edges = np.array(self.lookup.edges_speed2(self.re_per_speed), dtype=np.float64)
+        self._strip_rk = np.array([self.radii, self.strip_k], dtype=np.float64).T.copy()
         self._arms = np.array(self.arms, dtype=np.float64)
         self._consts = np.array([self.lookup.inv_step, self.z_qc, self.chord, self.radii[self.mid]])
         self._per_wing = np.zeros((len(self.arms), 5))

@@ -211,10 +211,11 @@ def section_polar(key: str, re: float, aspect_ratio: float | None = None, oswald
 
 
 class PolarLookup:
-    """Per-step polar lookup: tables in plain lists at log-spaced Reynolds bins.
+    """Per-step polar lookup: tables at log-spaced Reynolds bins.
 
-    ``tables[bin]`` is a list of rows (cl, dcl, cd, dcd, cm, dcm) on a uniform grid starting at -pi with step
-    ``step_rad``; per-step code indexes it directly (see sim/aero.py).
+    ``tables[bin, i]`` is the row (cl, dcl, cd, dcd, cm, dcm) of grid point i on a uniform grid starting at -pi
+    with step ``step_rad`` (float64, shape bins x points x 6); the compiled strip sums index it directly (see
+    sim/aero.py).
     """
 
     def __init__(self, key: str, aspect_ratio: float | None, oswald: float, bins: int = 25):
@@ -227,7 +228,7 @@ class PolarLookup:
         self.log_re_lo = math.log(re_lo)
         self.inv_log_step = (bins - 1) / (math.log(re_hi) - math.log(re_lo)) if bins > 1 else 0.0
         self.bins = bins
-        self.tables = []
+        tables = []
         for b in range(bins):
             re = math.exp(self.log_re_lo + (b / self.inv_log_step if bins > 1 else 0.0))
             p = section_polar(key, re, aspect_ratio, oswald)
@@ -237,7 +238,8 @@ class PolarLookup:
             rows = [(cl[i], cl[i + 1] - cl[i], cd[i], cd[i + 1] - cd[i], cm[i], cm[i + 1] - cm[i])
                     for i in range(len(cl) - 1)]
             rows.append((cl[-1], 0.0, cd[-1], 0.0, cm[-1], 0.0))
-            self.tables.append(rows)
+            tables.append(rows)
+        self.tables = np.array(tables, dtype=np.float64)
         # Squared chord-plane speed at each bin boundary, for bisect in per-step code: bin_for_speed2.
         self.re_edges = [math.exp(self.log_re_lo + (b + 0.5) / self.inv_log_step) for b in range(bins - 1)] \
             if bins > 1 else []
