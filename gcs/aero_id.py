@@ -14,9 +14,13 @@ the strip's velocity through the air u = v_B + omega x r_i without its spanwise 
 v_c, v_n, alpha = atan2(-v_n, v_c), K = 1/2 rho S |u|; lift and drag as sim/aero.py defines them
     F = K CL (v_c n - v_n z) - K CD (v_n n + v_c z),  CL = CL_alpha alpha,  CD = CD0 + k alpha^2.
 The regression: the body-x/y components of m a_aero (z is left out: a static thrust map is biased in climb)
-against the lift, drag, rotor H-force (sum of rotor speed squared times the in-plane velocity) and body-drag terms,
-each regressor passed through the same first-order filter as the accelerometer so that both sides carry the
-same lag. Samples where any wing is beyond ``alpha_max`` or the air is slow are left out.
+against the lift term and the rotor H-force term -c_H sum_i T_i u_edge,i (static-map thrust at the logged speed,
+the air's velocity in each tilted disc plane), each regressor passed through the same first-order filter as the
+accelerometer so that both sides carry the same lag, and a bias per axis. Samples where any wing is beyond
+``alpha_max`` or the air is slow are left out. The two terms are ~0.98 correlated in this manoeuvre (both grow
+with the sideways speed, the lift also with |u|): fitted together, sensor noise decides how the force splits
+(lift-slope errors -1 to +13 % over seeds 0-3), so by default c_H comes from the airframe file, a rotor property
+one measures on a bench; the joint fit and the slope's sensitivity to c_H are reported beside it.
 """
 
 from __future__ import annotations
@@ -89,9 +93,16 @@ def regressors(af, rec: np.ndarray):
         lift += (k * alpha)[:, None] * (np.outer(vc, n) - np.outer(vn, ez))
         worst = np.maximum(worst, np.abs(alpha))
         slow |= speed < MIN_SPEED
-    vxy = v_b.copy()
-    vxy[:, 2] = 0.0
-    h_force = -(krpm * krpm).sum(axis=1)[:, None] * vxy  # c_H T v_edge, T ~ krpm^2
+    # Rotor H-force per unit c_H: - sum_i T_i u_edge,i, with T_i from the static map at the logged speed and
+    # u_edge,i the air's velocity in rotor i's (tilted) disc plane.
+    tm = af.thrust_map
+    h_force = np.zeros((len(rec), 3))
+    for i, m in enumerate(af.motors):
+        axis = np.array(m.thrust_axis)
+        u = v_b + np.cross(w, np.array(m.position))
+        u = u - np.outer(u @ axis, axis)
+        k = krpm[:, i]
+        h_force -= np.where(k > tm.krpm_zero_thrust, (tm.a * k + tm.b) * k + tm.c, 0.0)[:, None] * u
     # In the normal direction, at small alpha, lift and the profile drag are the same function of the state
     # (K v_c (CL_alpha + CD0) alpha): only their sum is seen there, and CD0 is 0.3 % of it; the drag shows
     # in the chord direction, which the fit leaves out, so no drag term is regressed.
@@ -110,8 +121,11 @@ def _rotations(q: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
-def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG) -> dict:
-    """Least squares on the body-x/y force; returns the coefficients, the samples used and the fit's R^2."""
+def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG,
+             h_force_coeff: float | None = None) -> dict:
+    """Least squares on the body-x/y force; returns the coefficients, the samples used, the fit's R^2 and the
+    correlation of the lift and H-force regressors. ``h_force_coeff`` [s/m]: the rotors' H-force coefficient,
+    known (subtracted) or None (fitted with the lift slope)."""
     cols, worst, slow, R = regressors(af, rec)
     f_w = af.mass * rec[:, 11:14]
     f_b = np.einsum("nji,nj->ni", R, f_w)
@@ -124,30 +138,53 @@ def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_d
     bias = np.zeros((len(A), 2))
     bias[: use.sum(), 0] = 1.0
     bias[use.sum():, 1] = 1.0
-    A = np.hstack([A, bias])
-    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
-    fit = A @ coef
+    corr = float(np.corrcoef(A[:, 0], A[:, 1])[0, 1]) if len(A) > 2 else float("nan")
+    if h_force_coeff is None:
+        A = np.hstack([A, bias])
+        coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    else:
+        b = b - h_force_coeff * A[:, 1]
+        A = np.hstack([A[:, :1], bias])
+        c, *_ = np.linalg.lstsq(A, b, rcond=None)
+        coef = np.array([c[0], h_force_coeff, *c[1:]])
+    fit = A @ (coef if h_force_coeff is None else np.delete(coef, 1))
     r2 = 1.0 - float(np.sum((b - fit) ** 2) / max(np.sum((b - b.mean()) ** 2), 1e-12))
     names = ("cl_alpha", "h_force", "bias_x", "bias_y")
     return {"coefficients": dict(zip(names, (float(c) for c in coef), strict=True)), "samples": int(use.sum()),
-            "r2": r2, "alpha_range_deg": float(math.degrees(worst[use].max())) if use.any() else None}
+            "r2": r2, "alpha_range_deg": float(math.degrees(worst[use].max())) if use.any() else None,
+            "regressor_correlation": corr}
 
 
-def true_lift_slope(af, speed: float) -> float:
+def true_lift_slope(af, speed: float, secant_to_deg: float | None = None) -> float:
     """The simulator's lift slope (finite-span polar of the airframe's section at the flight's Reynolds
-    number), per radian, from +-3 deg."""
+    number), per radian: from +-3 deg, or with ``secant_to_deg`` the least-squares slope of CL = s alpha over
+    |alpha| <= that angle (what a linear fit over that range should find; the polar steepens past ~3 deg)."""
     from sim.aero import wing_aspect_ratio
     from sim.polars import section_polar
 
     wp = af.params.wing
     re = speed * af.params.geometry.chord / NU_AIR
     p = section_polar(wp.airfoil, re, wing_aspect_ratio(af) if wp.finite_span else None, wp.oswald)
+    if secant_to_deg is not None:
+        a = np.linspace(-secant_to_deg, secant_to_deg, 81)
+        cl = np.array([p.at(float(x))[0] for x in a])
+        ar = np.radians(a)
+        return float(np.sum(cl * ar) / np.sum(ar * ar))
     cl_hi, cl_lo = p.at(3.0)[0], p.at(-3.0)[0]
     return float((cl_hi - cl_lo) / math.radians(6.0))
 
 
 def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool = True,
-                  controller: str = "indi", **manoeuvre) -> dict:
+                  controller: str = "indi", h_force: str = "airframe", **manoeuvre) -> dict:
+    """Fly the yo-yo per seed (noisy and clean sensors) and identify the lift slope from each log.
+
+    ``h_force``: "airframe" takes the rotors' H-force coefficient from the airframe file (a property of the
+    rotor, from a bench or the literature) and fits the lift slope and the biases; "fit" fits it too. In this
+    manoeuvre the lift and H-force regressors are ~0.98 correlated (both grow with the sideways speed), so a
+    joint fit lets the noise decide how the force splits between them; every run reports both, and how far a
+    20 % error in the coefficient moves the slope."""
+    if h_force not in ("airframe", "fit"):
+        raise ValueError(f"h_force must be 'airframe' or 'fit' (got {h_force!r})")
     from flight.control.params import controller_params
     from gcs.experiments import ExperimentSpec, fly
     from sim.plant import Plant, PlantConfig
@@ -159,6 +196,7 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
         raise ValueError(f"airframe '{airframe}' has no wings to identify")
     params = controller_params(variant=controller)
     traj = yoyo(**manoeuvre)
+    c_h = af.params.rotor.h_force_coeff
     runs = []
     for seed in seeds:
         for noisy in ((True, False) if noise else (False,)):
@@ -168,15 +206,24 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
             r = fly(plant, traj, params, (0.0, traj.duration), "the whole manoeuvre",
                     ExperimentSpec(name="aero-id", airframe=airframe, seed=seed, noise=noisy), record=rec)
             data = np.asarray(rec, float)
-            res = identify(af, data, params.accel_cutoff_hz, 1.0 / params.rate_hz)
+            cutoff, dt = params.accel_cutoff_hz, 1.0 / params.rate_hz
+            joint = identify(af, data, cutoff, dt)
+            res = joint if h_force == "fit" else identify(af, data, cutoff, dt, h_force_coeff=c_h)
+            off = identify(af, data, cutoff, dt, h_force_coeff=1.2 * res["coefficients"]["h_force"])
             speeds = np.linalg.norm(data[:, 1:4], axis=1)
-            truth = true_lift_slope(af, float(np.median(speeds[speeds > MIN_SPEED])))
+            v_med = float(np.median(speeds[speeds > MIN_SPEED]))
+            truth = true_lift_slope(af, v_med)
             est = res["coefficients"]["cl_alpha"]
             runs.append({"seed": seed, "noise": noisy, "cl_alpha": est, "truth": truth,
-                         "error": est / truth - 1.0, "samples": res["samples"], "r2": res["r2"],
+                         "error": est / truth - 1.0, "truth_secant": true_lift_slope(af, v_med, ALPHA_MAX_DEG),
+                         "samples": res["samples"], "r2": res["r2"],
                          "alpha_range_deg": res["alpha_range_deg"], "coefficients": res["coefficients"],
+                         "h_force": h_force, "regressor_correlation": joint["regressor_correlation"],
+                         "joint_fit_error": joint["coefficients"]["cl_alpha"] / truth - 1.0,
+                         "joint_fit_h_force": joint["coefficients"]["h_force"],
+                         "h_force_20pct_shift": off["coefficients"]["cl_alpha"] / est - 1.0,
                          "rms_position_error": r.rms_position_error})
     noisy = [r["error"] for r in runs if r["noise"]]
     return {"study": "aero-id", "airframe": airframe, "manoeuvre": traj.metadata.get("name"),
-            "alpha_max_deg": ALPHA_MAX_DEG, "runs": runs,
+            "alpha_max_deg": ALPHA_MAX_DEG, "h_force": h_force, "h_force_coeff": c_h, "runs": runs,
             "max_abs_error_noisy": max(abs(e) for e in noisy) if noisy else None}

@@ -385,18 +385,26 @@ def aero_id_html(res: dict) -> str:
 
     rows = "".join(
         f"<tr><td>{r['seed']}</td><td>{'on' if r['noise'] else 'off'}</td><td>{r['cl_alpha']:.3f}</td>"
-        f"<td>{r['truth']:.3f}</td><td>{100 * r['error']:+.1f} %</td><td>{r['samples']}</td>"
-        f"<td>{r['alpha_range_deg']:.1f}</td><td>{r['r2']:.3f}</td>"
+        f"<td>{r['truth']:.3f}</td><td>{100 * r['error']:+.1f} %</td><td>{r['truth_secant']:.3f}</td>"
+        f"<td>{100 * r['joint_fit_error']:+.1f} %</td><td>{100 * r['h_force_20pct_shift']:+.1f} %</td>"
+        f"<td>{r['samples']}</td><td>{r['alpha_range_deg']:.1f}</td><td>{r['r2']:.3f}</td>"
         f"<td>{100 * r['rms_position_error']:.1f}</td></tr>"
         for r in res["runs"])
-    table = ("<table><tr><th>seed</th><th>noise</th><th>CL_alpha /rad</th><th>truth /rad</th><th>error</th>"
+    table = ("<table><tr><th>seed</th><th>noise</th><th>CL_alpha /rad</th><th>truth (+-3 deg) /rad</th>"
+             "<th>error</th><th>secant slope /rad</th><th>error, c_H fitted too</th><th>slope shift, c_H +20 %</th>"
              "<th>samples</th><th>|alpha| max deg</th><th>R<sup>2</sup></th><th>RMS cm</th></tr>"
              + rows + "</table>")
     note = ("<p>The manoeuvre: a vertical yo-yo at about 3 m/s with a slower sideways sway, so the air meets the "
             "wings along the chord with a sweeping angle of attack. The regression uses only what the flight "
             "process logs (estimated velocity, attitude, body rates, rotor speeds and its aero acceleration "
             "estimate) and the wing geometry; the truth is the slope of the simulator's finite-span polar at the "
-            f"flight's Reynolds number. Samples with a wing beyond {res['alpha_max_deg']:g} deg are left out.</p>")
+            f"flight's Reynolds number. Samples with a wing beyond {res['alpha_max_deg']:g} deg are left out; the "
+            "secant slope is the least-squares slope of that polar over the same range (it steepens past 3 deg). "
+            + ("The rotors' H-force coefficient comes from the airframe file "
+               f"({res['h_force_coeff']:g} s/m, a rotor property): in this manoeuvre the lift and H-force regressors "
+               "are about 0.98 correlated, and fitting both lets the sensor noise decide how the force splits "
+               "(the column 'c_H fitted too')." if res["h_force"] == "airframe" else
+               "The rotors' H-force coefficient is fitted with the lift slope.") + "</p>")
     fig = go.Figure([go.Bar(x=[f"seed {r['seed']}, noise {'on' if r['noise'] else 'off'}" for r in res["runs"]],
                             y=[r["cl_alpha"] for r in res["runs"]], name="identified"),
                      go.Scatter(x=[f"seed {r['seed']}, noise {'on' if r['noise'] else 'off'}" for r in res["runs"]],

@@ -2,10 +2,15 @@
 
 Per motor and step (plain floats):
 - speed k [kRPM] relaxes towards k_ss = (a_u u + b_u) V / V_ref with time constant tau (exact discretisation);
-- thrust T = T_map(k) (thesis fig 8.1, static) times the axial-inflow factor 1 - J/J_0 (J = v_a/(n D), the
-  advance ratio, J_0 where the thrust vanishes; capped at 1.25 in descent) times (1 - thrust loss) for the
-  motor-fault option. The controller knows only the static map: in fast flight along the thrust axis the
-  real thrust at a given RPM is lower, one of the unmodelled effects INDI must absorb;
+- thrust T = T_0 (V_p - v_a - v_i) / (V_p - v_h0): blade-element theory's thrust of an ideally twisted
+  (constant-pitch) prop, C_T ~ theta_tip - lambda, normalised by the static map. T_0 = T_map(k) (1 - thrust
+  loss) is the static thrust at this speed (thesis fig 8.1; the loss is the motor-fault option), V_p = J_0 n D
+  the pitch speed (J_0 the advance ratio where axial inflow cancels the thrust), v_h0 = sqrt(T_0 / (2 rho A))
+  the static induced velocity and v_i the Glauert induced velocity below (the last tick's: the fixed point
+  converges at a rate v_h / (2 (V_p - v_h)) < 0.5 a tick). In hover v_i = v_h0 and T = T_0 exactly; axial
+  inflow lowers the thrust about linearly in J (zero at J_0); edgewise flow lowers v_i and raises the thrust
+  at a given RPM ("translational lift"). Clamped to [0, 1.5 T_0]. The controller knows only the static map:
+  in fast flight the real thrust at a given RPM differs, one of the unmodelled effects INDI must absorb;
 - H-force: -c_H T v_edge, the drag of the disc in edgewise flow (v_edge: the local airspeed in the disc plane);
 - power from momentum theory: the induced velocity v_i solves Glauert's
   v_i sqrt(v_e^2 + (v_a + v_i)^2) = T / (2 rho A) with v_a the speed along the thrust axis;
@@ -64,9 +69,11 @@ class Rotors:
         self.c_h = rp.h_force_coeff
         self.i_r = rp.rotor_inertia
         self.inv_eta = 1.0 / rp.motor_esc_efficiency
-        # Inflow factor 1 - v_a / (J0 n D) = 1 - v_a * inflow_k / k with k in kRPM (0: off).
+        # Pitch speed V_p = J0 n D = k / inflow_k with k in kRPM (inflow_k 0: the static map only).
         j0 = rp.zero_thrust_advance_ratio
         self.inflow_k = 0.0 if j0 <= 0.0 else 1.0 / (j0 * rp.prop_diameter * 1000.0 / 60.0)
+        if self.inflow_k > 0.0:
+            self._check_pitch_speed(airframe)
         self.geom = tuple((m.position, m.thrust_axis, m.spin) for m in airframe.motors)
         self._motors = tuple((i, *pos, *axis, spin) for i, (pos, axis, spin) in enumerate(self.geom))
         """Per motor (index, position x y z, thrust axis x y z, spin), flat for the per-step loop."""
@@ -86,31 +93,70 @@ class Rotors:
         self._lag_dt = -1.0
         self._lag = 0.0
 
-    def krpm_for_thrust(self, thrust: float, v_axial: float) -> float:
-        """Speed [kRPM] at which a rotor gives ``thrust`` [N] with axial inflow ``v_axial`` [m/s]."""
+    def _check_pitch_speed(self, airframe: Airframe) -> None:
+        """The blade-element factor needs a pitch speed above the static induced velocity at every speed the
+        motor reaches (up to 30 % above the map's reference voltage): else the prop would stall in hover."""
+        tm = self.tm
+        k_top = (tm.rpm_slope + tm.rpm_offset) * 1.3
+        for j in range(1, 41):
+            k = tm.krpm_zero_thrust + (k_top - tm.krpm_zero_thrust) * j / 40.0
+            vp, vh = k / self.inflow_k, math.sqrt(tm.thrust(k) * self.inv_2rhoa)
+            if vp < 1.2 * vh:
+                j0 = airframe.params.rotor.zero_thrust_advance_ratio
+                raise ValueError(
+                    f"{airframe.name}: rotor.zero_thrust_advance_ratio {j0}"
+                    f" gives a pitch speed of {vp:.1f} m/s at {k:.1f} kRPM, below 1.2 x the static induced velocity"
+                    f" {vh:.1f} m/s: raise it (or 0 for the static map only)")
+
+    def inflow_factor(self, k: float, t0: float, v_axial: float, v_induced: float) -> float:
+        """Thrust over the static thrust ``t0`` [N] at speed ``k`` [kRPM] with axial inflow and induced
+        velocity [m/s] (blade element, ideal twist; clamped to [0, 1.5]; 1 without inflow modelling)."""
+        if self.inflow_k <= 0.0 or t0 <= 0.0:
+            return 1.0
+        vp = k / self.inflow_k
+        fac = (vp - v_axial - v_induced) / (vp - math.sqrt(t0 * self.inv_2rhoa))
+        return 0.0 if fac < 0.0 else (1.5 if fac > 1.5 else fac)
+
+    def steady_thrust(self, k: float, v_axial: float, v_edge: float = 0.0) -> float:
+        """Thrust [N] of a healthy rotor held at ``k`` [kRPM] in steady inflow (axial, edgewise [m/s]): the
+        fixed point T = T_0 f(v_i(T)), by bisection."""
+        t0 = self.tm.thrust(k)
+        if t0 <= 0.0 or self.inflow_k <= 0.0:
+            return t0
+        lo, hi = 0.0, 1.5 * t0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            vi = induced_velocity(mid, v_axial, v_edge, self.area)
+            if mid < t0 * self.inflow_factor(k, t0, v_axial, vi):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    def krpm_for_thrust(self, thrust: float, v_axial: float, v_edge: float = 0.0) -> float:
+        """Speed [kRPM] at which a healthy rotor gives ``thrust`` [N] in steady inflow (axial, edgewise [m/s])."""
         tm = self.tm
         if thrust <= 0.0:
             return tm.krpm_zero_thrust
         k = tm.krpm_for_thrust(thrust)
         if self.inflow_k <= 0.0:
             return k
+        vi = induced_velocity(thrust, v_axial, v_edge, self.area)
+
+        def made(kk: float) -> float:  # thrust at kk with the inflow this thrust induces
+            t0 = tm.thrust(kk)
+            return t0 * self.inflow_factor(kk, t0, v_axial, vi) if t0 > 0.0 else 0.0
+
         lo, hi = tm.krpm_zero_thrust, max(k, 1.0)
-        while self._thrust_at(hi, v_axial) < thrust and hi < 1e3:
+        while made(hi) < thrust and hi < 1e3:
             hi *= 1.5
         for _ in range(80):
             mid = 0.5 * (lo + hi)
-            if self._thrust_at(mid, v_axial) < thrust:
+            if made(mid) < thrust:
                 lo = mid
             else:
                 hi = mid
         return 0.5 * (lo + hi)
-
-    def _thrust_at(self, k: float, v_axial: float) -> float:
-        t = self.tm.thrust(k)
-        if t <= 0.0 or self.inflow_k <= 0.0:
-            return t
-        fac = 1.0 - v_axial * self.inflow_k / k
-        return t * min(max(fac, 0.0), 1.25)
 
     def set_speeds(self, krpm: float) -> None:
         """Start every rotor spinning at ``krpm`` (e.g. trimmed hover)."""
@@ -158,9 +204,13 @@ class Rotors:
             if not aero:
                 va = ve = 0.0
             t = t_static * (1.0 - loss[i])
-            if t > 0.0 and inflow_k > 0.0:
-                fac = 1.0 - va * inflow_k / k
-                t *= 0.0 if fac < 0.0 else (1.25 if fac > 1.25 else fac)
+            if t > 0.0 and inflow_k > 0.0 and aero:
+                # Blade element with the last tick's induced velocity (see the module docstring).
+                vp = k / inflow_k
+                vh = sqrt(t * inv2)
+                v = vind[i]
+                fac = (vp - va - (v if v > 0.0 else vh)) / (vp - vh)
+                t *= 0.0 if fac < 0.0 else (1.5 if fac > 1.5 else fac)
             thrusts[i] = t
             # Force: thrust along the axis, H-force against the edgewise flow.
             h = c_h * t if aero else 0.0

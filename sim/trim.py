@@ -102,7 +102,7 @@ class Trimmer:
             axis = self.af.motors[i].thrust_axis
             va = bx * axis[0] + by * axis[1] + bz * axis[2]
             ve = math.sqrt(max(bx * bx + by * by + bz * bz - va * va, 0.0))
-            k = rot.krpm_for_thrust(max(float(f), 0.0), va)
+            k = rot.krpm_for_thrust(max(float(f), 0.0), va, ve)
             rot.krpm[i] = k
             cmds.append((k - self.tm.rpm_offset) / self.tm.rpm_slope)
             rot.v_induced[i] = induced_velocity(max(float(f), 0.0), va, ve, self.af.rotor_area)

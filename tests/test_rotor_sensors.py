@@ -24,18 +24,62 @@ def test_glauert_induced_velocity_limits():
     assert induced_velocity(t, v, 0.0, area) == pytest.approx(-v / 2 + math.sqrt(v * v / 4 + vh * vh), rel=1e-6)
 
 
-def test_axial_inflow_reduces_thrust_at_fixed_speed(naca):
+def test_blade_element_thrust_in_inflow_at_fixed_speed(naca):
+    """Thrust at a held speed: the static map in hover; axial inflow lowers it to zero at the pitch speed
+    J_0 n D, less than linearly (the induced velocity falls with it, as measured C_T(J) curves do); edgewise
+    flow raises it (translational lift: thrust coefficients "stay constant or grow with increasing advance
+    ratio" at inflow angles of 0-15 deg to the disc, Int. J. Aerospace Eng. 2018, 2560370)."""
     rot = Rotors(naca)
     k = 12.0
     static = naca.thrust_map.thrust(k)
     j0 = naca.params.rotor.zero_thrust_advance_ratio
     pitch_speed = j0 * naca.params.rotor.prop_diameter * k * 1000 / 60
-    for v in (0.0, 5.0, 10.0):
-        assert rot._thrust_at(k, v) == pytest.approx(static * (1 - v / pitch_speed), rel=1e-9)
-    assert rot._thrust_at(k, pitch_speed + 1.0) == 0.0
+    assert rot.steady_thrust(k, 0.0, 0.0) == pytest.approx(static, rel=1e-9)
+    last = static
+    for frac in (0.1, 0.25, 0.5, 0.75):
+        t = rot.steady_thrust(k, frac * pitch_speed)
+        assert static * (1 - frac) < t < last  # falls, but less than the linear law 1 - J/J_0
+        last = t
+    assert rot.steady_thrust(k, 0.5 * pitch_speed) / static == pytest.approx(0.589, abs=0.005)
+    assert rot.steady_thrust(k, pitch_speed) == pytest.approx(0.0, abs=1e-9)
+    assert rot.steady_thrust(k, pitch_speed + 1.0) == pytest.approx(0.0, abs=1e-9)
+    # Edgewise: +4 % at 5 m/s, +13 % at 10 m/s near hover speed; 15 deg of axial inflow at 10 m/s: about level.
+    assert rot.steady_thrust(k, 0.0, 5.0) / static == pytest.approx(1.038, abs=0.003)
+    assert rot.steady_thrust(k, 0.0, 10.0) / static == pytest.approx(1.130, abs=0.003)
+    a15 = math.radians(15.0)
+    assert rot.steady_thrust(k, 10.0 * math.sin(a15), 10.0 * math.cos(a15)) / static == pytest.approx(1.0, abs=0.02)
+    # The fixed point holds: T = T_0 f(v_i(T)).
+    t = rot.steady_thrust(k, 3.0, 8.0)
+    vi = induced_velocity(t, 3.0, 8.0, naca.rotor_area)
+    assert t == pytest.approx(static * rot.inflow_factor(k, static, 3.0, vi), rel=1e-9)
     # The inverse used by trim finds the speed that gives a thrust in inflow.
-    kk = rot.krpm_for_thrust(2.0, 10.0)
-    assert rot._thrust_at(kk, 10.0) == pytest.approx(2.0, rel=1e-6)
+    for thrust in (2.0, 6.0, 20.0):
+        kk = rot.krpm_for_thrust(thrust, 3.0, 8.0)
+        assert rot.steady_thrust(kk, 3.0, 8.0) == pytest.approx(thrust, rel=1e-6)
+
+
+def test_rotor_step_settles_on_the_steady_inflow_thrust(naca):
+    """The per-tick model (last tick's induced velocity) converges to the steady fixed point."""
+    rot = Rotors(naca)
+    rot.set_speeds(15.0)
+    u = naca.thrust_map.command_for_krpm(15.0, naca.params.rotor.v_ref)
+    axis = naca.motors[0].thrust_axis
+    # Body airspeed 9 m/s along x: mostly edgewise, a little axial on the 5 deg tilted axes.
+    for _ in range(300):
+        rot.step((u,) * 4, True, naca.params.rotor.v_ref, 0.001, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    va = 9.0 * axis[0]
+    ve = math.sqrt(9.0 ** 2 - va * va)
+    assert rot.krpm[0] == pytest.approx(15.0, rel=1e-9)
+    assert rot.thrust[0] == pytest.approx(rot.steady_thrust(15.0, va, ve), rel=1e-6)
+    assert rot.thrust[0] > naca.thrust_map.thrust(15.0)  # mostly edgewise here: more than static
+
+
+def test_too_low_a_pitch_speed_is_refused(naca):
+    rp = naca.params.rotor.model_copy(update={"zero_thrust_advance_ratio": 0.2})
+    bad = naca.params.model_copy(update={"rotor": rp})
+    from flight.airframe import derive
+    with pytest.raises(ValueError, match="zero_thrust_advance_ratio 0.2 gives a pitch speed"):
+        Rotors(derive(bad))
 
 
 def test_h_force_opposes_edgewise_flow(naca):

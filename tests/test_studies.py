@@ -116,6 +116,15 @@ def test_aero_id_recovers_the_lift_slope_from_noisy_flight_data():
     for r in res["runs"]:
         # The yo-yo was flown (not a departure), in attached flow, with enough samples.
         assert r["rms_position_error"] < 0.05 and r["samples"] > 800 and r["alpha_range_deg"] <= 10.0, r
-        assert abs(r["error"]) < (0.10 if r["noise"] else 0.02), r  # measured: noisy 1.6-9.1 %, clean 0.6 %
+        # Measured (seeds 0-7): noisy +4.3 to +7.1 %, clean +5.8 % against the +-3 deg slope; the clean fit
+        # finds the polar's secant slope over the +-10 deg it sees (the polar steepens past 3 deg) to 1-2 %.
+        assert abs(r["error"]) < (0.10 if r["noise"] else 0.07), r
+        if not r["noise"]:
+            assert abs(r["cl_alpha"] / r["truth_secant"] - 1.0) < 0.02, r
+        # Why c_H comes from the airframe: the lift and H-force regressors are this correlated in the yo-yo.
+        assert r["regressor_correlation"] > 0.95 and r["h_force"] == "airframe"
+        assert -0.06 < r["h_force_20pct_shift"] < -0.02, r  # measured -3.6 to -3.8 % per +20 % of c_H
     truth = res["runs"][0]["truth"]
     assert 3.0 < truth < 5.5  # the finite-span polar's slope [1/rad] (2 pi / (1 + 2 / AR) territory)
+    with pytest.raises(ValueError, match="h_force must be 'airframe' or 'fit'"):
+        aero_id_study(seeds=(0,), h_force="guess")
