@@ -27,10 +27,21 @@ def test_3g_circle_indi_within_5_cm_and_70_percent_better_than_ndi(circle_3g, re
     assert indi.window_note.startswith("the constant-speed laps")
 
 
-def test_circle_with_3_m_s_mean_wind_indi_within_10_cm():
-    # Mean wind only: with added turbulence the upwind side of the 3 g circle leaves the thrust envelope
-    # for some seeds (docs/controller.md reports the numbers); this is the part of the target that holds.
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_circle_with_3_m_s_mean_wind_and_turbulence_indi_within_10_cm(seed, record_property):
+    # 3 m/s along +x and 0.5 m/s turbulence per axis (0.5 s correlation time); measured over seeds 0-19:
+    # 3.7-4.4 cm RMS (docs/controller.md). The vehicle still pulls its 3 g, the motors at the edge half the time.
+    r = run(ExperimentSpec(name="circle", controller="indi", accel_g=3.0, radius=2.5, laps=3, wind=(3.0, 0.0, 0.0),
+                           turbulence=0.5, seed=seed))
+    record_property("rms_m", r.rms_position_error)
+    assert r.rms_position_error <= 0.10
+    assert r.max_accel_g == pytest.approx(3.0, abs=0.3)
+    assert r.window_note.startswith("the constant-speed laps")
+
+
+def test_circle_with_3_m_s_mean_wind_alone_indi_within_10_cm(record_property):
     r = run(ExperimentSpec(name="circle", controller="indi", accel_g=3.0, radius=2.5, laps=3, wind=(3.0, 0.0, 0.0)))
+    record_property("rms_m", r.rms_position_error)
     assert r.rms_position_error <= 0.10
 
 
