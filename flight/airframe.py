@@ -100,7 +100,8 @@ class RotorParams(_Strict):
     rotor_inertia: float = Field(2.5e-5, ge=0.0, le=1e-2, description="prop and bell about the shaft [kg m^2]")
     zero_thrust_advance_ratio: float = Field(
         0.60, ge=0.0, le=2.0,
-        description="advance ratio J = V/(n D) at which axial inflow cancels the thrust; 0: static map only [-]",
+        description=("advance ratio J = V/(n D) at which axial inflow cancels the thrust (the pitch speed of the"
+                     " blade-element inflow law); 0: static map only [-]"),
     )
 
 
