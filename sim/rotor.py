@@ -8,9 +8,11 @@ Per motor and step (plain floats):
   the pitch speed (J_0 the advance ratio where axial inflow cancels the thrust), v_h0 = sqrt(T_0 / (2 rho A))
   the static induced velocity and v_i the Glauert induced velocity below (the last tick's: the fixed point
   converges at a rate v_h / (2 (V_p - v_h)) < 0.5 a tick). In hover v_i = v_h0 and T = T_0 exactly; axial
-  inflow lowers the thrust about linearly in J (zero at J_0); edgewise flow lowers v_i and raises the thrust
-  at a given RPM ("translational lift"). Clamped to [0, 1.5 T_0]. The controller knows only the static map:
-  in fast flight the real thrust at a given RPM differs, one of the unmodelled effects INDI must absorb;
+  inflow lowers the thrust to zero at J_0, less than linearly in J (v_i falls with it); edgewise flow lowers
+  v_i and raises the thrust at a given RPM ("translational lift"). Clamped to [0, 1.5 T_0] (fast descent).
+  The thrust map's pitch speed must stay above 1.2 v_h0 at every speed (checked). The controller knows only
+  the static map: in fast flight the real thrust at a given RPM differs, one of the unmodelled effects INDI
+  must absorb;
 - H-force: -c_H T v_edge, the drag of the disc in edgewise flow (v_edge: the local airspeed in the disc plane);
 - power from momentum theory: the induced velocity v_i solves Glauert's
   v_i sqrt(v_e^2 + (v_a + v_i)^2) = T / (2 rho A) with v_a the speed along the thrust axis;
