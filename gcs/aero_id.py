@@ -26,6 +26,7 @@ one measures on a bench; the joint fit and the slope's sensitivity to c_H are re
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -95,14 +96,13 @@ def regressors(af, rec: np.ndarray):
         slow |= speed < MIN_SPEED
     # Rotor H-force per unit c_H: - sum_i T_i u_edge,i, with T_i from the static map at the logged speed and
     # u_edge,i the air's velocity in rotor i's (tilted) disc plane.
-    tm = af.thrust_map
+    thrust = np.vectorize(af.thrust_map.thrust, otypes=[float])
     h_force = np.zeros((len(rec), 3))
     for i, m in enumerate(af.motors):
         axis = np.array(m.thrust_axis)
         u = v_b + np.cross(w, np.array(m.position))
         u = u - np.outer(u @ axis, axis)
-        k = krpm[:, i]
-        h_force -= np.where(k > tm.krpm_zero_thrust, (tm.a * k + tm.b) * k + tm.c, 0.0)[:, None] * u
+        h_force -= thrust(krpm[:, i])[:, None] * u
     # In the normal direction, at small alpha, lift and the profile drag are the same function of the state
     # (K v_c (CL_alpha + CD0) alpha): only their sum is seen there, and CD0 is 0.3 % of it; the drag shows
     # in the chord direction, which the fit leaves out, so no drag term is regressed.
@@ -121,38 +121,61 @@ def _rotations(q: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
-def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG,
-             h_force_coeff: float | None = None) -> dict:
-    """Least squares on the body-x/y force; returns the coefficients, the samples used, the fit's R^2 and the
-    correlation of the lift and H-force regressors. ``h_force_coeff`` [s/m]: the rotors' H-force coefficient,
-    known (subtracted) or None (fitted with the lift slope)."""
+class Design(NamedTuple):
+    """The regression's inputs from one log, built once and solved as often as needed."""
+
+    A: np.ndarray
+    """Filtered lift and H-force regressors of the samples used, body x rows then body y rows."""
+    b: np.ndarray
+    """The body-x/y aero force of those samples [N]."""
+    bias: np.ndarray
+    """A constant per axis (absorbs accelerometer bias)."""
+    samples: int
+    alpha_range_deg: float | None
+    regressor_correlation: float
+
+
+def design(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG) -> Design:
+    """Regressors (through the accelerometer's filter) and forces of the samples in attached, not slow flow."""
     cols, worst, slow, R = regressors(af, rec)
     f_w = af.mass * rec[:, 11:14]
     f_b = np.einsum("nji,nj->ni", R, f_w)
     X = _lpf(cols.reshape(len(rec), -1), accel_cutoff_hz, dt).reshape(cols.shape)
     use = (worst < math.radians(alpha_max_deg)) & ~slow
     use[: int(2.0 / dt)] = False  # the filters' start-up
+    n = int(use.sum())
     A = np.concatenate([X[use, 0, :], X[use, 1, :]])
     b = np.concatenate([f_b[use, 0], f_b[use, 1]])
-    # A constant per axis absorbs accelerometer bias.
     bias = np.zeros((len(A), 2))
-    bias[: use.sum(), 0] = 1.0
-    bias[use.sum():, 1] = 1.0
+    bias[:n, 0] = 1.0
+    bias[n:, 1] = 1.0
     corr = float(np.corrcoef(A[:, 0], A[:, 1])[0, 1]) if len(A) > 2 else float("nan")
+    return Design(A, b, bias, n, float(math.degrees(worst[use].max())) if n else None, corr)
+
+
+def solve(d: Design, h_force_coeff: float | None = None) -> dict:
+    """Least squares on the body-x/y force; returns the coefficients, the samples used, the fit's R^2 and the
+    correlation of the lift and H-force regressors. ``h_force_coeff`` [s/m]: the rotors' H-force coefficient,
+    known (subtracted) or None (fitted with the lift slope)."""
     if h_force_coeff is None:
-        A = np.hstack([A, bias])
+        A, b = np.hstack([d.A, d.bias]), d.b
         coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+        fit = A @ coef
     else:
-        b = b - h_force_coeff * A[:, 1]
-        A = np.hstack([A[:, :1], bias])
+        A, b = np.hstack([d.A[:, :1], d.bias]), d.b - h_force_coeff * d.A[:, 1]
         c, *_ = np.linalg.lstsq(A, b, rcond=None)
+        fit = A @ c
         coef = np.array([c[0], h_force_coeff, *c[1:]])
-    fit = A @ (coef if h_force_coeff is None else np.delete(coef, 1))
     r2 = 1.0 - float(np.sum((b - fit) ** 2) / max(np.sum((b - b.mean()) ** 2), 1e-12))
     names = ("cl_alpha", "h_force", "bias_x", "bias_y")
-    return {"coefficients": dict(zip(names, (float(c) for c in coef), strict=True)), "samples": int(use.sum()),
-            "r2": r2, "alpha_range_deg": float(math.degrees(worst[use].max())) if use.any() else None,
-            "regressor_correlation": corr}
+    return {"coefficients": dict(zip(names, (float(c) for c in coef), strict=True)), "samples": d.samples,
+            "r2": r2, "alpha_range_deg": d.alpha_range_deg, "regressor_correlation": d.regressor_correlation}
+
+
+def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG,
+             h_force_coeff: float | None = None) -> dict:
+    """:func:`solve` on the :func:`design` of one log."""
+    return solve(design(af, rec, accel_cutoff_hz, dt, alpha_max_deg), h_force_coeff)
 
 
 def true_lift_slope(af, speed: float, secant_to_deg: float | None = None) -> float:
@@ -206,10 +229,10 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
             r = fly(plant, traj, params, (0.0, traj.duration), "the whole manoeuvre",
                     ExperimentSpec(name="aero-id", airframe=airframe, seed=seed, noise=noisy), record=rec)
             data = np.asarray(rec, float)
-            cutoff, dt = params.accel_cutoff_hz, 1.0 / params.rate_hz
-            joint = identify(af, data, cutoff, dt)
-            res = joint if h_force == "fit" else identify(af, data, cutoff, dt, h_force_coeff=c_h)
-            off = identify(af, data, cutoff, dt, h_force_coeff=1.2 * res["coefficients"]["h_force"])
+            d = design(af, data, params.accel_cutoff_hz, 1.0 / params.rate_hz)
+            joint = solve(d)
+            res = joint if h_force == "fit" else solve(d, c_h)
+            off = solve(d, 1.2 * res["coefficients"]["h_force"])
             speeds = np.linalg.norm(data[:, 1:4], axis=1)
             v_med = float(np.median(speeds[speeds > MIN_SPEED]))
             truth = true_lift_slope(af, v_med)
