@@ -172,12 +172,6 @@ def solve(d: Design, h_force_coeff: float | None = None) -> dict:
             "r2": r2, "alpha_range_deg": d.alpha_range_deg, "regressor_correlation": d.regressor_correlation}
 
 
-def identify(af, rec: np.ndarray, accel_cutoff_hz: float, dt: float, alpha_max_deg: float = ALPHA_MAX_DEG,
-             h_force_coeff: float | None = None) -> dict:
-    """:func:`solve` on the :func:`design` of one log."""
-    return solve(design(af, rec, accel_cutoff_hz, dt, alpha_max_deg), h_force_coeff)
-
-
 def true_lift_slope(af, speed: float, secant_to_deg: float | None = None) -> float:
     """The simulator's lift slope (finite-span polar of the airframe's section at the flight's Reynolds
     number), per radian: from +-3 deg, or with ``secant_to_deg`` the least-squares slope of CL = s alpha over
