@@ -12,16 +12,13 @@ optional on both ends; :class:`UdpLink` is the socket edge.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import socket
 import time
-from dataclasses import dataclass
 from typing import NamedTuple
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from flight.mavlink_wire import DecodeCounts, Decoder, Encoder, Frame, Signing, mavlink
 
 FC_SYSTEM_ID = 1
 FC_COMPONENT_ID = 1
@@ -96,15 +93,8 @@ class ArmCmdMsg(NamedTuple):
     force: bool
 
 
-@dataclass
-class LinkStats:
-    received: int = 0
-    bad: int = 0
-    """Bytes that did not decode (CRC, length, garbage)."""
-    unsigned_dropped: int = 0
-    badsig_dropped: int = 0
-    ignored: int = 0
-    """Valid MAVLink of a kind this contract does not use."""
+LinkStats = DecodeCounts
+"""What a codec's decoder counted: received, bad, unsigned_dropped, badsig_dropped, ignored."""
 
 
 def load_signing_key(path: str | None = None, env: str = "XWING_MAVLINK_KEY") -> bytes | None:
@@ -129,151 +119,127 @@ def load_signing_key(path: str | None = None, env: str = "XWING_MAVLINK_KEY") ->
     return key
 
 
-class _CheckedMAVLink(mavlink.MAVLink):
-    """pymavlink's parser with the signature verified BEFORE the stream's replay timestamp is advanced.
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """``x`` within [lo, hi]; NaN is ``lo`` (nothing non-finite or out of range is packed)."""
+    return lo if not x >= lo else hi if x > hi else x  # NaN fails every comparison
 
-    pymavlink advances the timestamp first, so one forged packet with a future timestamp would make every
-    genuine packet after it look like a replay (a denial of service by anyone on the link).
-    """
 
-    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink's signature
-        sg = self.signing
-        digest = hashlib.sha256(sg.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-        if digest != bytes(msgbuf[-6:]):
-            return False
-        stamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
-        key = (msgbuf[-13], srcSystem, srcComponent)
-        last = sg.stream_timestamps.get(key)
-        if last is not None and stamp <= last:
-            return False  # replayed or reordered
-        if last is None and stamp + 6000 * 1000 < sg.timestamp:
-            return False  # a new stream more than a minute in the past
-        sg.stream_timestamps[key] = stamp
-        sg.timestamp = max(sg.timestamp, stamp)
-        return True
+def _finite(x: float) -> float:
+    """A float32 field's value: finite and within float32's range (NaN sends 0, +-inf the range's end)."""
+    if -3.0e38 < x < 3.0e38:
+        return x
+    return 0.0 if x != x else (3.0e38 if x > 0 else -3.0e38)
+
+
+def _us(t: float) -> int:
+    """A uint64 microsecond stamp from seconds (clamped to the type)."""
+    return int(_clamp(t * 1e6, 0.0, 1.8e19))
 
 
 class MavCodec:
-    """Encode and decode the contract's messages; ``feed`` never raises on any input."""
+    """Encode and decode the contract's messages; ``feed`` never raises on any input, and every packed
+    field is clamped to its wire type (no state, however wild, makes a pack fail)."""
 
     def __init__(self, system_id: int, component_id: int, signing_key: bytes | None = None,
-                 sign_outgoing: bool = True, accept_unsigned: bool = False, link_id: int = 0):
-        self.mav = _CheckedMAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self.mav.robust_parsing = True
-        self.stats = LinkStats()
-        self.signed = signing_key is not None
-        if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("signing key must be 32 bytes")
-            s = self.mav.signing
-            s.secret_key = signing_key
-            s.link_id = link_id
-            s.sign_outgoing = sign_outgoing
-            s.timestamp = int((time.time() - 1420070400) * 100000)  # 10 us since 2015-01-01
-            s.allow_unsigned_callback = (lambda mav, msgid: True) if accept_unsigned else (lambda mav, msgid: False)
+                 sign_outgoing: bool = True, link_id: int = 0):
+        self.signing = Signing(signing_key, link_id) if signing_key is not None else None
+        self.signed = self.signing is not None
+        self._enc = Encoder(system_id, component_id, self.signing if sign_outgoing else None)
+        self._dec = Decoder(self.signing)
+        self.stats = self._dec.counts
 
     # ---- encode -----------------------------------------------------------------------------------
-    def _pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
+    def _pack(self, name: str, values) -> bytes:
+        return self._enc.pack(name, values, time.time())
 
     def heartbeat(self, armed: bool, onboard: bool = True) -> bytes:
         base = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         kind = mavlink.MAV_TYPE_ONBOARD_CONTROLLER if onboard else mavlink.MAV_TYPE_QUADROTOR
-        return self._pack(mavlink.MAVLink_heartbeat_message(kind, mavlink.MAV_AUTOPILOT_GENERIC, base, 0,
-                                                            mavlink.MAV_STATE_ACTIVE, 3))
+        # custom_mode, type, autopilot, base_mode, system_status, mavlink_version
+        return self._pack("HEARTBEAT", (0, kind, mavlink.MAV_AUTOPILOT_GENERIC, base, mavlink.MAV_STATE_ACTIVE, 3))
 
     def imu(self, t: float, accel_flu, gyro_flu) -> bytes:
         a = flu_to_frd(accel_flu)
         g = flu_to_frd(gyro_flu)
-        return self._pack(mavlink.MAVLink_highres_imu_message(
-            int(t * 1e6), a[0], a[1], a[2], g[0], g[1], g[2], 0, 0, 0, 0, 0, 0, 0, 0b111111, 0))
+        f = _finite
+        return self._pack("HIGHRES_IMU", (_us(t), f(a[0]), f(a[1]), f(a[2]), f(g[0]), f(g[1]), f(g[2]),
+                                          0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0b111111, 0))
 
     def esc(self, rpm, voltage: float, current: float) -> bytes:
-        v = int(min(max(voltage, 0.0), 655.0) * 100)
-        c = int(min(max(current / 4.0, 0.0), 655.0) * 100)
-        r = [int(min(max(x, 0.0), 65535.0)) for x in rpm]
-        return self._pack(mavlink.MAVLink_esc_telemetry_1_to_4_message([0] * 4, [v] * 4, [c] * 4, [0] * 4, r, [0] * 4))
+        v = int(_clamp(voltage, 0.0, 655.0) * 100)
+        c = int(_clamp(current / 4.0, 0.0, 655.0) * 100)
+        r = [int(_clamp(x, 0.0, 65535.0)) for x in rpm]
+        # voltage[4], current[4], totalcurrent[4], rpm[4], count[4], temperature[4]
+        return self._pack("ESC_TELEMETRY_1_TO_4", (v, v, v, v, c, c, c, c, 0, 0, 0, 0, *r, 0, 0, 0, 0, 0, 0, 0, 0))
 
     def battery(self, voltage: float, current: float, remaining: float) -> bytes:
-        mv = int(min(max(voltage, 0.0), 65.0) * 1000)
-        return self._pack(mavlink.MAVLink_battery_status_message(
-            0, 0, 0, 0, [mv] + [65535] * 9, int(current * 100), -1, -1,
-            int(max(0.0, min(1.0, remaining)) * 100) if math.isfinite(remaining) else -1, 0, 0, [0] * 4, 0, 0))
+        mv = int(_clamp(voltage, 0.0, 65.0) * 1000)
+        ca = int(_clamp(current * 100, -32768.0, 32767.0))
+        rem = int(_clamp(remaining, 0.0, 1.0) * 100) if math.isfinite(remaining) else -1
+        # current_consumed, energy_consumed, temperature, voltages[10], current_battery, id, battery_function,
+        # type, battery_remaining, time_remaining, charge_state, voltages_ext[4], mode, fault_bitmask
+        return self._pack("BATTERY_STATUS", (-1, -1, 32767, mv, *([65535] * 9), ca, 0, 0, 0, rem, 0, 0,
+                                             0, 0, 0, 0, 0, 0))
 
     def ack(self, command: int, accepted: bool) -> bytes:
         result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_DENIED
-        return self._pack(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+        return self._pack("COMMAND_ACK", (int(command) & 0xFFFF, result, 0, 0, 0, 0))
 
     def motors(self, t: float, controls) -> bytes:
         """SET_ACTUATOR_CONTROL_TARGET with controls[0..3] = motor commands 1..4 in [0, 1]; refuses non-finite."""
-        c = [float(x) for x in controls]
-        if len(c) != 4 or not all(math.isfinite(x) and 0.0 <= x <= 1.0 for x in c):
+        try:
+            c0, c1, c2, c3 = controls
+            ok = 0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0  # NaN fails too
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
             raise ValueError(f"motor commands must be four finite numbers in [0, 1] (got {controls!r})")
-        return self._pack(mavlink.MAVLink_set_actuator_control_target_message(
-            int(t * 1e6), 0, FC_SYSTEM_ID, FC_COMPONENT_ID, c + [0.0] * 4))
+        # time_usec, controls[8], group_mlx, target_system, target_component
+        return self._pack("SET_ACTUATOR_CONTROL_TARGET", (_us(t), c0, c1, c2, c3, 0.0, 0.0, 0.0, 0.0, 0,
+                                                          FC_SYSTEM_ID, FC_COMPONENT_ID))
 
     def arm(self, arm: bool, force: bool = False) -> bytes:
-        return self._pack(mavlink.MAVLink_command_long_message(
-            FC_SYSTEM_ID, FC_COMPONENT_ID, ARM_COMMAND, 0, 1.0 if arm else 0.0, 21196.0 if force else 0.0,
-            0, 0, 0, 0, 0))
+        # param1..7, command, target_system, target_component, confirmation
+        return self._pack("COMMAND_LONG", (1.0 if arm else 0.0, 21196.0 if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                           ARM_COMMAND, FC_SYSTEM_ID, FC_COMPONENT_ID, 0))
 
     # ---- decode -----------------------------------------------------------------------------------
     def feed(self, data: bytes) -> list:
         """Decode bytes into contract messages; bad bytes and foreign messages are counted, not raised."""
         out = []
-        s = self.mav.signing
-        before_bad, before_reject = s.badsig_count, s.reject_count
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - input from a wire: never let it crash the reader
-            self.stats.bad += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
-            msgs = []
-        # pymavlink counts every refused packet in reject_count; signed-but-refused ones also in badsig_count.
-        badsig = s.badsig_count - before_bad
-        self.stats.badsig_dropped += badsig
-        self.stats.unsigned_dropped += (s.reject_count - before_reject) - badsig
-        for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                if getattr(m, "reason", "") != "Invalid signature":
-                    self.stats.bad += 1
-                continue
-            self.stats.received += 1
-            try:
-                msg = self._decode(kind, m)
-            except Exception:  # noqa: BLE001
-                self.stats.bad += 1
-                continue
+        for fr in self._dec.feed(data):
+            msg = self._decode(fr)
             if msg is None:
                 self.stats.ignored += 1
+            elif msg is False:
+                self.stats.bad += 1
             else:
                 out.append(msg)
         return out
 
     @staticmethod
-    def _decode(kind: str, m):
-        if kind == "HIGHRES_IMU":
-            vals = (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
-            if not all(math.isfinite(v) for v in vals):
-                raise ValueError("non-finite IMU")
-            return ImuMsg(m.time_usec * 1e-6, frd_to_flu(vals[:3]), frd_to_flu(vals[3:]))
-        if kind == "ESC_TELEMETRY_1_TO_4":
-            return EscMsg(tuple(float(r) for r in m.rpm), sum(m.voltage) / 400.0, sum(m.current) / 100.0)
-        if kind == "BATTERY_STATUS":
-            rem = m.battery_remaining / 100.0 if m.battery_remaining >= 0 else math.nan
-            return BatteryMsg(m.voltages[0] / 1000.0, m.current_battery / 100.0, rem)
-        if kind == "HEARTBEAT":
-            return HeartbeatMsg(bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), m.get_srcSystem(),
-                                m.get_srcComponent())
-        if kind == "COMMAND_ACK":
-            return AckMsg(m.command, m.result == mavlink.MAV_RESULT_ACCEPTED, m.result)
-        if kind == "SET_ACTUATOR_CONTROL_TARGET":
-            c = tuple(float(x) for x in m.controls[:4])
-            return MotorCmdMsg(m.time_usec * 1e-6, c)
-        if kind == "COMMAND_LONG" and m.command == ARM_COMMAND:
-            return ArmCmdMsg(m.param1 > 0.5, abs(m.param2 - 21196.0) < 0.5)
+    def _decode(fr: Frame):
+        """A contract message, None for a message of no use here, False for one with impossible values."""
+        name, v = fr.name, fr.fields
+        if name == "HIGHRES_IMU":
+            vals = v[1:7]
+            if not all(math.isfinite(x) for x in vals):
+                return False
+            return ImuMsg(v[0] * 1e-6, (vals[0], -vals[1], -vals[2]), (vals[3], -vals[4], -vals[5]))
+        if name == "ESC_TELEMETRY_1_TO_4":
+            return EscMsg((float(v[12]), float(v[13]), float(v[14]), float(v[15])), sum(v[0:4]) / 400.0,
+                          sum(v[4:8]) / 100.0)
+        if name == "BATTERY_STATUS":
+            rem = v[17] / 100.0 if v[17] >= 0 else math.nan
+            return BatteryMsg(v[3] / 1000.0, v[13] / 100.0, rem)
+        if name == "HEARTBEAT":
+            return HeartbeatMsg(bool(v[3] & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), fr.sysid, fr.compid)
+        if name == "COMMAND_ACK":
+            return AckMsg(v[0], v[1] == mavlink.MAV_RESULT_ACCEPTED, v[1])
+        if name == "SET_ACTUATOR_CONTROL_TARGET":
+            return MotorCmdMsg(v[0] * 1e-6, (v[1], v[2], v[3], v[4]))
+        if name == "COMMAND_LONG" and v[7] == ARM_COMMAND:
+            return ArmCmdMsg(v[0] > 0.5, abs(v[1] - 21196.0) < 0.5)
         return None
 
 

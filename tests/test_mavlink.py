@@ -1,6 +1,7 @@
 """MAVLink bridge: the contract's messages round-trip, frames convert once, signing drops what it must,
 and no input crashes the reader."""
 
+import math
 import os
 import socket
 import time
@@ -67,7 +68,7 @@ def test_signing_drops_and_counts_unsigned_and_wrongly_signed():
     assert fl.stats.unsigned_dropped == 1 and fl.stats.badsig_dropped == 1
     assert len(fl.feed(fc.imu(2.0, (0, 0, 9.8), (0, 0, 0)))) == 1  # and it still decodes the good ones
     # A forged packet (wrong key) with a far-future timestamp must not block the genuine stream.
-    stranger.mav.signing.timestamp += 10**12
+    stranger.signing.timestamp += 10**12
     assert fl.feed(stranger.imu(3.0, (0, 0, 9.8), (0, 0, 0))) == []
     assert len(fl.feed(fc.imu(3.0, (0, 0, 9.8), (0, 0, 0)))) == 1
     # A replayed genuine packet is refused.
@@ -137,3 +138,78 @@ def test_serial_link_on_a_real_pty():
         SerialLink("/nonexistent", 115200)
     with pytest.raises(ValueError, match="expected serial:DEVICE:BAUD"):
         SerialLink.parse("serial:/dev/ttyS0")
+
+
+def _pymavlink(key: bytes | None = None, sysid: int = 1, compid: int = 1):
+    """pymavlink's own parser/packer: the reference the lean framing is checked against."""
+    from flight.mavlink_wire import mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    mav.robust_parsing = True
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 100000)
+        mav.signing.allow_unsigned_callback = lambda m, i: False
+    return mav
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_every_contract_message_is_read_by_pymavlink_with_the_same_values(signed):
+    key = os.urandom(32) if signed else None
+    fc, fl = MavCodec(1, 1, key), MavCodec(1, 191, key)
+    mav = _pymavlink(key)
+    data = (fc.imu(1.5, (0.1, 0.2, 9.81), (0.01, -0.02, 0.03)) + fc.esc((12000, 12100, 12200, 12300), 24.1, 20.0)
+            + fc.battery(24.1, 20.0, 0.9) + fc.heartbeat(True, onboard=False) + fc.ack(400, False)
+            + fl.motors(2.0, (0.1, 0.2, 0.3, 0.4)) + fl.arm(True) + fl.heartbeat(False))
+    msgs = mav.parse_buffer(data)
+    assert [m.get_type() for m in msgs] == ["HIGHRES_IMU", "ESC_TELEMETRY_1_TO_4", "BATTERY_STATUS", "HEARTBEAT",
+                                            "COMMAND_ACK", "SET_ACTUATOR_CONTROL_TARGET", "COMMAND_LONG", "HEARTBEAT"]
+    imu, esc, bat, hb, ack, act, cmd, hb2 = msgs
+    assert imu.time_usec == 1500000 and (imu.xacc, imu.yacc, imu.zacc) == pytest.approx((0.1, -0.2, -9.81))
+    assert (imu.xgyro, imu.ygyro, imu.zgyro) == pytest.approx((0.01, 0.02, -0.03))
+    assert list(esc.rpm) == [12000, 12100, 12200, 12300] and list(esc.voltage) == [2410] * 4
+    assert bat.voltages[0] == 24100 and bat.current_battery == 2000 and bat.battery_remaining == 90
+    assert hb.base_mode & 128 and hb.get_srcComponent() == 1 and hb2.get_srcComponent() == 191
+    assert ack.command == 400 and ack.result == 2  # MAV_RESULT_DENIED
+    assert list(act.controls[:4]) == pytest.approx([0.1, 0.2, 0.3, 0.4]) and act.time_usec == 2000000
+    assert cmd.command == 400 and cmd.param1 == 1.0
+    assert all(m.get_signed() == signed for m in msgs)
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_what_pymavlink_packs_decodes_here(signed):
+    from flight.mavlink_wire import mavlink
+
+    key = os.urandom(32) if signed else None
+    mav = _pymavlink(key)
+    data = (mavlink.MAVLink_highres_imu_message(2500000, 0.5, -0.25, -9.8, 0.1, 0.2, 0.3, 0, 0, 0, 0, 0, 0, 0,
+                                                0b111111, 0).pack(mav)
+            + mavlink.MAVLink_esc_telemetry_1_to_4_message([0] * 4, [2400] * 4, [500] * 4, [0] * 4,
+                                                           [1000, 2000, 3000, 4000], [0] * 4).pack(mav)
+            + mavlink.MAVLink_heartbeat_message(2, 0, 128, 0, 4, 3).pack(mav)
+            + mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))  # not in the contract
+    fl = MavCodec(1, 191, key)
+    imu, esc, hb = fl.feed(data)
+    assert imu.t == 2.5 and imu.accel == pytest.approx((0.5, 0.25, 9.8)) and imu.gyro == pytest.approx((0.1, -0.2, -0.3))
+    assert esc.rpm == (1000, 2000, 3000, 4000) and esc.voltage == pytest.approx(24.0) and esc.current == pytest.approx(20)
+    assert hb.armed
+    assert fl.stats.received == 3 and fl.stats.ignored == 1 and fl.stats.bad == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e40, 1e40)),
+                min_size=12, max_size=12))
+def test_extreme_and_non_finite_values_pack_clamped_into_every_message(x):
+    """No state of the plant or the estimator, however wild, makes a pack raise (the sim once crashed packing
+    an unclamped current into BATTERY_STATUS); what arrives is finite and within the field's type."""
+    fc, fl = MavCodec(1, 1), MavCodec(1, 191)
+    data = (fc.imu(x[0], x[1:4], x[4:7]) + fc.esc(x[7:11], x[11], x[0]) + fc.battery(x[1], x[2], x[3])
+            + fc.ack(400, True) + fc.heartbeat(True))
+    msgs = fl.feed(data)
+    assert len(msgs) == 5 and fl.stats.bad == 0
+    imu, esc, bat = msgs[:3]
+    assert all(math.isfinite(v) for v in (*imu.accel, *imu.gyro, imu.t, *esc.rpm, esc.voltage, esc.current,
+                                          bat.voltage, bat.current))
+    assert 0.0 <= esc.voltage <= 655.0 and 0.0 <= bat.voltage <= 65.0
+
