@@ -191,8 +191,10 @@ def test_what_pymavlink_packs_decodes_here(signed):
             + mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))  # not in the contract
     fl = MavCodec(1, 191, key)
     imu, esc, hb = fl.feed(data)
-    assert imu.t == 2.5 and imu.accel == pytest.approx((0.5, 0.25, 9.8)) and imu.gyro == pytest.approx((0.1, -0.2, -0.3))
-    assert esc.rpm == (1000, 2000, 3000, 4000) and esc.voltage == pytest.approx(24.0) and esc.current == pytest.approx(20)
+    assert imu.t == 2.5 and imu.accel == pytest.approx((0.5, 0.25, 9.8))
+    assert imu.gyro == pytest.approx((0.1, -0.2, -0.3))
+    assert esc.rpm == (1000, 2000, 3000, 4000)
+    assert esc.voltage == pytest.approx(24.0) and esc.current == pytest.approx(20)
     assert hb.armed
     assert fl.stats.received == 3 and fl.stats.ignored == 1 and fl.stats.bad == 0
 
