@@ -317,7 +317,12 @@ def open_link(url: str):
         addr = socket.gethostbyname(host)
     except OSError as err:
         raise ValueError(f"link '{url}': cannot resolve host '{host}' ({err})") from None
-    return UdpLink(("0.0.0.0", 0), peer=(addr, port))
+    # Bound to loopback for a loopback FC, and connected: the kernel then delivers only the FC's datagrams
+    # (a forged HIGHRES_IMU from another local port never reaches the parser).
+    local = "127.0.0.1" if addr.startswith("127.") else "0.0.0.0"
+    link = UdpLink((local, 0), peer=(addr, port))
+    link.sock.connect((addr, port))
+    return link
 
 
 class UdpLink:
@@ -351,19 +356,24 @@ class UdpLink:
             except OSError:
                 pass
 
-    def recv_all(self, max_packets: int = 256) -> list[bytes]:
+    def recv_from_all(self, max_packets: int = 256) -> list[tuple[bytes, tuple[str, int]]]:
+        """Every datagram waiting, with its sender (the caller decides whom to answer)."""
         out = []
         for _ in range(max_packets):
             try:
-                data, addr = self.sock.recvfrom(4096)
+                out.append(self.sock.recvfrom(4096))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
-            if self.peer is None:
-                self.peer = addr
-            out.append(data)
         return out
+
+    def recv_all(self, max_packets: int = 256) -> list[bytes]:
+        """Every datagram waiting; with no peer yet, the first sender becomes it."""
+        got = self.recv_from_all(max_packets)
+        if self.peer is None and got:
+            self.peer = got[0][1]
+        return [data for data, _ in got]
 
     def fileno(self) -> int:
         return self.sock.fileno()

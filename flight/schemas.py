@@ -88,6 +88,10 @@ class Status(_Msg):
     airframe: str
     controller: str
     trajectory: str | None = None
+    tick_overruns: int = Field(0, ge=0, description="control ticks longer than one IMU period (2 ms)")
+    tick_worst_ms: float = Field(0.0, ge=0.0, description="the longest control tick since start [ms]")
+    tick_errors: int = Field(0, ge=0, description="control ticks that raised (each lands or kills)")
+    imu_backlog: int = Field(0, ge=0, description="IMU samples integrated without a command: the loop was behind")
 
 
 class Event(_Msg):

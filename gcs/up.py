@@ -28,6 +28,9 @@ from gcs.recorder import Recorder
 from gcs.server import Gcs, create_app
 
 DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
+SCENE_POSE_INTERVAL = 1.0 / 25.0
+"""The 3D view moves a vehicle at most this often [s]: a screen needs no more, and each viser update costs
+the gcs ~0.5 ms on a slow machine (at the state's 100 Hz that was two thirds of the gcs's CPU)."""
 
 
 class GcsSettings(BaseModel):
@@ -84,6 +87,7 @@ class GroundStation:
         self.recorder: Recorder | None = None
         self._closing = threading.Event()
         self._known: set[str] = set()
+        self._scene_next: dict[str, float] = {}
 
     def start(self) -> None:
         s = self.settings
@@ -157,6 +161,10 @@ class GroundStation:
             except Exception:  # noqa: BLE001 - an unknown airframe name draws nothing, the rest still works
                 self._known.discard(vid)
         elif kind == "state" and vid in self._known and v.state is not None:
+            now = time.monotonic()
+            if now < self._scene_next.get(vid, 0.0):
+                return
+            self._scene_next[vid] = now + SCENE_POSE_INTERVAL
             st, tel = v.state, v.telemetry or {}
             rpm = tel.get("motor_rpm")
             self.scene.update_state(vid, st["position"], st["q_wxyz"],

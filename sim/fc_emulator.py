@@ -3,8 +3,10 @@
 It arms and disarms on COMMAND_LONG (answering COMMAND_ACK), takes SET_ACTUATOR_CONTROL_TARGET motor
 commands, stops the motors when none arrived for ``command_timeout`` (100 ms), and produces the FC's
 streams from the plant: HIGHRES_IMU at 500 Hz (the mean of the plant's 1 kHz samples since the last one),
-ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz. Time is an argument; the
-caller owns the socket.
+ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz on the wall clock (and at once
+when the armed state changes). Time is an argument (plant time for the streams and the command timeout, the
+wall clock for the heartbeat, which the flight process checks against the wall clock); the caller owns the
+socket.
 """
 
 from __future__ import annotations
@@ -27,7 +29,9 @@ class FcEmulator:
         self.command_timeout = command_timeout
         self.imu_period = 1.0 / imu_rate
         self.esc_period = 1.0 / esc_rate
-        self._next = {"imu": 0.0, "esc": 0.0, "bat": 0.0, "hb": 0.0}
+        self._next = {"imu": 0.0, "esc": 0.0, "bat": 0.0}
+        self._next_heartbeat = -math.inf
+        """Wall-clock time of the next heartbeat [s]."""
         self._acc = [0.0] * 6
         self._n = 0
         self.timeouts = 0
@@ -47,11 +51,20 @@ class FcEmulator:
                     self.commands = tuple(min(1.0, max(0.0, c)) for c in msg.controls)
                     self.last_command_t = now
             elif isinstance(msg, ArmCmdMsg):
+                if msg.arm != self.armed:
+                    self._next_heartbeat = -math.inf  # tell the peer the new state now, not within a second
                 self.armed = msg.arm
                 if not msg.arm:
                     self.commands = (0.0, 0.0, 0.0, 0.0)
                 out.append(self.codec.ack(400, True))
         return out
+
+    def heartbeat(self, wall: float) -> bytes | None:
+        """The 1 Hz HEARTBEAT when due at wall-clock time ``wall`` [s] (a slowed plant must not starve it)."""
+        if self.link_lost or wall < self._next_heartbeat:
+            return None
+        self._next_heartbeat = wall + 1.0
+        return self.codec.heartbeat(self.armed, onboard=False)
 
     def motor_output(self, now: float) -> tuple[tuple[float, float, float, float], bool]:
         """(commands, spinning) for the plant at ``now``: zero and stopped when disarmed or timed out."""
@@ -96,7 +109,4 @@ class FcEmulator:
             nx["bat"] += 0.1
             b = plant.battery
             out.append(c.battery(b.voltage, b.current, b.soc))
-        if now + 1e-9 >= nx["hb"]:
-            nx["hb"] += 1.0
-            out.append(c.heartbeat(self.armed, onboard=False))
         return out

@@ -103,9 +103,17 @@ class SimProcess:
         next_truth = 0.0
         last_command_t = fc.last_command_t
         while self.running:
-            for pkt in link.recv_all():
+            for pkt, addr in link.recv_from_all():
+                before = fc.codec.stats.received
                 for reply in fc.receive(pkt, p.t):
                     link.send(reply)
+                if fc.codec.stats.received > before:
+                    # Answer the peer that last sent a valid (with signing: signed) packet, not the first one
+                    # ever heard: a restarted flight process gets the FC back on its new port.
+                    link.peer = addr
+            hb = fc.heartbeat(time.monotonic())
+            if hb is not None:
+                link.send(hb)
             if fc.armed:
                 self.control_ticks += 1
                 self.stale_ticks += fc.last_command_t == last_command_t

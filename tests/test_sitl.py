@@ -129,6 +129,7 @@ def test_takeoff_hover_circle_land_disarm(rig, record_property):
     assert rig.cmd("start")["accepted"]
     assert rig.wait(lambda: rig.mode() == "tracking", 2.0)
     assert rig.wait(lambda: rig.mode() == "hold", circle.duration + 10.0), [e["text"] for _, e in rig.log["events"]]
+    flown = time.monotonic() - t_start  # before the lockstep reference run below, which takes its own time
     m = circle.metadata
     t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
     errs = [s["position_error"] for t, s in rig.log["state"] if s["mode"] == "tracking"
@@ -146,7 +147,7 @@ def test_takeoff_hover_circle_land_disarm(rig, record_property):
     record_property("circle_rms_m", rms)
     record_property("lockstep_rms_m", lock)
     assert rms <= 2.0 * lock + 0.005, diag  # estimate-based error against the lockstep's truth-based
-    assert time.monotonic() - t_start < circle.duration + 10.0
+    assert flown < circle.duration + 10.0
     assert rig.cmd("land")["accepted"]
     assert rig.wait(lambda: rig.mode() == "disarmed", 20.0)
     # The disarm reaches the FC within a few ms; truth comes every 10 ms.

@@ -20,7 +20,7 @@ from flight.airframe import GRAVITY
 from flight.traj.minsnap import Constraints, PlanError
 from flight.traj.planner import PlanOptions, plan_points
 from flight.traj.poly import Piecewise
-from flight.traj.trajectory import Trajectory
+from flight.traj.trajectory import FlatReference, Trajectory
 
 BUILTINS = ("hover", "takeoff", "land", "line", "circle", "figure8", "lemniscate", "racetrack", "cruise", "step")
 REST_TO_REST_PEAK = 35.0 / 16.0
@@ -71,6 +71,46 @@ class Chain:
         return self.parts[i].reference(t - self.starts[i])._replace(t=min(max(t, 0.0), self.starts[-1]))
 
 
+class Still:
+    """Stay at ``position`` with heading ``yaw_deg``, forever: built in microseconds and it cannot fail, so the
+    control loop flies it while a planned reference is made beside it (and when planning one failed)."""
+
+    duration = math.inf
+
+    def __init__(self, position, yaw_deg: float = 0.0, name: str = "still"):
+        p = tuple(float(x) for x in position)
+        yaw = math.radians(yaw_deg) if math.isfinite(yaw_deg) else 0.0
+        if len(p) != 3 or not all(map(math.isfinite, p)):
+            raise PlanError(f"{name}: position must be three finite numbers (got {position!r})")
+        zero = (0.0, 0.0, 0.0)
+        self._ref = FlatReference(0.0, p, zero, zero, zero, zero, yaw, 0.0)
+        self.metadata = {"name": name, "builtin": name}
+
+    def reference(self, t: float) -> FlatReference:
+        return self._ref._replace(t=max(t, 0.0))
+
+
+class Descent:
+    """Sink straight down from ``position`` at ``speed`` to the height ``ground``, then stay: the landing flown
+    when a planned landing could not be made (analytic, cannot fail; the velocity steps to -speed at once)."""
+
+    def __init__(self, position, ground: float, speed: float = 0.3, yaw_deg: float = 0.0):
+        self._still = Still(position, yaw_deg, "descent")
+        p = self._still._ref.position
+        self.ground = min(ground, p[2]) if math.isfinite(ground) else p[2]
+        self.speed = max(0.05, speed)
+        self.duration = (p[2] - self.ground) / self.speed
+        self.metadata = {"name": "descent", "builtin": "descent"}
+
+    def reference(self, t: float) -> FlatReference:
+        r = self._still._ref
+        t = max(t, 0.0)
+        if t >= self.duration:
+            return r._replace(t=t, position=(r.position[0], r.position[1], self.ground))
+        return r._replace(t=t, position=(r.position[0], r.position[1], r.position[2] - self.speed * t),
+                          velocity=(0.0, 0.0, -self.speed))
+
+
 def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, acceleration=(0.0, 0.0, 0.0),
           min_height: float | None = None) -> Trajectory:
     """From ``position`` moving at ``velocity`` to rest with a peak deceleration of about ``decel``, then hold.
@@ -95,7 +135,9 @@ def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, accelera
     start = np.zeros((3, 3))
     start[0] = v
     start[1] = _vec("acceleration", acceleration)  # e.g. a turn's: no step in the acceleration asked for
-    opts = PlanOptions(v_max=max(speed, 0.1), a_max=decel, yaw="fixed", yaw_deg=yaw_deg)
+    # The vehicle's own reference: never refused by the upload limit on v_max (a tumbling vehicle can exceed it;
+    # with the time given, v_max only labels the plan).
+    opts = PlanOptions(v_max=min(max(speed, 0.1), 50.0), a_max=decel, yaw="fixed", yaw_deg=yaw_deg)
     return plan_points(np.stack([p, p + v * (T / 2.0)]), np.array([T]), Constraints(start=start), opts,
                        name="brake", extra_meta={"builtin": "brake", "speed": speed})
 

@@ -51,6 +51,14 @@ class Geofence:
     def box(cls, x_min, y_min, z_min, x_max, y_max, z_max) -> Geofence:
         return cls(z_min=z_min, z_max=z_max, x_min=x_min, x_max=x_max, y_min=y_min, y_max=y_max)
 
+    def contains(self, x: float, y: float, z: float) -> bool:
+        """One point inside (or on) the fence: the per-tick test, in plain floats (``margin`` is for arrays)."""
+        if not (self.z_min <= z <= self.z_max):
+            return False  # NaN too
+        if self.polygon is None:
+            return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
+        return bool(self.margin(np.array([[x, y, z]]))[0] >= 0.0)
+
     def margin(self, p: np.ndarray) -> np.ndarray:
         """Signed distance inside the fence (negative outside) for points (n, 3) [m]."""
         dz = np.minimum(p[:, 2] - self.z_min, self.z_max - p[:, 2])
