@@ -33,7 +33,7 @@ from flight.mavlink_bridge import (
     open_link,
 )
 from flight.onboard_log import OnboardLog
-from flight.supervisor import Action, Mode, Supervisor, SupervisorInputs
+from flight.supervisor import Action, Mode, Supervisor, SupervisorInputs, attitude_signals
 from flight.traj import builtins
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
 
@@ -92,6 +92,8 @@ class FlightProcess:
         self.last_imu = None
         self.mocap_t = None
         self.fc_armed = False
+        self.last_accel = (0.0, 0.0, GRAVITY)
+        self._arm_sent_t = -math.inf
         # Reference state.
         self.trajectory: Trajectory | None = None
         self.ref_traj: Trajectory | None = None
@@ -234,6 +236,7 @@ class FlightProcess:
                 self._enter(self.sup.mode, before, t)
                 if verb == "arm":
                     self.link.send(self.codec.arm(True))
+                    self._arm_sent_t = t
             return self._reply(verb, r.accepted, r.reason, r.failing)
 
     def _prepare_params(self, args: dict):
@@ -347,6 +350,14 @@ class FlightProcess:
             self.fc_armed = armed
             if behind_back:
                 self.link.send(self.codec.arm(False))
+            t = self.now()
+            if not armed and self.sup.mode not in (Mode.DISARMED, Mode.KILLED) and t - self._arm_sent_t > 1.5:
+                # The FC disarmed by itself (a restarted FC, its own failsafe): its motors are off, whatever this
+                # process believes; flying on would spin them up again the moment it re-arms.
+                before = self.sup.mode
+                self.sup.force_disarm(t, f"the FC reports disarmed while the flight process is {before.value}")
+                self._stop_motors()
+                self._enter(self.sup.mode, before, t)
 
     def _stop_motors(self) -> None:
         self.commands = (0.0, 0.0, 0.0, 0.0)
@@ -364,13 +375,17 @@ class FlightProcess:
             traj_done = (self.fc_now - self.ref_t0) >= self.ref_traj.duration
         valid = (self.trajectory is not None)
         out_ok = (self.last_out is None or self.last_out.valid) and not self._tick_fault
+        o = self.last_out
+        flying = o is not None and o.valid and self.sup.action() == Action.FLY
+        tilt, tilt_error, force = attitude_signals(est.q, o.q_cmd if flying else None, self.last_accel)
         return SupervisorInputs(
             fc_heartbeat_t=self.fc_hb_t, imu_t=self.imu_t, rpm_t=self.rpm_t,
             estimate_valid=est.initialised and self.mocap_t is not None,
             estimate_t=self.mocap_t, position=tuple(est.p), velocity=tuple(est.v), omega=tuple(est.w),
             innovation=est.last_innovation, battery_voltage=self.voltage, cells=self.af.params.battery.cells,
             gcs_heartbeat_t=self.gcs_t, inside_geofence=self._inside(), trajectory_loaded=self.trajectory is not None,
-            trajectory_valid=valid, controller_finite=out_ok, reference_done=traj_done)
+            trajectory_valid=valid, controller_finite=out_ok, reference_done=traj_done, tilt_error=tilt_error,
+            tilt=tilt, specific_force=force)
 
     # ---- the loop -------------------------------------------------------------------------------
     def _common(self) -> dict:
@@ -411,6 +426,7 @@ class FlightProcess:
     def _control_tick(self, msg: ImuMsg, t: float, newest: bool) -> None:
         est = self.est
         est.predict(msg.t, msg.gyro, msg.accel)
+        self.last_accel = msg.accel
         if newest:
             self._drain_inbox()
             self._swap_reference()

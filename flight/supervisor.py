@@ -12,6 +12,12 @@ Failsafes (thresholds in :class:`SupervisorParams`), most severe first:
   descent on the IMU attitude);
 - battery low: failsafe-land; gcs heartbeat lost longer than ``gcs_land_after`` more: failsafe-land;
 - gcs heartbeat lost, geofence breach: failsafe-hold (a breach lands after ``fence_land_after``).
+Crash and attitude-failure detection (before the failsafes, in every flying mode): an attitude error above
+``crash_tilt_error_deg`` or a body upside down beyond ``crash_inverted_deg`` for ``crash_tilt_time``, or an
+impact (specific force above ``crash_impact_accel``, then still on the ground within ``crash_impact_window``),
+cut the motors and disarm, latched as "crash" until reset. A landing that makes no progress (no 5 cm of
+descent in ``land_progress_timeout``) or sits on the ground without settling for ``land_ground_timeout``
+disarms; a takeoff whose reference ended with the vehicle still on the ground disarms instead of holding.
 A failsafe never lowers the severity of the mode already in force; a latched failsafe blocks arming until
 it is cleared by disarming with its cause gone.
 """
@@ -75,6 +81,21 @@ class SupervisorParams(BaseModel):
     ground_height: float = Field(0.35, ge=0.0, le=2.0, description="on the ground below this CG height [m]")
     still_speed: float = Field(0.15, ge=0.0, le=2.0, description="still below this speed [m/s]")
     still_rate: float = Field(0.2, ge=0.0, le=5.0, description="still below this body rate [rad/s]")
+    # Crash and attitude-failure detection (docs/safety.md sets them beside PX4's and ArduPilot's).
+    crash_detection: bool = Field(True, description="cut the motors and disarm on a crash (below)")
+    crash_tilt_error_deg: float = Field(60.0, ge=20.0, le=180.0,
+                                        description="thrust axis this far from the commanded one ... [deg]")
+    crash_inverted_deg: float = Field(120.0, ge=90.0, le=180.0,
+                                      description="... or body z this far from up (upside down) ... [deg]")
+    crash_tilt_time: float = Field(0.3, ge=0.02, le=5.0, description="... for this long: crash [s]")
+    crash_impact_accel: float = Field(80.0, ge=20.0, le=1000.0,
+                                      description="an impact: specific force above this ... [m/s^2]")
+    crash_impact_window: float = Field(1.0, ge=0.1, le=10.0,
+                                       description="... then still on the ground within this: crash [s]")
+    land_ground_timeout: float = Field(3.0, ge=0.5, le=60.0,
+                                       description="landing on the ground this long without settling: disarm [s]")
+    land_progress_timeout: float = Field(10.0, ge=1.0, le=120.0,
+                                         description="landing with no 5 cm of descent for this long: disarm [s]")
 
 
 class SupervisorInputs(NamedTuple):
@@ -99,6 +120,12 @@ class SupervisorInputs(NamedTuple):
     controller_finite: bool
     reference_done: bool
     """The mode's reference (takeoff, trajectory, landing) has reached its end."""
+    tilt_error: float | None = None
+    """Angle between the commanded and the estimated thrust axis [rad] (None: the controller is not flying)."""
+    tilt: float = 0.0
+    """Angle of the body z axis from the world's up [rad]."""
+    specific_force: float = 9.81
+    """Magnitude of the accelerometer's specific force [m/s^2]."""
 
 
 class Reply(NamedTuple):
@@ -106,6 +133,59 @@ class Reply(NamedTuple):
     reason: str
     mode: Mode
     failing: tuple[str, ...] = ()
+
+
+def attitude_signals(q_wxyz, q_cmd_wxyz, accel) -> tuple[float, float | None, float]:
+    """What the crash detector watches: (tilt of body z from up [rad], angle between the estimated and the
+    commanded body z [rad] (None without a command), specific-force magnitude [m/s^2]). Plain floats: per tick."""
+    w, x, y, z = q_wxyz
+    up = 1.0 - 2.0 * (x * x + y * y)  # world z of the body z axis
+    tilt = math.acos(max(-1.0, min(1.0, up))) if math.isfinite(up) else math.pi
+    err = None
+    if q_cmd_wxyz is not None:
+        cw, cx, cy, cz = q_cmd_wxyz
+        dot = (2.0 * (x * z + w * y) * 2.0 * (cx * cz + cw * cy) + 2.0 * (y * z - w * x) * 2.0 * (cy * cz - cw * cx)
+               + up * (1.0 - 2.0 * (cx * cx + cy * cy)))
+        err = math.acos(max(-1.0, min(1.0, dot))) if math.isfinite(dot) else math.pi
+    ax, ay, az = accel
+    return tilt, err, math.sqrt(ax * ax + ay * ay + az * az)
+
+
+@dataclass
+class CrashDetector:
+    """Attitude failure and impact detection, pure (time is an argument): the supervisor's in flight, the
+    lockstep harness's to show it never trips in a documented experiment."""
+
+    _since: dict = field(default_factory=dict)
+    _impact_t: float | None = None
+
+    def _held(self, key: str, cond: bool, t: float, duration: float) -> bool:
+        if not cond:
+            self._since.pop(key, None)
+            return False
+        return t - self._since.setdefault(key, t) >= duration
+
+    def update(self, t: float, p: SupervisorParams, tilt_error: float | None, tilt: float, specific_force: float,
+               landing: bool, settled: bool) -> str | None:
+        """Why this is a crash, or None (PX4's attitude failure detector and ArduPilot's crash check, for a
+        vehicle that legitimately flies with its thrust axis up to ~88 deg from vertical: the tilt ERROR).
+        ``settled``: on the ground and still."""
+        err = tilt_error
+        bad = err is not None and not (err <= math.radians(p.crash_tilt_error_deg))
+        if self._held("tilt", bad, t, p.crash_tilt_time):
+            return (f"crash: thrust axis {math.degrees(err):.0f} deg from the commanded one for "
+                    f"{p.crash_tilt_time:g} s (limit {p.crash_tilt_error_deg:g} deg)")
+        if self._held("inverted", tilt > math.radians(p.crash_inverted_deg), t, p.crash_tilt_time):
+            return f"crash: upside down ({math.degrees(tilt):.0f} deg from up for {p.crash_tilt_time:g} s)"
+        if specific_force > p.crash_impact_accel and not landing:
+            self._impact_t = t
+        if self._impact_t is not None:
+            if t - self._impact_t > p.crash_impact_window:
+                self._impact_t = None
+            elif settled:
+                self._impact_t = None
+                return f"crash: an impact above {p.crash_impact_accel:g} m/s^2, then still on the ground"
+        return None
 
 
 @dataclass
@@ -117,6 +197,9 @@ class Supervisor:
     """(t, kind, text) since the last ``drain_events``."""
     _since: dict = field(default_factory=dict)
     _mode_t: float = 0.0
+    crash: CrashDetector = field(default_factory=lambda: CrashDetector())
+    _land_low: tuple[float, float] | None = None
+    """(lowest height, when) of the landing in force."""
 
     # ---- helpers --------------------------------------------------------------------------------
     def _fresh(self, t: float, stamp: float | None, limit: float) -> bool:
@@ -131,6 +214,8 @@ class Supervisor:
 
     def _set(self, t: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
+            self._land_low = None
+            self._since.pop("land_ground", None)
             self.events.append((t, "mode", f"{self.mode.value} -> {mode.value}: {why}"))
             self.mode = mode
             self._mode_t = t
@@ -246,8 +331,7 @@ class Supervisor:
 
     def _clear_latches(self, t: float, inp: SupervisorInputs) -> None:
         keep = set()
-        if "killed" in self.latched:
-            keep.add("killed")  # only reset clears a kill
+        keep |= self.latched & {"killed", "crash"}  # only reset clears a kill or a crash
         p = self.params
         cell = inp.battery_voltage / max(inp.cells, 1)
         if "battery_critical" in self.latched and cell < p.battery_critical_cell:
@@ -260,12 +344,56 @@ class Supervisor:
             keep.add("fc_link_lost")
         self.latched = keep
 
+    # ---- crash and stuck landings ---------------------------------------------------------------
+    def _crash(self, t: float, inp: SupervisorInputs) -> str | None:
+        return self.crash.update(t, self.params, inp.tilt_error, inp.tilt, inp.specific_force,
+                                 self.mode in (Mode.LANDING, Mode.FAILSAFE_LAND),
+                                 self.on_ground(inp) and self.still(inp))
+
+    def _landing_stuck(self, t: float, inp: SupervisorInputs) -> str | None:
+        p = self.params
+        if self._held("land_ground", self.on_ground(inp), t, p.land_ground_timeout):
+            return f"landing: on the ground {p.land_ground_timeout:g} s without settling"
+        z = inp.position[2]
+        low = self._land_low
+        if low is None or z < low[0] - 0.05 or not math.isfinite(z):
+            self._land_low = (z, t)
+        elif t - low[1] > p.land_progress_timeout:
+            return f"landing made no progress (no 5 cm of descent in {p.land_progress_timeout:g} s)"
+        return None
+
+    def force_disarm(self, t: float, why: str, latch: str | None = None) -> None:
+        """Disarm whatever the mode (the runtime's word: the FC itself disarmed, say); ``latch`` blocks arming."""
+        if latch:
+            self.latched.add(latch)
+        self.events.append((t, "failsafe", why))
+        self._set(t, Mode.DISARMED, why)
+
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, t: float, inp: SupervisorInputs) -> Mode:
         p = self.params
         m = self.mode
         flying = m in FLYING
+        if flying and p.crash_detection:
+            why = self._crash(t, inp)
+            if why:
+                self.latched.add("crash")
+                self.events.append((t, "failsafe", why))
+                self._set(t, Mode.DISARMED, why + ": motors cut")
+                return self.mode
+        if m in (Mode.LANDING, Mode.FAILSAFE_LAND):
+            why = self._landing_stuck(t, inp)
+            if why:
+                self.events.append((t, "failsafe", why))
+                self._set(t, Mode.DISARMED, why + ": disarmed")
+                self._clear_latches(t, inp)
+                return self.mode
         # Mode progress.
+        if m == Mode.TAKEOFF and inp.reference_done and self.on_ground(inp):
+            why = f"takeoff did not leave the ground (CG at {inp.position[2]:.2f} m at the reference's end)"
+            self.events.append((t, "failsafe", why))
+            self._set(t, Mode.DISARMED, why + ": disarmed")
+            return self.mode
         if m == Mode.TAKEOFF and inp.reference_done:
             self._set(t, Mode.HOLD, "takeoff complete")
         elif m == Mode.TRACKING and inp.reference_done:

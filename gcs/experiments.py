@@ -16,12 +16,15 @@ from flight.airframe import GRAVITY, get_airframe
 from flight.control.controller import Controller
 from flight.control.estimator import Estimator
 from flight.control.params import VARIANTS, ControllerParams, controller_params
+from flight.supervisor import CrashDetector, SupervisorParams, attitude_signals
 from flight.traj import builtins
 from flight.traj.minsnap import PlanError
 from sim.plant import Plant, PlantConfig
 from sim.sensors import SensorParams
 from sim.wind import Gust, WindParams
 
+FLIP_HOLD = 1.0
+"""How long ``flip_at`` holds the vehicle upside down [s]."""
 EXPERIMENTS = ("hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust")
 PRE_ROLL = 0.5
 """Seconds of hover at the start point before the reference starts (the estimator settles)."""
@@ -53,6 +56,11 @@ class ExperimentSpec:
     yaw: str = "follow"
     """Yaw law of the curved trajectories: follow (coordinated turn) or fixed."""
     params: dict = field(default_factory=dict)
+    motor_loss: tuple[int, float, float] | None = None
+    """(motor 1..4, share of its thrust lost 0..1, at this reference time [s]): a fault mid-flight."""
+    flip_at: float | None = None
+    """Turn the vehicle upside down (180 deg about body x) at this reference time [s] and hold it there for
+    ``FLIP_HOLD``: a forced crash (a vehicle caught upside down, say)."""
     """Controller parameter overrides."""
 
 
@@ -191,6 +199,10 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     update = ctrl.update
     is_gust = spec.name == "gust"
     imu_every = plant._imu_every
+    # The onboard crash detector, fed what the flight process feeds it: a documented experiment must never trip it.
+    crash, sup_params = CrashDetector(), SupervisorParams()
+    fault, flip_at, flipped = spec.motor_loss, spec.flip_at, None
+    ground_h, still_v, still_w = sup_params.ground_height, sup_params.still_speed, sup_params.still_rate
     for _ in range(n_steps):
         step(commands)
         n_imu += 1
@@ -221,6 +233,16 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         t = plant.t
         est.predict(t, gyro, accel)
         tr = t - PRE_ROLL
+        if flip_at is not None and tr >= flip_at:
+            if flipped is None:
+                qw, qx, qy, qz = plant.q  # q (x) (0, 1, 0, 0): half a turn about body x
+                flipped = (-qx, qw, qz, -qy)
+            plant.set_state(q_wxyz=flipped, omega_body=(0.0, 0.0, 0.0))  # held there, as if caught
+            if tr >= flip_at + FLIP_HOLD:
+                flip_at = None
+        if fault is not None and tr >= fault[2]:
+            plant.rotors.thrust_loss[fault[0] - 1] = fault[1]
+            fault = None
         if not est.initialised:
             continue
         ref = reference(tr)
@@ -233,6 +255,13 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             volt = plant.battery.voltage
         out = update(est.p, est.v, est.q, gyro, accel, krpm, volt, ref)
         commands = out.commands
+        tilt, tilt_err, force = attitude_signals(est.q, out.q_cmd if out.valid else None, accel)
+        ev, ew = est.v, est.w
+        settled = est.p[2] <= ground_h and sqrt_(ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]) <= still_v and \
+            sqrt_(ew[0] * ew[0] + ew[1] * ew[1] + ew[2] * ew[2]) <= still_w
+        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled)
+        if why and "crash" not in extra:
+            extra["crash"], extra["crash_t"] = why, tr
         if record is not None:
             record.append((tr, *est.v, *est.q, *gyro, *out.aero_accel, *krpm))
         # Metrics on the truth.

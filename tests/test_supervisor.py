@@ -190,3 +190,72 @@ def test_a_landing_lands_on_when_the_gcs_link_is_lost():
     # A graver failsafe still takes over: the estimate lost -> the blind descent.
     sup.update(t + 3.1, inputs(t + 3.1, position=(0, 0, 1.0), gcs_heartbeat_t=t, estimate_valid=False))
     assert sup.mode == Mode.FAILSAFE_LAND
+
+
+def test_attitude_error_beyond_60_deg_for_0_3_s_is_a_crash_that_disarms_and_latches():
+    sup = Supervisor()
+    t = airborne(sup)
+    # 50 deg of error (a hard manoeuvre) for a second: no crash.
+    assert run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=math.radians(50)), 1.0) == math.inf
+    took = run_until(sup, t + 1.0, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=math.radians(70)), 2.0)
+    assert took == pytest.approx(0.3, abs=0.005) and sup.mode == Mode.DISARMED and "crash" in sup.latched
+    assert any("crash: thrust axis 70 deg" in e[2] for e in sup.events)
+    # Latched through a disarm; only reset clears it.
+    assert "crash" in sup.arming_failures(t + 5, inputs(t + 5))[0]
+    assert sup.command(t + 5, "reset", inputs(t + 5)).accepted and not sup.arming_failures(t + 5, inputs(t + 5))
+
+
+def test_upside_down_is_a_crash_even_where_the_controller_asks_for_it():
+    sup = Supervisor()
+    t = airborne(sup)
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt=math.radians(150), tilt_error=0.0), 2.0)
+    assert took == pytest.approx(0.3, abs=0.005) and sup.mode == Mode.DISARMED
+    # Wing-borne flight (thrust axis 88 deg from vertical, on command) is not a crash.
+    sup = Supervisor()
+    t = airborne(sup)
+    assert run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt=math.radians(88), tilt_error=0.05),
+                     5.0) == math.inf
+
+
+def test_impact_then_still_on_the_ground_is_a_crash_but_a_touchdown_while_landing_is_not():
+    sup = Supervisor()
+    t = airborne(sup)
+    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 0.5), velocity=(0, 0, -3), specific_force=300.0))
+    sup.update(t + 0.5, inputs(t + 0.5, position=(0, 0, 0.2)))
+    assert sup.mode == Mode.DISARMED and "crash" in sup.latched
+    # An impact with the vehicle flying on (a gust, a bump on a net) is not a crash after the window.
+    sup = Supervisor()
+    t = airborne(sup)
+    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 1.5), specific_force=300.0))
+    assert run_until(sup, t + 0.01, lambda s: inputs(s, position=(0, 0, 1.5)), 3.0) == math.inf
+    # Landing: the touchdown spike is expected.
+    sup = Supervisor()
+    t = airborne(sup)
+    assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted
+    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 0.2), specific_force=300.0))
+    sup.update(t + 0.02, inputs(t + 0.02, position=(0, 0, 0.2), reference_done=True))
+    assert sup.mode == Mode.DISARMED and "crash" not in sup.latched
+
+
+def test_a_landing_that_makes_no_progress_disarms():
+    # On the ground but never settling (motors up, rocking): 3 s.
+    sup = Supervisor()
+    t = airborne(sup)
+    assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 0.2), omega=(1.0, 0, 0)), 10.0, dt=0.01)
+    assert took == pytest.approx(3.0, abs=0.02) and sup.mode == Mode.DISARMED
+    # In the air, no 5 cm of descent: 10 s.
+    sup = Supervisor()
+    t = airborne(sup)
+    assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5 - 0.001 * (s - t))), 20.0, dt=0.01)
+    assert took == pytest.approx(10.0, abs=0.02)
+    assert any("no progress" in e[2] for e in sup.events)
+
+
+def test_a_takeoff_that_never_left_the_ground_disarms_instead_of_reporting_complete():
+    sup = Supervisor()
+    assert sup.command(0.0, "arm", inputs(0.0)).accepted and sup.command(0.0, "takeoff", inputs(0.0)).accepted
+    sup.update(5.0, inputs(5.0, reference_done=True))  # the reference ended at 1 m; the vehicle is at 0.2 m
+    assert sup.mode == Mode.DISARMED
+    assert not any("takeoff complete" in e[2] for e in sup.events)
