@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import threading
+import time
 
 
 def bus_from_args(args):
@@ -21,6 +24,42 @@ def signing_key_from_args(args) -> bytes | None:
     return load_signing_key(getattr(args, "signing_key_file", None))
 
 
+PARENT_ENV = "XWING_PARENT_PID"
+"""Set by the launcher: the process ends soon after that parent is gone (``xwing up`` killed)."""
+ORPHAN_GRACE = 1.0
+"""Seconds an orphan flies on before it stops: the gcs heartbeat failsafe (0.5 s) puts it in hold first."""
+
+
+def watch_parent(proc, poll: float = 0.2) -> None:
+    """When $XWING_PARENT_PID names our parent and it dies, stop ``proc`` after ORPHAN_GRACE (a thread)."""
+    want = os.environ.get(PARENT_ENV)
+    if not want or not want.isdigit():
+        return
+
+    def watch():
+        while proc.running:
+            if os.getppid() != int(want):
+                print(f"xwing: parent {want} is gone: stopping in {ORPHAN_GRACE:g} s", flush=True)
+                time.sleep(ORPHAN_GRACE)
+                proc.running = False
+                return
+            time.sleep(poll)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def refuse_duplicate(bus, vehicle: str, listen: float = 0.6) -> None:
+    """Raise if another flight process already publishes ``vehicle``'s status (two processes, one id)."""
+    from flight import schemas as S
+
+    heard = []
+    bus.subscribe(S.key(vehicle, "status"), lambda _k, p: heard.append(p))
+    time.sleep(listen)
+    if heard:
+        raise ValueError(f"vehicle '{vehicle}' is already live on this Zenoh network (its status is published by "
+                         "another process): stop it first, or choose another --vehicle")
+
+
 def run_until_signalled(proc, bus, banner: str, duration: float | None) -> int:
     """Run ``proc.run(duration)``; SIGTERM/SIGINT end the loop cleanly; the bus is closed at the end."""
 
@@ -29,6 +68,7 @@ def run_until_signalled(proc, bus, banner: str, duration: float | None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    watch_parent(proc)
     print(banner, flush=True)
     try:
         proc.run(duration)

@@ -605,7 +605,7 @@ class FlightProcess:
 
 def main(args) -> int:
     from flight.airframe import get_airframe
-    from flight.process import bus_from_args, run_until_signalled, signing_key_from_args
+    from flight.process import bus_from_args, refuse_duplicate, run_until_signalled, signing_key_from_args
 
     af = get_airframe(args.airframe)
     link = open_link(args.fc)  # validates the URL before anything else starts
@@ -620,6 +620,11 @@ def main(args) -> int:
         fence = Geofence.box(*vals)
     key = signing_key_from_args(args)
     bus = bus_from_args(args)
+    try:
+        refuse_duplicate(bus, args.vehicle)
+    except ValueError:
+        bus.close()
+        raise
     proc = FlightProcess(af, args.vehicle, args.fc, bus, controller=args.controller, signing_key=key,
                          geofence=fence, log_dir=None if args.log_dir == "none" else args.log_dir)
     return run_until_signalled(proc, bus, f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) "

@@ -12,6 +12,7 @@ them to its event loop with ``call_soon_threadsafe``).
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from collections import deque
@@ -29,6 +30,17 @@ STREAMS = ("state", "telemetry", "status", "events")
 
 Listener = Callable[[str, str, bytes], None]
 """listener(vehicle, kind, payload JSON bytes)."""
+
+
+_VEHICLE_ID = re.compile(S.VEHICLE_ID.strip("^$"))
+
+
+def _status_ok(msg: dict, vid: str) -> bool:
+    """A status the gcs can list a vehicle by: it validates against the schema and names its own key's id."""
+    try:
+        return S.Status.model_validate(msg).vehicle == vid
+    except Exception:  # noqa: BLE001 - pydantic's ValidationError, or anything a hostile payload brings
+        return False
 
 
 class CommandTimeout(RuntimeError):
@@ -77,6 +89,8 @@ class Fleet:
         self._listeners: list[Listener] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.dropped = 0
+        """Messages dropped as malformed (bad key, not JSON, a status that fails its schema)."""
         for kind in STREAMS:
             bus.subscribe(f"xwing/*/{kind}", lambda k, p, kind=kind: self._on_message(kind, k, p))
         self._hb_thread = None
@@ -86,15 +100,16 @@ class Fleet:
 
     # ---- receiving ---------------------------------------------------------------------------------
     def _on_message(self, kind: str, key: str, payload: bytes) -> None:
+        # Every incoming message is untrusted: anything malformed is dropped and counted, never raised.
         parts = key.split("/")
-        if len(parts) < 3:
-            return
-        vid = parts[1]
+        vid = parts[1] if len(parts) >= 3 else ""
         try:
             msg = json.loads(payload)
         except ValueError:
-            return
-        if not isinstance(msg, dict):
+            msg = None
+        if not _VEHICLE_ID.fullmatch(vid) or not isinstance(msg, dict) or (
+                kind == "status" and not _status_ok(msg, vid)):
+            self.dropped += 1
             return
         now = time.monotonic()
         with self._lock:
@@ -171,10 +186,12 @@ class Fleet:
             with self._lock:
                 targets = [v.id for v in self.vehicles.values() if v.heartbeat]
             for vid in targets:
-                hb = S.Heartbeat(vehicle=vid, seq=seq, t=time.monotonic(), wall=time.time(), operator=self.operator)
+                # One vehicle's trouble (a closing session, anything) never stops the heartbeat to the others.
                 try:
+                    hb = S.Heartbeat(vehicle=vid, seq=seq, t=time.monotonic(), wall=time.time(),
+                                     operator=self.operator)
                     self.bus.publish(S.key(vid, "heartbeat/gcs"), S.encode(hb))
-                except Exception:  # noqa: BLE001 - a closing session; the loop ends with it
+                except Exception:  # noqa: BLE001
                     pass
 
     def command(self, vid: str, verb: str, args: dict | None = None, operator: str = "", timeout: float = 3.0) -> dict:

@@ -132,7 +132,8 @@ class Launcher:
         log = open(pr.log_path, "ab")  # noqa: SIM115 - owned by the child for its lifetime
         try:
             pr.popen = subprocess.Popen(pr.argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                        env={**os.environ, "PYTHONUNBUFFERED": "1",
+                                             "XWING_PARENT_PID": str(os.getpid())})
         finally:
             log.close()
         pr.started = time.monotonic()
