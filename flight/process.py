@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import threading
@@ -69,6 +70,10 @@ def run_until_signalled(proc, bus, banner: str, duration: float | None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     watch_parent(proc)
+    # Everything imported and built so far lives as long as the process: out of the collector's sight, a full
+    # collection no longer walks it (one took 130 ms inside a control tick, beyond the FC's 100 ms timeout).
+    gc.collect()
+    gc.freeze()
     print(banner, flush=True)
     try:
         proc.run(duration)

@@ -14,7 +14,7 @@ Failsafes (thresholds in :class:`SupervisorParams`), most severe first:
 - gcs heartbeat lost, geofence breach: failsafe-hold (a breach lands after ``fence_land_after``).
 Crash and attitude-failure detection (before the failsafes, in every flying mode): an attitude error above
 ``crash_tilt_error_deg`` or a body upside down beyond ``crash_inverted_deg`` for ``crash_tilt_time``, or an
-impact (specific force above ``crash_impact_accel``, then still on the ground within ``crash_impact_window``),
+impact (specific force above ``crash_impact_accel`` at ``crash_impact_speed`` or more, then still on the ground within ``crash_impact_window``),
 cut the motors and disarm, latched as "crash" until reset. A landing that makes no progress (no 5 cm of
 descent in ``land_progress_timeout``) or sits on the ground without settling for ``land_ground_timeout``
 disarms; a takeoff whose reference ended with the vehicle still on the ground disarms instead of holding.
@@ -90,6 +90,8 @@ class SupervisorParams(BaseModel):
     crash_tilt_time: float = Field(0.3, ge=0.02, le=5.0, description="... for this long: crash [s]")
     crash_impact_accel: float = Field(80.0, ge=20.0, le=1000.0,
                                       description="an impact: specific force above this ... [m/s^2]")
+    crash_impact_speed: float = Field(2.0, ge=0.0, le=50.0,
+                                      description="... while moving faster than this ... [m/s]")
     crash_impact_window: float = Field(1.0, ge=0.1, le=10.0,
                                        description="... then still on the ground within this: crash [s]")
     land_ground_timeout: float = Field(3.0, ge=0.5, le=60.0,
@@ -166,10 +168,11 @@ class CrashDetector:
         return t - self._since.setdefault(key, t) >= duration
 
     def update(self, t: float, p: SupervisorParams, tilt_error: float | None, tilt: float, specific_force: float,
-               landing: bool, settled: bool) -> str | None:
+               landing: bool, settled: bool, speed: float = 0.0) -> str | None:
         """Why this is a crash, or None (PX4's attitude failure detector and ArduPilot's crash check, for a
         vehicle that legitimately flies with its thrust axis up to ~88 deg from vertical: the tilt ERROR).
-        ``settled``: on the ground and still."""
+        ``settled``: on the ground and still; ``speed``: the estimated speed when the spike arrives (a touch of
+        the floor at a walking pace is no impact) [m/s]."""
         err = tilt_error
         bad = err is not None and not (err <= math.radians(p.crash_tilt_error_deg))
         if self._held("tilt", bad, t, p.crash_tilt_time):
@@ -177,7 +180,7 @@ class CrashDetector:
                     f"{p.crash_tilt_time:g} s (limit {p.crash_tilt_error_deg:g} deg)")
         if self._held("inverted", tilt > math.radians(p.crash_inverted_deg), t, p.crash_tilt_time):
             return f"crash: upside down ({math.degrees(tilt):.0f} deg from up for {p.crash_tilt_time:g} s)"
-        if specific_force > p.crash_impact_accel and not landing:
+        if specific_force > p.crash_impact_accel and not landing and speed >= p.crash_impact_speed:
             self._impact_t = t
         if self._impact_t is not None:
             if t - self._impact_t > p.crash_impact_window:
@@ -348,7 +351,7 @@ class Supervisor:
     def _crash(self, t: float, inp: SupervisorInputs) -> str | None:
         return self.crash.update(t, self.params, inp.tilt_error, inp.tilt, inp.specific_force,
                                  self.mode in (Mode.LANDING, Mode.FAILSAFE_LAND),
-                                 self.on_ground(inp) and self.still(inp))
+                                 self.on_ground(inp) and self.still(inp), math.hypot(*inp.velocity))
 
     def _landing_stuck(self, t: float, inp: SupervisorInputs) -> str | None:
         p = self.params

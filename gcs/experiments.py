@@ -259,7 +259,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         ev, ew = est.v, est.w
         settled = est.p[2] <= ground_h and sqrt_(ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]) <= still_v and \
             sqrt_(ew[0] * ew[0] + ew[1] * ew[1] + ew[2] * ew[2]) <= still_w
-        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled)
+        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled,
+                           sqrt_(ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]))
         if why and "crash" not in extra:
             extra["crash"], extra["crash_t"] = why, tr
         if record is not None:

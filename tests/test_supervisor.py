@@ -223,10 +223,16 @@ def test_impact_then_still_on_the_ground_is_a_crash_but_a_touchdown_while_landin
     sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 0.5), velocity=(0, 0, -3), specific_force=300.0))
     sup.update(t + 0.5, inputs(t + 0.5, position=(0, 0, 0.2)))
     assert sup.mode == Mode.DISARMED and "crash" in sup.latched
+    # A touch of the floor at walking pace is no impact.
+    sup = Supervisor()
+    t = airborne(sup)
+    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 0.3), velocity=(0, 0, -0.5), specific_force=150.0))
+    sup.update(t + 0.5, inputs(t + 0.5, position=(0, 0, 0.2)))
+    assert sup.mode == Mode.HOLD
     # An impact with the vehicle flying on (a gust, a bump on a net) is not a crash after the window.
     sup = Supervisor()
     t = airborne(sup)
-    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 1.5), specific_force=300.0))
+    sup.update(t + 0.01, inputs(t + 0.01, position=(0, 0, 1.5), velocity=(3, 0, 0), specific_force=300.0))
     assert run_until(sup, t + 0.01, lambda s: inputs(s, position=(0, 0, 1.5)), 3.0) == math.inf
     # Landing: the touchdown spike is expected.
     sup = Supervisor()
