@@ -14,10 +14,11 @@ Failsafes (thresholds in :class:`SupervisorParams`), most severe first:
 - gcs heartbeat lost, geofence breach: failsafe-hold (a breach lands after ``fence_land_after``).
 Crash and attitude-failure detection (before the failsafes, in every flying mode): an attitude error above
 ``crash_tilt_error_deg`` or a body upside down beyond ``crash_inverted_deg`` for ``crash_tilt_time``, or an
-impact (specific force above ``crash_impact_accel`` at ``crash_impact_speed`` or more, then still on the ground within ``crash_impact_window``),
-cut the motors and disarm, latched as "crash" until reset. A landing that makes no progress (no 5 cm of
-descent in ``land_progress_timeout``) or sits on the ground without settling for ``land_ground_timeout``
-disarms; a takeoff whose reference ended with the vehicle still on the ground disarms instead of holding.
+impact (specific force above ``crash_impact_accel`` at ``crash_impact_speed`` or more, then still on the
+ground within ``crash_impact_window``), cut the motors and disarm, latched as "crash" until reset. A landing
+that makes no progress (no 5 cm of descent in ``land_progress_timeout``) or sits on the ground without
+settling for ``land_ground_timeout`` disarms; a takeoff whose reference ended with the vehicle still on the
+ground disarms instead of holding.
 A failsafe never lowers the severity of the mode already in force; a latched failsafe blocks arming until
 it is cleared by disarming with its cause gone.
 """
