@@ -27,11 +27,11 @@ def signing_key_from_args(args) -> bytes | None:
 
 PARENT_ENV = "XWING_PARENT_PID"
 """Set by the launcher: the process ends soon after that parent is gone (``xwing up`` killed)."""
-ORPHAN_GRACE = 1.0
+ORPHAN_GRACE = 0.7
 """Seconds an orphan flies on before it stops: the gcs heartbeat failsafe (0.5 s) puts it in hold first."""
 
 
-def watch_parent(proc, poll: float = 0.2) -> None:
+def watch_parent(proc, poll: float = 0.1) -> None:
     """When $XWING_PARENT_PID names our parent and it dies, stop ``proc`` after ORPHAN_GRACE (a thread)."""
     want = os.environ.get(PARENT_ENV)
     if not want or not want.isdigit():
@@ -43,7 +43,8 @@ def watch_parent(proc, poll: float = 0.2) -> None:
                 print(f"xwing: parent {want} is gone: stopping in {ORPHAN_GRACE:g} s", flush=True)
                 time.sleep(ORPHAN_GRACE)
                 proc.running = False
-                return
+                time.sleep(0.4)  # a clean stop first; a Zenoh session that will not close must not keep us
+                os._exit(0)
             time.sleep(poll)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()

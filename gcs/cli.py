@@ -461,6 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--seed", type=int, default=0)
     si.add_argument("--noise", choices=["on", "off"], default="on")
     si.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge 0..1")
+    si.add_argument("--sync-wait", type=float, default=0.010,
+                    help="armed, with no new motor command for a period: wait up to this long [s] for it, "
+                         "pausing the plant (a starved host slows the simulation instead of the controller "
+                         "falling behind it); 0 for a strictly wall-clock plant")
     si.set_defaults(func=cmd_sim)
 
     fl = sub.add_parser("flight", help="the onboard flight process",

@@ -7,6 +7,7 @@ Zenoh, and applies sim-control requests (wind, gusts, faults) from its queryable
 
 from __future__ import annotations
 
+import select
 import threading
 import time
 
@@ -26,11 +27,18 @@ def _reply(accepted: bool, reason: str) -> bytes:
 
 CATCH_UP_LIMIT = 0.006
 """Largest lag behind the wall clock the loop makes up by stepping without sleeping [s]."""
+SYNC_WAIT = 0.010
+"""Armed, with no new motor command for a period, the loop waits this long for one with the plant paused [s]:
+on a host too slow or too busy for the flight process to answer every 2 ms, the simulated vehicle waits for its
+controller (as lockstep does) instead of flying on the stale command (which, repeated, drove INDI into a
+roll/pitch limit cycle). A dead flight process still meets the FC's 100 ms timeout, in plant time, after
+~0.5 s of wall clock. The real-time factor in the truth stream shows what it cost."""
 
 
 class SimProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc_bind: tuple[str, int], bus: Bus, seed: int = 0,
-                 noise: bool = True, signing_key: bytes | None = None, start=(0.0, 0.0), battery_soc: float = 1.0):
+                 noise: bool = True, signing_key: bytes | None = None, start=(0.0, 0.0), battery_soc: float = 1.0,
+                 sync_wait: float = SYNC_WAIT):
         self.vehicle = vehicle
         cfg = PlantConfig(seed=seed, sensors=SensorParams() if noise else SensorParams(noise=False),
                           battery_soc=battery_soc)
@@ -49,6 +57,9 @@ class SimProcess:
         self.stale_ticks = 0
         """... of which no new motor command had arrived since the previous period: a missed control tick."""
         self.applied = (0.0, 0.0, 0.0, 0.0)
+        self.sync_wait = sync_wait
+        self.sync_waits = 0
+        """Periods the plant waited for a late motor command."""
         self.keys = {k: S.key(vehicle, k) for k in ("mocap", "truth", "events")}
         bus.serve(S.key(vehicle, "sim/control"), self._control)
 
@@ -94,6 +105,17 @@ class SimProcess:
         self.seq += 1
         return {"vehicle": self.vehicle, "seq": self.seq, "t": self.plant.t, "wall": time.time()}
 
+    def _receive(self) -> None:
+        fc, link = self.fc, self.link
+        for pkt, addr in link.recv_from_all():
+            before = fc.codec.stats.received
+            for reply in fc.receive(pkt, self.plant.t):
+                link.send(reply)
+            if fc.codec.stats.received > before:
+                # Answer the peer that last sent a valid (with signing: signed) packet, not the first one
+                # ever heard: a restarted flight process gets the FC back on its new port.
+                link.peer = addr
+
     def run(self, duration: float | None = None) -> None:
         p = self.plant
         fc = self.fc
@@ -103,14 +125,18 @@ class SimProcess:
         next_truth = 0.0
         last_command_t = fc.last_command_t
         while self.running:
-            for pkt, addr in link.recv_from_all():
-                before = fc.codec.stats.received
-                for reply in fc.receive(pkt, p.t):
-                    link.send(reply)
-                if fc.codec.stats.received > before:
-                    # Answer the peer that last sent a valid (with signing: signed) packet, not the first one
-                    # ever heard: a restarted flight process gets the FC back on its new port.
-                    link.peer = addr
+            self._receive()
+            if fc.armed and fc.last_command_t == last_command_t and self.sync_wait > 0.0:
+                t_wait = time.perf_counter()
+                deadline = t_wait + self.sync_wait
+                while fc.last_command_t == last_command_t:
+                    left = deadline - time.perf_counter()
+                    if left <= 0.0:
+                        break
+                    if select.select([link.sock], [], [], left)[0]:
+                        self._receive()
+                self.sync_waits += 1
+                wall0 += time.perf_counter() - t_wait  # the plant's clock stood still meanwhile
             hb = fc.heartbeat(time.monotonic())
             if hb is not None:
                 link.send(hb)
@@ -159,10 +185,12 @@ def main(args) -> int:
     from flight.process import bus_from_args, run_until_signalled, signing_key_from_args
 
     af = get_airframe(args.airframe)
+    if not (0.0 <= args.sync_wait <= 0.1):  # NaN fails too
+        raise ValueError(f"--sync-wait: 0 to 0.1 s (got {args.sync_wait})")
     host, port = UdpLink.parse(args.fc)
     key = signing_key_from_args(args)
     bus = bus_from_args(args)
     proc = SimProcess(af, args.vehicle, (host, port), bus, seed=args.seed, noise=args.noise == "on",
-                      signing_key=key, battery_soc=args.battery_soc)
+                      signing_key=key, battery_soc=args.battery_soc, sync_wait=args.sync_wait)
     return run_until_signalled(proc, bus, f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}",
                                args.duration)
