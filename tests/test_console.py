@@ -170,7 +170,7 @@ def trace(page: Page, uid: str) -> dict:
     }""", uid)
 
 
-def wait_3d_rendered(page: Page, name: str, timeout: float = 30.0) -> tuple[int, int]:
+def wait_3d_rendered(page: Page, name: str, timeout: float = 90.0) -> tuple[int, int]:
     """Until the viser iframe shows a rendered scene: (distinct colours of the iframe, of its canvas quarter)."""
     frame = page.locator("#view3d")
     page.frame_locator("#view3d").locator("canvas").first.wait_for(timeout=timeout * 1000)
@@ -189,6 +189,12 @@ def wait_3d_rendered(page: Page, name: str, timeout: float = 30.0) -> tuple[int,
     raise AssertionError(f"3D view blank after {timeout} s: {counts[0]} colours, canvas quarter {counts[1]}")
 
 
+OPEN = {"wait_until": "domcontentloaded", "timeout": 90_000}
+"""How the tests open the console: the page is usable once its DOM is there; the load event also waits for the
+3D view's iframe, which Chromium's software WebGL on a slow 2-core machine took more than 30 s to finish
+(issue 18); every test then waits for what it needs."""
+
+
 # ---- the mission -----------------------------------------------------------------------------------------
 def test_console_flies_the_mission(rig, browser):
     context = browser.new_context(viewport=VIEWPORT)
@@ -196,7 +202,7 @@ def test_console_flies_the_mission(rig, browser):
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     try:
-        page.goto(f"{rig.url}/?token={rig.operator}")
+        page.goto(f"{rig.url}/?token={rig.operator}", **OPEN)
         expect(page.locator("#role")).to_have_text("operator", timeout=10_000)
         assert "token" not in page.url, page.url  # stripped from the address bar, kept in the tab
         assert page.evaluate("sessionStorage.getItem('xwing.token')") == rig.operator
@@ -328,7 +334,7 @@ def test_console_is_read_only_without_the_operator_token(rig, browser):
     context.add_init_script("localStorage.setItem('xwing.view3d', 'off')")
     try:
         page = context.new_page()
-        page.goto(rig.url)
+        page.goto(rig.url, **OPEN)
         expect(page.locator("#role")).to_have_text("read-only (no token)", timeout=10_000)
         expect(page.locator("#readonly-note")).to_have_text("read-only")
         expect(page.locator("#readonly-note")).to_be_visible()
@@ -358,7 +364,7 @@ def test_console_is_read_only_without_the_operator_token(rig, browser):
         shot(page, "10-readonly")
 
         # The viewer token: still read-only, but with the live stream.
-        page.goto(f"{rig.url}/?token={rig.viewer}")
+        page.goto(f"{rig.url}/?token={rig.viewer}", **OPEN)
         expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
         expect(page.locator("#btn-arm")).to_be_disabled()
         expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
@@ -457,7 +463,7 @@ def test_console_replays_the_flown_flight(rig, browser):
     page.on("pageerror", lambda e: errors.append(str(e)))
     try:
         opened_ms = time.time() * 1000
-        page.goto(f"{rig.url}/?token={rig.viewer}")  # a viewer may replay: it moves no vehicle
+        page.goto(f"{rig.url}/?token={rig.viewer}", **OPEN)  # a viewer may replay: it moves no vehicle
         expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
         button = page.locator(f"[data-testid=replay-btn][data-log='{name}']")
         expect(button).to_be_enabled(timeout=10_000)
@@ -537,7 +543,7 @@ def test_console_replays_the_flown_flight(rig, browser):
 
         page.check("#view3d-toggle")
         seek(page, t_move + 1.0)
-        wait_3d_rendered(page, "3d-replay", timeout=60.0)
+        wait_3d_rendered(page, "3d-replay")
         shot(page, "12-replay-3d")
 
         page.click("#btn-replay-live")
