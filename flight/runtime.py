@@ -428,14 +428,7 @@ class FlightProcess:
         est.predict(msg.t, msg.gyro, msg.accel)
         self.last_accel = msg.accel
         if newest:
-            self._drain_inbox()
-            self._swap_reference()
-            before = self.sup.mode
-            mode = self.sup.update(t, self._inputs(t))
-            if mode != before:
-                if mode in (Mode.KILLED, Mode.DISARMED):
-                    self._stop_motors()
-                self._enter(mode, before, t)
+            self._supervise(t)
         action = self.sup.action()
         if action in (Action.FLY, Action.BLIND_DESCENT) and est.initialised and self.ref_traj is not None:
             ref = self.ref_traj.reference(msg.t - self.ref_t0)
@@ -455,6 +448,21 @@ class FlightProcess:
             if newest:
                 self.link.send(self.codec.motors(msg.t, self.commands))
 
+    def _supervise(self, t: float) -> None:
+        """Once per newest sample (or idle period): commands and mocap from the inbox, a finished reference,
+        then the supervisor; a mode change stops the motors first when it must."""
+        self._drain_inbox()
+        self._swap_reference()
+        self._update_mode(t)
+
+    def _update_mode(self, t: float) -> None:
+        before = self.sup.mode
+        mode = self.sup.update(t, self._inputs(t))
+        if mode != before:
+            if mode in (Mode.KILLED, Mode.DISARMED):
+                self._stop_motors()
+            self._enter(mode, before, t)
+
     def _tick_failed(self, err: Exception, t: float) -> None:
         """An exception in the control tick: no command for it; the supervisor sees a non-finite controller
         (failsafe-land in the air, killed on the ground) and the operator an event. The first few are
@@ -465,13 +473,8 @@ class FlightProcess:
         if self.tick_errors <= 3 or self.tick_errors % 100 == 0:
             self.sup.events.append((t, "error", f"control tick failed ({type(err).__name__}: {str(err)[:200]}); "
                                                 f"{self.tick_errors} so far"))
-        before = self.sup.mode
         try:
-            mode = self.sup.update(t, self._inputs(t))
-            if mode != before:
-                if mode in (Mode.KILLED, Mode.DISARMED):
-                    self._stop_motors()
-                self._enter(mode, before, t)
+            self._update_mode(t)
         except Exception:  # noqa: BLE001 - even the failsafe failed: stop the motors
             self._stop_motors()
 
@@ -567,14 +570,7 @@ class FlightProcess:
                 t = self.now()
                 with self.lock:
                     try:
-                        self._drain_inbox()
-                        self._swap_reference()
-                        before = self.sup.mode
-                        mode = self.sup.update(t, self._inputs(t))
-                        if mode != before:
-                            if mode in (Mode.KILLED, Mode.DISARMED):
-                                self._stop_motors()
-                            self._enter(mode, before, t)
+                        self._supervise(t)
                     except Exception as err:  # noqa: BLE001 - as in a control tick
                         self._tick_failed(err, t)
                 self._safe_publish(t)

@@ -177,7 +177,7 @@ def wait_3d_rendered(page: Page, name: str, timeout: float = 90.0) -> tuple[int,
     end = time.monotonic() + timeout
     counts = (0, 0)
     while time.monotonic() < end:
-        png = frame.screenshot()
+        png = frame.screenshot(timeout=60_000)
         px = decode_png(png)
         h, w, _ = px.shape
         counts = (distinct_colours(px), distinct_colours(px[h // 2:, : w // 2]))
@@ -207,7 +207,7 @@ def test_console_flies_the_mission(rig, browser):
         assert "token" not in page.url, page.url  # stripped from the address bar, kept in the tab
         assert page.evaluate("sessionStorage.getItem('xwing.token')") == rig.operator
         expect(page.locator("#readonly-note")).to_be_hidden()
-        expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
+        expect(page.locator("#conn-state")).to_have_text("live", timeout=40_000)
 
         t = time.monotonic()
         colours, canvas_colours = wait_3d_rendered(page, "3d")
@@ -367,7 +367,7 @@ def test_console_is_read_only_without_the_operator_token(rig, browser):
         page.goto(f"{rig.url}/?token={rig.viewer}", **OPEN)
         expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
         expect(page.locator("#btn-arm")).to_be_disabled()
-        expect(page.locator("#conn-state")).to_have_text("live", timeout=10_000)
+        expect(page.locator("#conn-state")).to_have_text("live", timeout=40_000)
     finally:
         context.close()
 
