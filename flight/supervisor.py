@@ -138,6 +138,20 @@ class Reply(NamedTuple):
     failing: tuple[str, ...] = ()
 
 
+def held(since: dict, key: str, cond: bool, t: float, duration: float) -> bool:
+    """True once ``cond`` has held continuously for ``duration`` (``since``: key -> when it began to hold)."""
+    if not cond:
+        since.pop(key, None)
+        return False
+    return t - since.setdefault(key, t) >= duration
+
+
+def settled(p: SupervisorParams, position, velocity, omega) -> bool:
+    """On the ground (CG below ``ground_height``) and still (speed and body rate below their limits)."""
+    return (position[2] <= p.ground_height and math.hypot(*velocity) <= p.still_speed
+            and math.hypot(*omega) <= p.still_rate)
+
+
 def attitude_signals(q_wxyz, q_cmd_wxyz, accel) -> tuple[float, float | None, float]:
     """What the crash detector watches: (tilt of body z from up [rad], angle between the estimated and the
     commanded body z [rad] (None without a command), specific-force magnitude [m/s^2]). Plain floats: per tick."""
@@ -163,10 +177,7 @@ class CrashDetector:
     _impact_t: float | None = None
 
     def _held(self, key: str, cond: bool, t: float, duration: float) -> bool:
-        if not cond:
-            self._since.pop(key, None)
-            return False
-        return t - self._since.setdefault(key, t) >= duration
+        return held(self._since, key, cond, t, duration)
 
     def update(self, t: float, p: SupervisorParams, tilt_error: float | None, tilt: float, specific_force: float,
                landing: bool, settled: bool, speed: float = 0.0) -> str | None:
@@ -225,12 +236,7 @@ class Supervisor:
             self._mode_t = t
 
     def _held(self, key: str, cond: bool, t: float, duration: float) -> bool:
-        """True once ``cond`` has held continuously for ``duration``."""
-        if not cond:
-            self._since.pop(key, None)
-            return False
-        t0 = self._since.setdefault(key, t)
-        return t - t0 >= duration
+        return held(self._since, key, cond, t, duration)
 
     def drain_events(self) -> list:
         ev, self.events = self.events, []
@@ -352,7 +358,8 @@ class Supervisor:
     def _crash(self, t: float, inp: SupervisorInputs) -> str | None:
         return self.crash.update(t, self.params, inp.tilt_error, inp.tilt, inp.specific_force,
                                  self.mode in (Mode.LANDING, Mode.FAILSAFE_LAND),
-                                 self.on_ground(inp) and self.still(inp), math.hypot(*inp.velocity))
+                                 settled(self.params, inp.position, inp.velocity, inp.omega),
+                                 math.hypot(*inp.velocity))
 
     def _landing_stuck(self, t: float, inp: SupervisorInputs) -> str | None:
         p = self.params

@@ -16,7 +16,7 @@ from flight.airframe import GRAVITY, get_airframe
 from flight.control.controller import Controller
 from flight.control.estimator import Estimator
 from flight.control.params import VARIANTS, ControllerParams, controller_params
-from flight.supervisor import CrashDetector, SupervisorParams, attitude_signals
+from flight.supervisor import CrashDetector, SupervisorParams, attitude_signals, settled
 from flight.traj import builtins
 from flight.traj.minsnap import PlanError
 from sim.plant import Plant, PlantConfig
@@ -202,7 +202,6 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     # The onboard crash detector, fed what the flight process feeds it: a documented experiment must never trip it.
     crash, sup_params = CrashDetector(), SupervisorParams()
     fault, flip_at, flipped = spec.motor_loss, spec.flip_at, None
-    ground_h, still_v, still_w = sup_params.ground_height, sup_params.still_speed, sup_params.still_rate
     for _ in range(n_steps):
         step(commands)
         n_imu += 1
@@ -256,11 +255,8 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
         out = update(est.p, est.v, est.q, gyro, accel, krpm, volt, ref)
         commands = out.commands
         tilt, tilt_err, force = attitude_signals(est.q, out.q_cmd if out.valid else None, accel)
-        ev, ew = est.v, est.w
-        settled = est.p[2] <= ground_h and sqrt_(ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]) <= still_v and \
-            sqrt_(ew[0] * ew[0] + ew[1] * ew[1] + ew[2] * ew[2]) <= still_w
-        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled,
-                           sqrt_(ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2]))
+        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled(sup_params, est.p, est.v, est.w),
+                           math.hypot(*est.v))
         if why and "crash" not in extra:
             extra["crash"], extra["crash_t"] = why, tr
         if record is not None:
