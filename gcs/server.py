@@ -122,6 +122,11 @@ def _console(request: Request) -> str:
     return (request.headers.get("x-xwing-console") or "default")[:64]
 
 
+def _wall_ms() -> float:
+    """UNIX time [ms], the stamp a page compares its own clock with (same host, or NTP-close)."""
+    return round(time.time() * 1000.0, 1)
+
+
 def _safe_label(text: str) -> str:
     """A console id as shown in the shared 3D view: letters, digits and ``_.-`` only, at most 64."""
     return "".join(c for c in text if c.isascii() and (c.isalnum() or c in "_.-"))[:64] or "console"
@@ -531,7 +536,8 @@ def create_app(gcs: Gcs) -> FastAPI:
 
         The console sends ReplayControl messages; the gcs runs the playback clock, moves the session's ghost
         (``replay.<n>``) through the 3D scene at 30 Hz and answers each message, and 15 times a second while
-        playing, with ``{kind: "replay", t, duration, speed, playing, position, q_wxyz, mode, ...}``. A refused
+        playing, with ``{kind: "replay", t, duration, speed, playing, position, q_wxyz, mode, sent_ms, ...}``
+        (``sent_ms``: the gcs's UNIX time of sending [ms], so the page measures how late it shows it). A refused
         message gets ``{kind: "error", status, field, detail}`` (status as HTTP would: 422 bad input, 404 no
         such log, 409 nothing loaded); the answer to a message carries ``ack: true``."""
         if not await ws_allowed(ws):
@@ -562,7 +568,7 @@ def create_app(gcs: Gcs) -> FastAPI:
                     session.apply(time.monotonic(), t=req.t, speed=req.speed, playing=req.playing)
             except replay.ReplayInputError as err:
                 return error(err.field, err.detail, err.status)
-            return json.dumps({**session.message(time.monotonic()), "ack": True})
+            return json.dumps({**session.message(time.monotonic()), "ack": True, "sent_ms": _wall_ms()})
 
         receiver = asyncio.ensure_future(ws.receive_text())
         try:
@@ -582,7 +588,7 @@ def create_app(gcs: Gcs) -> FastAPI:
                 session.draw(now)
                 session.ticks += 1
                 if session.ticks % replay.PUSH_EVERY == 0 or not session.clock.playing:
-                    await ws.send_text(json.dumps(session.message(now)))
+                    await ws.send_text(json.dumps({**session.message(now), "sent_ms": _wall_ms()}))
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:

@@ -402,12 +402,12 @@ def flight_log(rig: GcsRig) -> str:
 
 
 def replay_reading(page: Page) -> dict:
-    """The replay bar's clock and pose as the page shows them, when the page got them (``received``, UNIX s) and
-    when they were read here (``wall``, monotonic s)."""
+    """The replay bar's clock and pose as the page shows them, when the gcs sent them (``sent``, UNIX s), when the
+    page got them (``received``, UNIX s) and when they were read here (``wall``, monotonic s)."""
     r = page.evaluate("""() => {
         const t = document.getElementById("replay-time").dataset, p = document.getElementById("replay-pose").dataset;
         return {t: Number(t.t), playing: t.playing === "true", x: Number(p.x), y: Number(p.y), z: Number(p.z),
-                received: Number(t.receivedMs) / 1000, mode: document.getElementById("replay-mode").textContent};
+                received: Number(t.receivedMs) / 1000, sent: Number(t.sentMs) / 1000, mode: document.getElementById("replay-mode").textContent};
     }""")
     r["wall"] = time.monotonic()
     return r
@@ -493,9 +493,12 @@ def test_console_replays_the_flown_flight(rig, browser):
             readings.append(replay_reading(page))
             scene.append(ghost(rig)["scene"]["position"])
         last = readings[-1]
-        # The slope of the readout against time, here and as the page got it: one late frame does not decide it.
+        # The gcs's clock against its own send stamps (what "2x" means), and against this test's clock: one late
+        # frame does not decide it. How late the page shows a frame is its own measure (the page's main thread
+        # is shared with the plots; on a slow host it gets frames late, never a wrong one).
+        rate_gcs = float(np.polyfit([r["sent"] for r in readings], [r["t"] for r in readings], 1)[0])
         rate = float(np.polyfit([r["wall"] for r in readings], [r["t"] for r in readings], 1)[0])
-        rate_page = float(np.polyfit([r["received"] for r in readings], [r["t"] for r in readings], 1)[0])
+        lag = np.array([r["received"] - r["sent"] for r in readings])
         pts = np.array([[r["x"], r["y"], r["z"]] for r in readings])
         path = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
         spread = float(np.max(np.linalg.norm(pts - pts[0], axis=1)))
@@ -503,11 +506,13 @@ def test_console_replays_the_flown_flight(rig, browser):
         worst = max(float(np.linalg.norm(logged_position(log["states"], r["t"]) - [r["x"], r["y"], r["z"]]))
                     for r in readings)
         print(f"replay at 2x: {last['t'] - first['t']:.2f} s of log in {last['wall'] - first['wall']:.2f} s, "
-              f"{len(readings)} readings, slope {rate:.3f}x ({rate_page:.3f}x on the page's clock); the page's "
-              f"pose went {path:.2f} m (at most {spread:.2f} m from the start), the scene's "
+              f"{len(readings)} readings, slope {rate_gcs:.3f}x on the gcs's clock ({rate:.3f}x on this test's); "
+              f"page lag behind the gcs p50 {1000 * np.median(lag):.0f} ms, max {1000 * lag.max():.0f} ms; "
+              f"the page's pose went {path:.2f} m (at most {spread:.2f} m from the start), the scene's "
               f"ghost {scene_spread:.2f} m; page pose vs log at the page's t: worst {100 * worst:.1f} cm")
-        assert rate_page == pytest.approx(2.0, abs=0.15) and rate == pytest.approx(2.0, abs=0.25), (
+        assert rate_gcs == pytest.approx(2.0, abs=0.05) and rate == pytest.approx(2.0, abs=0.25), (
             [(round(r["wall"] - first["wall"], 2), r["t"], r["playing"]) for r in readings], duration)
+        assert np.median(lag) <= 0.5 and lag.max() <= 1.5, lag
         # From just before the move, 8 s of log: the climb to 1.2 m at least (the circle, after the mission).
         assert spread >= 0.8 and scene_spread >= 0.8, (spread, scene_spread, scene)
         assert worst <= 0.05, worst  # and it is the logged flight, at the time the page shows

@@ -216,6 +216,7 @@ export class Replay {
     time.dataset.duration = String(c.duration);
     time.dataset.playing = String(Boolean(c.playing));
     if (c.receivedMs) time.dataset.receivedMs = String(c.receivedMs);  // when this page got the clock
+    if (c.sent_ms) time.dataset.sentMs = String(c.sent_ms);  // when the gcs sent it
     if (!this.dragging) $("replay-seek").value = String(c.t);  // not under the operator's finger
     const play = $("btn-replay-play");
     play.textContent = c.playing ? "Pause" : "Play";
