@@ -5,6 +5,10 @@ listen/connect endpoints given (``tcp/127.0.0.1:7447`` style). Against a router:
 ``connect`` to it. Anything else Zenoh can do (TLS, user/password authentication, access control) comes from a
 Zenoh JSON5 config file (``--zenoh-config``), with the explicit settings applied over it. Payloads are bytes
 (JSON from :mod:`flight.schemas`).
+
+With a :class:`flight.busauth.BusAuth` every message sent carries an authenticator in its attachment, and the
+subscriptions and queryables declared with ``verify=True`` act only on authentic, fresh ones (the rest are
+counted in ``auth.refused`` and reported through ``on_refused``).
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import zenoh
+
+from flight.busauth import BusAuth
 
 MODES = ("peer", "client", "router")
 TX_QUEUE_BATCHES = 16
@@ -65,7 +71,7 @@ class Bus:
     """One Zenoh session and what this process declared on it."""
 
     def __init__(self, mode: str | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                 multicast: bool | None = None, config_file: str | Path | None = None):
+                 multicast: bool | None = None, config_file: str | Path | None = None, auth: BusAuth | None = None):
         try:
             self.session = zenoh.open(make_config(mode, listen, connect, multicast, config_file))
         except zenoh.ZError as err:
@@ -74,6 +80,25 @@ class Bus:
         self._decl: list = []
         self._pubs: dict[str, object] = {}
         self._lock = threading.Lock()
+        self.auth = auth
+        """None: nothing is sealed and every message is taken (``--insecure-bus``)."""
+        self.on_refused: Callable[[str, str], None] | None = None
+        """Called (key, reason) on Zenoh's thread for each message a verifying declaration refused; keep it short."""
+
+    def _seal(self, key: str, payload: bytes) -> bytes | None:
+        return self.auth.seal(key, payload) if self.auth is not None else None
+
+    def _refused(self, key: str, payload: bytes, attachment) -> str | None:
+        """The reason to refuse a message on a verifying declaration, or None to take it."""
+        if self.auth is None:
+            return None
+        reason = self.auth.check(key, payload, bytes(attachment.to_bytes()) if attachment is not None else None)
+        if reason is not None and self.on_refused is not None:
+            try:
+                self.on_refused(key, reason)
+            except Exception:  # noqa: BLE001 - a reporting hook never takes the session's thread down
+                pass
+        return reason
 
     def publish(self, key: str, payload: bytes, reliable: bool = False) -> None:
         """Publish; never waits on a congested link. ``reliable`` messages (events, status: rare) go ahead of
@@ -92,35 +117,49 @@ class Bus:
                 pub = self._pubs.get(key) or self.session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.DROP, priority=prio, express=True)
                 self._pubs[key] = pub
-        pub.put(payload)
+        pub.put(payload, attachment=self._seal(key, payload))
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None], verify: bool = False) -> None:
+        """Call callback(key, payload) per sample; with ``verify``, only for authentic ones."""
+
         def on_sample(sample):
             try:
-                callback(str(sample.key_expr), bytes(sample.payload.to_bytes()))
+                k, payload = str(sample.key_expr), bytes(sample.payload.to_bytes())
+                if verify and self._refused(k, payload, sample.attachment) is not None:
+                    return
+                callback(k, payload)
             except Exception:  # noqa: BLE001 - a bad message must not kill the session's thread
                 pass
 
         self._decl.append(self.session.declare_subscriber(key, on_sample))
 
-    def serve(self, key: str, handler: Callable[[str, bytes], bytes]) -> None:
-        """Answer queries on ``key`` with handler(key, payload) -> reply bytes."""
+    def serve(self, key: str, handler: Callable[[str, bytes], bytes],
+              refuse: Callable[[str, str], bytes] | None = None) -> None:
+        """Answer queries on ``key`` with handler(key, payload) -> reply bytes. With ``refuse``, a query that is
+        not authentic is answered refuse(key, reason) and never reaches the handler."""
 
         def on_query(query):
+            k = str(query.key_expr)
             payload = bytes(query.payload.to_bytes()) if query.payload is not None else b""
             try:
-                reply = handler(str(query.key_expr), payload)
+                reason = self._refused(k, payload, query.attachment) if refuse is not None else None
+                reply = handler(k, payload) if reason is None else refuse(k, reason)
             except Exception as err:  # noqa: BLE001
                 reply = json.dumps({"accepted": False, "reason": f"internal error: {err}"}).encode()
-            query.reply(query.key_expr, reply)
+            query.reply(query.key_expr, reply, attachment=self._seal(k, reply))
 
         self._decl.append(self.session.declare_queryable(key, on_query))
 
-    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0, verify: bool = False) -> list[bytes]:
+        """The replies to a query on ``key``; with ``verify``, only the authentic ones (a queryable someone else
+        declared on a vehicle's key cannot answer for it)."""
         out = []
-        for reply in self.session.get(key, payload=payload, timeout=timeout):
+        for reply in self.session.get(key, payload=payload, timeout=timeout, attachment=self._seal(key, payload)):
             if reply.ok is not None:
-                out.append(bytes(reply.ok.payload.to_bytes()))
+                body = bytes(reply.ok.payload.to_bytes())
+                if verify and self._refused(str(reply.ok.key_expr), body, reply.ok.attachment) is not None:
+                    continue
+                out.append(body)
         return out
 
     def close(self) -> None:

@@ -9,13 +9,30 @@ import threading
 import time
 
 
-def bus_from_args(args):
-    """The Zenoh session the command line asks for."""
+def bus_auth_from_args(args, sender: str):
+    """The bus authenticator: the key of --bus-key-file, else $XWING_BUS_KEY_FILE, else ~/.xwing/bus.key (a
+    BusKeyError, exit code 2, when there is none); None with --insecure-bus (said on stderr)."""
+    import sys
+
+    from flight.busauth import KEY_ENV, BusAuth, default_key_path, load_key
+
+    if getattr(args, "insecure_bus", False):
+        print(f"xwing {sender}: --insecure-bus: commands from ANY process that reaches this Zenoh network are "
+              "obeyed", file=sys.stderr, flush=True)
+        return None
+    path = getattr(args, "bus_key_file", None) or os.environ.get(KEY_ENV) or default_key_path()
+    return BusAuth(load_key(path), sender)
+
+
+def bus_from_args(args, sender: str):
+    """The Zenoh session the command line asks for, sealing and checking with the bus key (``sender``: this
+    process's name in its authenticators, e.g. ``flight.x1``)."""
     from flight.bus import Bus
 
+    auth = bus_auth_from_args(args, sender)
     return Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or (),
                multicast=True if getattr(args, "zenoh_multicast", False) else None,
-               config_file=getattr(args, "zenoh_config", None))
+               config_file=getattr(args, "zenoh_config", None), auth=auth)
 
 
 def signing_key_from_args(args) -> bytes | None:
@@ -55,7 +72,7 @@ def refuse_duplicate(bus, vehicle: str, listen: float = 0.6) -> None:
     from flight import schemas as S
 
     heard = []
-    bus.subscribe(S.key(vehicle, "status"), lambda _k, p: heard.append(p))
+    bus.subscribe(S.key(vehicle, "status"), lambda _k, p: heard.append(p), verify=True)  # a spoof blocks nothing
     time.sleep(listen)
     if heard:
         raise ValueError(f"vehicle '{vehicle}' is already live on this Zenoh network (its status is published by "

@@ -128,10 +128,13 @@ class FlightProcess:
         self._loop_pct = (0.0, 0.0)
         """Control tick time p50, p99 [ms] over the last 2500 ticks."""
         self.keys = {k: S.key(vehicle, k) for k in ("state", "telemetry", "status", "events")}
-        bus.subscribe(S.key(vehicle, "mocap"), self._on_mocap)
-        bus.subscribe(S.key(vehicle, "heartbeat/gcs"), self._on_gcs)
+        # Only the key's holders are heard: a foreign command is refused (and counted) before it is parsed, a
+        # foreign heartbeat cannot keep a vehicle out of its failsafe, a foreign pose cannot steer it.
+        self._refused_reported = 0
+        bus.subscribe(S.key(vehicle, "mocap"), self._on_mocap, verify=True)
+        bus.subscribe(S.key(vehicle, "heartbeat/gcs"), self._on_gcs, verify=True)
         for verb in S.COMMAND_VERBS:
-            bus.serve(S.key(vehicle, f"cmd/{verb}"), self._on_command)
+            bus.serve(S.key(vehicle, f"cmd/{verb}"), self._on_command, refuse=self._refuse_foreign)
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -164,6 +167,23 @@ class FlightProcess:
     def _reply(self, verb: str, accepted: bool, reason: str, failing=()) -> bytes:
         return S.CommandReply(verb=verb, accepted=accepted, reason=reason, mode=self.sup.mode.value,
                               failing=list(failing)).model_dump_json().encode()
+
+    def _refuse_foreign(self, key: str, reason: str) -> bytes:
+        verb = key.rsplit("/", 1)[-1]
+        return self._reply(verb if verb in S.COMMAND_VERBS else "arm", False, f"not from the gcs: {reason}")
+
+    def _bus_refused(self) -> int:
+        auth = self.bus.auth
+        return sum(auth.refused.values()) if auth is not None else 0
+
+    def _report_refused(self, t: float) -> None:
+        """An event when messages were refused since the last report (at most one per status period)."""
+        n = self._bus_refused()
+        if n > self._refused_reported:
+            reasons = ", ".join(f"{k} {v}" for k, v in sorted(self.bus.auth.refused.items()))
+            self.sup.events.append((t, "security", f"refused {n - self._refused_reported} message(s) not sealed with the bus key "
+                                    f"({n} since start: {reasons})"))
+            self._refused_reported = n
 
     def _on_command(self, key: str, payload: bytes) -> bytes:
         verb = key.rsplit("/", 1)[-1]
@@ -533,10 +553,12 @@ class FlightProcess:
                 imu_received=self.imu_received)))
         # Events first: the event that explains a change of mode leaves before the status that shows it.
         with self.lock:
+            if t >= nx["status"]:
+                self._report_refused(t)
             events = self.sup.drain_events()
         for _ev_t, kind, text in events:
             bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
-                **self._common(), level={"failsafe": "warning", "error": "error"}.get(kind, "info"), topic=kind,
+                **self._common(), level={"failsafe": "warning", "security": "warning", "error": "error"}.get(kind, "info"), topic=kind,
                 text=text)))
         status_key = (self.sup.mode, tuple(sorted(self.sup.latched)))
         if t >= nx["status"] or status_key != self._last_status:
@@ -553,7 +575,7 @@ class FlightProcess:
                 controller=self.ctrl.p.variant,
                 trajectory=self.trajectory.metadata.get("name") if self.trajectory else None,
                 tick_overruns=self.tick_overruns, tick_worst_ms=1e3 * self.tick_worst, tick_errors=self.tick_errors,
-                imu_backlog=self.imu_backlog)))
+                imu_backlog=self.imu_backlog, bus_auth=bus.auth is not None, bus_refused=self._bus_refused())))
         if t >= nx["hb"]:
             nx["hb"] = t + 1.0
             self.link.send(self.codec.heartbeat(self.sup.mode not in (Mode.DISARMED, Mode.KILLED)))
@@ -615,7 +637,7 @@ def main(args) -> int:
             raise ValueError(f"--geofence: expected X0,Y0,Z0,X1,Y1,Z1 (got {args.geofence})")
         fence = Geofence.box(*vals)
     key = signing_key_from_args(args)
-    bus = bus_from_args(args)
+    bus = bus_from_args(args, f"flight.{args.vehicle}")
     try:
         refuse_duplicate(bus, args.vehicle)
     except ValueError:

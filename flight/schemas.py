@@ -92,6 +92,8 @@ class Status(_Msg):
     tick_worst_ms: float = Field(0.0, ge=0.0, description="the longest control tick since start [ms]")
     tick_errors: int = Field(0, ge=0, description="control ticks that raised (each lands or kills)")
     imu_backlog: int = Field(0, ge=0, description="IMU samples integrated without a command: the loop was behind")
+    bus_auth: bool = Field(False, description="commands are checked against the bus key (False: --insecure-bus)")
+    bus_refused: int = Field(0, ge=0, description="messages refused as not authentic (commands, heartbeats, mocap)")
 
 
 class Event(_Msg):

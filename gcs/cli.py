@@ -452,6 +452,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="flight controller link udp:HOST:PORT (flight also serial:DEVICE:BAUD)")
         zenoh_args(sp, "e.g. tcp/127.0.0.1:7447")
         sp.add_argument("--signing-key-file", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
+        sp.add_argument("--bus-key-file", metavar="FILE",
+                        help="the gcs's bus key: only messages sealed with it are obeyed (default "
+                             "$XWING_BUS_KEY_FILE or ~/.xwing/bus.key; see docs/security.md)")
+        sp.add_argument("--insecure-bus", action="store_true",
+                        help="no bus key: obey commands from anyone on the Zenoh network (bench use only)")
         sp.add_argument("--duration", type=float, help="stop after this many seconds")
 
     si = sub.add_parser("sim", help="real-time simulator playing the flight controller over MAVLink",
@@ -491,6 +496,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--no-3d", action="store_true", help="no viser 3D view")
         sp.add_argument("--no-browser", action="store_true", help="do not open a browser")
         sp.add_argument("--origin", action="append", metavar="URL", help="another allowed browser origin")
+        sp.add_argument("--bus-key-file", metavar="FILE",
+                        help="the bus key that seals commands (default HOME/bus.key, created 0600 at first start; "
+                             "copy it to each real vehicle: docs/security.md)")
+        sp.add_argument("--insecure-bus", action="store_true",
+                        help="no bus key: vehicles obey anyone on the Zenoh network (bench use only)")
 
     up = sub.add_parser("up", help="the ground server with simulated vehicles: the console at http://127.0.0.1:8000",
                         description="Starts the gcs and, per vehicle, an `xwing sim` and an `xwing flight` process; "
@@ -658,7 +668,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     kw: dict = {"host": args.host, "port": args.port, "vehicles": args.vehicles, "airframe": args.airframe,
                 "controller": args.controller, "zenoh_mode": args.zenoh_mode or "peer", "scene": not args.no_3d,
                 "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
-                "origins": args.origin or []}
+                "origins": args.origin or [], "insecure_bus": args.insecure_bus}
+    if args.bus_key_file:
+        kw["bus_key_file"] = args.bus_key_file
     if args.vehicles:
         _airframe(args.airframe)
     if args.geofence:

@@ -75,6 +75,7 @@ class VehicleView:
             "mode": st.get("mode"), "armed": st.get("armed"), "airframe": st.get("airframe"),
             "controller": st.get("controller"), "trajectory": st.get("trajectory"),
             "arming_failures": st.get("arming_failures", []), "latched": st.get("latched", []),
+            "bus_auth": st.get("bus_auth"), "bus_refused": st.get("bus_refused"),
             "battery_voltage": tel.get("battery_voltage"), "position_error": (self.state or {}).get("position_error"),
         }
 
@@ -91,8 +92,10 @@ class Fleet:
         self._stop = threading.Event()
         self.dropped = 0
         """Messages dropped as malformed (bad key, not JSON, a status that fails its schema)."""
+        # With the bus key, only the vehicles' own processes are heard: a message without a valid
+        # authenticator is dropped before it is parsed (counted in bus.auth.refused).
         for kind in STREAMS:
-            bus.subscribe(f"xwing/*/{kind}", lambda k, p, kind=kind: self._on_message(kind, k, p))
+            bus.subscribe(f"xwing/*/{kind}", lambda k, p, kind=kind: self._on_message(kind, k, p), verify=True)
         self._hb_thread = None
         if heartbeat:
             self._hb_thread = threading.Thread(target=self._beat, name="gcs-heartbeat", daemon=True)
@@ -197,16 +200,22 @@ class Fleet:
     def command(self, vid: str, verb: str, args: dict | None = None, operator: str = "", timeout: float = 3.0) -> dict:
         """Send ``verb`` to the vehicle and return its reply (a CommandReply as a dict)."""
         req = S.CommandRequest(verb=verb, args=args or {}, operator=operator or self.operator)
-        replies = self.bus.query(S.key(vid, f"cmd/{verb}"), S.encode(req), timeout=timeout)
+        replies = self.bus.query(S.key(vid, f"cmd/{verb}"), S.encode(req), timeout=timeout, verify=True)
         if not replies:
             raise CommandTimeout(f"vehicle '{vid}' did not answer '{verb}' within {timeout:g} s")
         return json.loads(replies[0])
 
     def sim_control(self, vid: str, control: S.SimControl, timeout: float = 3.0) -> dict:
-        replies = self.bus.query(S.key(vid, "sim/control"), S.encode(control), timeout=timeout)
+        replies = self.bus.query(S.key(vid, "sim/control"), S.encode(control), timeout=timeout, verify=True)
         if not replies:
             raise CommandTimeout(f"no simulator answers for vehicle '{vid}' (a real vehicle has none)")
         return json.loads(replies[0])
+
+    def bus_counts(self) -> dict:
+        """What the gcs refused on the bus: malformed messages and, by reason, unauthenticated ones."""
+        auth = self.bus.auth
+        return {"authenticated": auth is not None, "malformed": self.dropped,
+                "refused": dict(auth.refused) if auth is not None else {}}
 
     def close(self) -> None:
         self._stop.set()

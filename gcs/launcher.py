@@ -77,8 +77,13 @@ class Launcher:
 
     def __init__(self, gcs_endpoint: str, run_dir: Path, on_event: Callable[[str, str, str], None] | None = None,
                  max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None,
-                 router: Sequence[str] | None = None):
+                 router: Sequence[str] | None = None, bus_key_file: Path | None = None,
+                 mavlink_key_file: Path | None = None):
         self.gcs_endpoint = gcs_endpoint
+        self.bus_key_file = bus_key_file
+        """The bus key every process started here seals and checks with (None: --insecure-bus)."""
+        self.mavlink_key_file = mavlink_key_file
+        """The MAVLink 2 signing key of the simulated FC links (None: unsigned)."""
         self.router = list(router) if router else None
         """Client mode: every process is a Zenoh client of these router endpoints (else peers of the gcs)."""
         self.run_dir = Path(run_dir)
@@ -105,8 +110,11 @@ class Launcher:
             # The hub every process of the vehicle connects to: the gcs (peer mode) or the router.
             hub = [a for ep in (self.router or [self.gcs_endpoint]) for a in ("--zenoh-connect", ep)]
             procs, endpoints = [], [f"tcp/127.0.0.1:{p_fl}"]
+            keys = (["--bus-key-file", str(self.bus_key_file)] if self.bus_key_file is not None
+                    else ["--insecure-bus"])
+            signing = ["--signing-key-file", str(self.mavlink_key_file)] if self.mavlink_key_file is not None else []
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
-                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub]
+                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub, *keys]
             if self.onboard_dir is not None:
                 flight_argv += ["--log-dir", str(self.onboard_dir)]
             if spec.geofence is not None:
@@ -115,10 +123,11 @@ class Launcher:
                 p_sim = free_port()
                 fc = f"udp:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
                 sim_argv = [*py, "sim", "--vehicle", spec.id, "--airframe", spec.airframe, "--fc", fc,
-                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub]
+                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub, *keys,
+                            *signing]
                 procs.append(_Proc("sim", sim_argv, self.run_dir / f"{spec.id}-sim.log"))
                 # The vehicle's own traffic (mocap into flight) on a direct link, never through the hub.
-                flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}", "--fc", fc]
+                flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}", "--fc", fc, *signing]
                 endpoints.append(f"tcp/127.0.0.1:{p_sim}")
             else:
                 flight_argv += ["--fc", spec.fc]

@@ -198,7 +198,8 @@ def create_app(gcs: Gcs) -> FastAPI:
     # ---- read-only --------------------------------------------------------------------------------
     @app.get("/api/health", tags=["server"])
     def health():
-        return {"ok": True, "uptime": round(time.time() - gcs.started, 1), "vehicles": gcs.fleet.ids()}
+        return {"ok": True, "uptime": round(time.time() - gcs.started, 1), "vehicles": gcs.fleet.ids(),
+                "bus": gcs.fleet.bus_counts()}
 
     @app.get("/api/whoami", tags=["server"])
     def whoami(request: Request):

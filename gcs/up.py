@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from flight.airframe import get_airframe
 from flight.bus import Bus
+from flight.busauth import BusAuth, ensure_key
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
 from gcs.launcher import Launcher, VehicleSpec
@@ -53,6 +54,9 @@ class GcsSettings(BaseModel):
     home: Path = Field(default_factory=lambda: Path(os.environ.get("XWING_HOME", Path.home() / ".xwing")))
     scene: bool = Field(True, description="the viser 3D view under /viser")
     origins: list[str] = Field(default_factory=list, description="extra allowed browser origins")
+    bus_key_file: Path | None = Field(None, description="the bus key (default HOME/bus.key, created 0600 at first "
+                                                        "start); the vehicles' processes get the same file")
+    insecure_bus: bool = Field(False, description="no bus key: vehicles obey anyone on the Zenoh network")
 
     @model_validator(mode="after")
     def _zenoh(self):
@@ -91,8 +95,15 @@ class GroundStation:
 
     def start(self) -> None:
         s = self.settings
+        # The keys: created once (0600) in the home, handed to every process started here by path. The bus key
+        # seals the gcs's commands and checks the vehicles' messages; the MAVLink key signs the FC link of the
+        # simulated vehicles (a real vehicle's FC has its own, set up with the firmware: docs/security.md).
+        key_file = None if s.insecure_bus else (s.bus_key_file or s.home / "bus.key")
+        auth = None if key_file is None else BusAuth(ensure_key(key_file), "gcs")
+        mavlink_key = s.home / "mavlink.key"
+        ensure_key(mavlink_key)
         self.bus = Bus(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect, True if s.zenoh_multicast else None,
-                       s.zenoh_config)
+                       s.zenoh_config, auth=auth)
         self.fleet = Fleet(self.bus, operator="gcs")
         if s.scene:
             try:
@@ -107,7 +118,8 @@ class GroundStation:
         # Peer mode: the vehicles' processes connect to the gcs. Client mode: they are clients of the same router.
         router = s.zenoh_connect if s.zenoh_mode == "client" else None
         self.launcher = Launcher(s.zenoh_listen[0] if s.zenoh_listen else "", self.run_dir,
-                                 on_event=self._process_event, onboard_dir=s.home / "onboard", router=router)
+                                 on_event=self._process_event, onboard_dir=s.home / "onboard", router=router,
+                                 bus_key_file=key_file, mavlink_key_file=mavlink_key)
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)

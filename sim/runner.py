@@ -61,7 +61,20 @@ class SimProcess:
         self.sync_waits = 0
         """Periods the plant waited for a late motor command."""
         self.keys = {k: S.key(vehicle, k) for k in ("mocap", "truth", "events")}
-        bus.serve(S.key(vehicle, "sim/control"), self._control)
+        # Only the bus key's holders change the simulated world (wind, faults, link loss): the rest is refused.
+        bus.serve(S.key(vehicle, "sim/control"), self._control, refuse=lambda _k, why: _reply(False, f"not from the gcs: {why}"))
+        self._refused_reported = 0
+
+    def _report_refused(self) -> None:
+        """An event when sim control queries were refused since the last report (checked once a second)."""
+        auth = self.bus.auth
+        n = sum(auth.refused.values()) if auth is not None else 0
+        if n > self._refused_reported:
+            self.bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
+                **self._msg_common(), level="warning", topic="security",
+                text=f"sim: refused {n - self._refused_reported} sim control message(s) not sealed with the bus key "
+                     f"({n} since start)")))
+            self._refused_reported = n
 
     # ---- sim control (Zenoh thread) -------------------------------------------------------------
     def _control(self, _key: str, payload: bytes) -> bytes:
@@ -123,6 +136,7 @@ class SimProcess:
         bus = self.bus
         wall0 = time.perf_counter()
         next_truth = 0.0
+        truth_n = 0
         last_command_t = fc.last_command_t
         while self.running:
             self._receive()
@@ -158,6 +172,9 @@ class SimProcess:
                             **self._msg_common(), t_capture=m.t, position=m.position, q_wxyz=m.q_wxyz)))
                 if p.t + 1e-9 >= next_truth:
                     next_truth += 0.01
+                    truth_n += 1
+                    if truth_n % 100 == 0:  # once a second
+                        self._report_refused()
                     tr = p.truth()
                     bus.publish(self.keys["truth"], S.encode(S.Truth(
                         **self._msg_common(), position=tr.position, velocity=tr.velocity, q_wxyz=tr.q_wxyz,
@@ -189,7 +206,7 @@ def main(args) -> int:
         raise ValueError(f"--sync-wait: 0 to 0.1 s (got {args.sync_wait})")
     host, port = UdpLink.parse(args.fc)
     key = signing_key_from_args(args)
-    bus = bus_from_args(args)
+    bus = bus_from_args(args, f"sim.{args.vehicle}")
     proc = SimProcess(af, args.vehicle, (host, port), bus, seed=args.seed, noise=args.noise == "on",
                       signing_key=key, battery_soc=args.battery_soc, sync_wait=args.sync_wait)
     return run_until_signalled(proc, bus, f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}",
