@@ -29,6 +29,10 @@
 x-zenoh-router: &router ${XWING_ZENOH_ROUTER:-tcp/zenohd:7447}
 x-zenoh-config: &zenoh-config /etc/xwing/zenoh/${XWING_ZENOH_AUTH:-usrpwd}.json5
 x-geofence: &geofence --geofence=-10,-10,-1,10,10,8
+# Keys written by make-secrets.sh into each identity's folder: the bus key (only its holders command a vehicle)
+# and, per vehicle, the MAVLink 2 signing key of its FC link (docs/security.md).
+x-bus-key: &bus-key --bus-key-file=/etc/xwing/zenoh/bus.key
+x-mavlink-key: &mavlink-key --signing-key-file=/etc/xwing/zenoh/mavlink.key
 
 x-xwing: &xwing
   restart: unless-stopped
@@ -67,7 +71,7 @@ services:
     image: xwing-gcs:${XWING_TAG:-latest}
     build: { context: .., dockerfile: docker/gcs.Dockerfile }
     command: [gcs, --host, 0.0.0.0, --port, "8000", --no-browser, --origin, "${XWING_GCS_ORIGIN:-http://localhost:8000}",
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key]
     environment:
       XWING_TOKEN: ${XWING_TOKEN:-}
       XWING_VIEWER_TOKEN: ${XWING_VIEWER_TOKEN:-}
@@ -80,37 +84,37 @@ services:
   x1-sim:
     <<: *sim
     command: [sim, --vehicle, x1, --seed, "1", --fc, "udp:0.0.0.0:14550",
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x1:/etc/xwing/zenoh:ro"]
   x1-flight:
     <<: *flight
     depends_on: [zenohd, x1-sim]
     command: [flight, --vehicle, x1, --fc, "udp:x1-sim:14550", *geofence, --log-dir, /home/xwing/.xwing/onboard,
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x1:/etc/xwing/zenoh:ro", "x1-onboard:/home/xwing/.xwing/onboard"]
 
   x2-sim:
     <<: *sim
     command: [sim, --vehicle, x2, --seed, "2", --fc, "udp:0.0.0.0:14550",
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x2:/etc/xwing/zenoh:ro"]
   x2-flight:
     <<: *flight
     depends_on: [zenohd, x2-sim]
     command: [flight, --vehicle, x2, --fc, "udp:x2-sim:14550", *geofence, --log-dir, /home/xwing/.xwing/onboard,
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x2:/etc/xwing/zenoh:ro", "x2-onboard:/home/xwing/.xwing/onboard"]
 
   x3-sim:
     <<: *sim
     command: [sim, --vehicle, x3, --seed, "3", --fc, "udp:0.0.0.0:14550",
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x3:/etc/xwing/zenoh:ro"]
   x3-flight:
     <<: *flight
     depends_on: [zenohd, x3-sim]
     command: [flight, --vehicle, x3, --fc, "udp:x3-sim:14550", *geofence, --log-dir, /home/xwing/.xwing/onboard,
-              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config]
+              --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key, *mavlink-key]
     volumes: ["${XWING_SECRETS:-./secrets}/x3:/etc/xwing/zenoh:ro", "x3-onboard:/home/xwing/.xwing/onboard"]
 
 volumes:

@@ -12,6 +12,10 @@
 #       ca.pem, cert.pem, key.pem       a client certificate whose common name is ID (mutual TLS)
 #       usrpwd.json5                    Zenoh client config: user ID and its password (docker/zenohd.json5)
 #       tls.json5                       Zenoh client config: mutual TLS with the files above (docker/zenohd-tls.json5)
+#       bus.key                         the bus key (flight/busauth.py): every identity but viewer; the same key
+#                                       in each (OUT/bus.key), so only the gcs and the vehicles' processes command
+#       mavlink.key                     a vehicle's own MAVLink 2 signing key (sim and flight of it share it);
+#                                       every identity but gcs and viewer
 #
 # The access control rules name the identities: gcs (commands), x1, x2, x3 ... (one per vehicle: sim and
 # flight of a vehicle share it), viewer (read only). An identity the router's rules do not name can
@@ -60,6 +64,7 @@ sign zenohd "$OUT/zenohd/key.pem" "$OUT/zenohd/cert.pem" "extendedKeyUsage=serve
 subjectAltName=$SAN"
 cp "$OUT/ca/ca.pem" "$OUT/zenohd/ca.pem"
 touch "$OUT/zenohd/credentials.txt"
+[ -f "$OUT/bus.key" ] || openssl rand -hex 32 >"$OUT/bus.key"
 
 for id in "$@"; do
     case $id in *[!A-Za-z0-9_-]*|"") echo "make-secrets: identity '$id': letters, digits, - and _ only" >&2; exit 2;; esac
@@ -72,6 +77,11 @@ for id in "$@"; do
         printf '%s:%s\n' "$id" "$(openssl rand -hex 24)" >>"$OUT/zenohd/credentials.txt"
     fi
     password=$(sed -n "s/^$id://p" "$OUT/zenohd/credentials.txt")
+    case $id in
+        viewer) ;;
+        gcs) cp "$OUT/bus.key" "$dir/bus.key" ;;
+        *) cp "$OUT/bus.key" "$dir/bus.key"; [ -f "$dir/mavlink.key" ] || openssl rand -hex 32 >"$dir/mavlink.key" ;;
+    esac
     cat >"$dir/usrpwd.json5" <<EOF
 // Zenoh client config of identity '$id' against docker/zenohd.json5 (user/password). Secret: mode 0600.
 // The xwing command line adds --zenoh-mode client --zenoh-connect ROUTER.

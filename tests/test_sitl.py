@@ -10,13 +10,16 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 from flight import schemas as S
 from flight.bus import Bus
+from flight.busauth import BusAuth, ensure_key, load_key
 from flight.traj import builtins
 
 
@@ -34,12 +37,18 @@ class Rig:
         fc = f"udp:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
         self.fc_port = int(fc.rsplit(":", 1)[1])
         py = [sys.executable, "-m", "gcs.cli"]
+        # This rig is the vehicle's gcs: it holds the bus key it hands the processes.
+        self.key_dir = tempfile.TemporaryDirectory(prefix="xwing-sitl-")
+        key_file = Path(self.key_dir.name) / "bus.key"
+        ensure_key(key_file)
+        key = ["--bus-key-file", str(key_file)]
         self.sim = subprocess.Popen([*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}",
-                                     *sim_args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                     *key, *sim_args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.fl = subprocess.Popen([*py, "flight", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_fl}",
-                                    "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *flight_args],
+                                    "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *key, *flight_args],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.bus = Bus(connect=[f"tcp/127.0.0.1:{self.p_sim}", f"tcp/127.0.0.1:{self.p_fl}"])
+        self.bus = Bus(connect=[f"tcp/127.0.0.1:{self.p_sim}", f"tcp/127.0.0.1:{self.p_fl}"],
+                       auth=BusAuth(load_key(key_file), "gcs"))
         self.log = {k: [] for k in ("status", "state", "telemetry", "events", "truth")}
         for k in self.log:
             self.bus.subscribe(f"xwing/x1/{k}",
@@ -107,6 +116,7 @@ class Rig:
             except subprocess.TimeoutExpired:
                 p.kill()
         self.bus.close()
+        self.key_dir.cleanup()
 
 
 @pytest.fixture

@@ -250,8 +250,10 @@ def test_real_sim_and_flight_processes_through_the_acl_router(secrets, tmp_path)
     control (mocap sim -> flight, status flight -> gcs, heartbeat gcs -> flight, commands).
     """
     from flight.bus import Bus
+    from flight.busauth import BusAuth, ensure_key
     from gcs.fleet import CommandTimeout, Fleet
 
+    bus_key = ensure_key(tmp_path / "home" / "bus.key")  # where the processes look ($XWING_HOME/bus.key)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router_file = config_file(DOCKER / "zenohd.json5", {ROUTER_SECRETS: f"{secrets}/zenohd/"}, tmp_path / "r.json5")
@@ -275,7 +277,8 @@ def test_real_sim_and_flight_processes_through_the_acl_router(secrets, tmp_path)
         for argv in (["sim", *common], ["flight", *common, "--log-dir", "none"]):
             procs.append(subprocess.Popen([sys.executable, "-m", "gcs.cli", *argv], cwd=REPO, env=env,
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
-        gcs_bus = Bus("client", connect=[endpoint], config_file=secrets / "gcs" / "usrpwd.json5")
+        gcs_bus = Bus("client", connect=[endpoint], config_file=secrets / "gcs" / "usrpwd.json5",
+                      auth=BusAuth(bus_key, "gcs"))
         fleet = Fleet(gcs_bus, operator="gcs")
         viewer_bus = Bus("client", connect=[endpoint], config_file=secrets / "viewer" / "usrpwd.json5")
 
