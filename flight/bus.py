@@ -119,8 +119,9 @@ class Bus:
                 self._pubs[key] = pub
         pub.put(payload, attachment=self._seal(key, payload))
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None], verify: bool = False) -> None:
-        """Call callback(key, payload) per sample; with ``verify``, only for authentic ones."""
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None], verify: bool = False):
+        """Call callback(key, payload) per sample; with ``verify``, only for authentic ones. Returns the
+        declaration (for :meth:`unsubscribe`)."""
 
         def on_sample(sample):
             try:
@@ -131,7 +132,14 @@ class Bus:
             except Exception:  # noqa: BLE001 - a bad message must not kill the session's thread
                 pass
 
-        self._decl.append(self.session.declare_subscriber(key, on_sample))
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._decl.append(sub)
+        return sub
+
+    def unsubscribe(self, sub) -> None:
+        if sub in self._decl:
+            self._decl.remove(sub)
+            sub.undeclare()
 
     def serve(self, key: str, handler: Callable[[str, bytes], bytes],
               refuse: Callable[[str, str], bytes] | None = None) -> None:

@@ -72,8 +72,9 @@ def refuse_duplicate(bus, vehicle: str, listen: float = 0.6) -> None:
     from flight import schemas as S
 
     heard = []
-    bus.subscribe(S.key(vehicle, "status"), lambda _k, p: heard.append(p), verify=True)  # a spoof blocks nothing
+    sub = bus.subscribe(S.key(vehicle, "status"), lambda _k, p: heard.append(p), verify=True)  # a spoof blocks nothing
     time.sleep(listen)
+    bus.unsubscribe(sub)  # (kept, it would hear this process's own status for ever)
     if heard:
         raise ValueError(f"vehicle '{vehicle}' is already live on this Zenoh network (its status is published by "
                          "another process): stop it first, or choose another --vehicle")

@@ -185,3 +185,93 @@ def test_a_foreign_session_commands_nothing_and_a_replay_is_refused(up):
         assert first[0]["accepted"] and not again[0]["accepted"] and "replayed" in again[0]["reason"], (first, again)
     finally:
         foreign.close()
+
+
+# ---- malformed messages in flight -----------------------------------------------------------------------------
+def _junk(rng, i: int) -> bytes:
+    pool = [b"{}", b"[]", b"null", b"nan", b"\xff\xfe\x00", b"{" * 2000, b'{"verb": "kill"}', b'{"position": [1e308]}',
+            b'{"kind": "mocap", "vehicle": "x1", "seq": 1, "t": NaN}', json.dumps({"vehicle": "x1", "mode": 7}).encode(),
+            json.dumps({"verb": "params", "args": {"supervisor": {"gcs_timeout": -1}}}).encode()]
+    return rng.choice(pool) if i % 3 else rng.randbytes(rng.randint(0, 400))
+
+
+def test_a_thousand_malformed_messages_on_every_key_change_nothing_in_flight(tmp_path):
+    """Hovering: 1000 random messages on every key the gcs and the flight process read, half of them sealed with
+    the bus key (a key holder's bug) so they reach the parsers: no failsafe, no thread lost, the hold unchanged."""
+    import random
+
+    rig = GcsRig(tmp_path / "home", vehicles=1)
+    key = load_key(rig.home / "bus.key")
+    watch = Bus(connect=[rig.zenoh], auth=BusAuth(key, "watch"))
+    states: list[tuple[float, dict]] = []
+
+    def on_state(_k, payload):  # the vehicle's own states (the fuzzer's sealed junk lands here too)
+        m = json.loads(payload)
+        if isinstance(m, dict) and m.get("kind") == "state" and isinstance(m.get("position_error"), float):
+            states.append((time.monotonic(), m))
+
+    watch.subscribe("xwing/x1/state", on_state, verify=True)
+    sealed, foreign = Bus(connect=[rig.zenoh], auth=BusAuth(key, "fuzz")), _session(rig.zenoh, "peer")
+    try:
+        rig.wait_vehicle("x1")
+        with rig.http(rig.operator, "fuzz") as c:
+            for verb, mode, timeout in (("arm", "armed", 5), ("takeoff", "hold", 25)):
+                assert c.post(f"/api/vehicles/x1/{verb}").json()["accepted"], verb
+                end = time.monotonic() + timeout
+                while time.monotonic() < end and c.get("/api/vehicles/x1").json()["mode"] != mode:
+                    time.sleep(0.2)
+            assert c.get("/api/vehicles/x1").json()["mode"] == "hold"
+            time.sleep(3.0)  # settled in hold
+            t_base = time.monotonic()
+            time.sleep(6.0)
+            t_fuzz = time.monotonic()
+            rng = random.Random(14)
+            keys = [f"xwing/x1/{k}" for k in ("mocap", "heartbeat/gcs", "status", "state", "telemetry", "events",
+                                              "truth")] + ["xwing/EVIL!/status", "xwing/x9/status"]
+            queries = [f"xwing/x1/cmd/{v}" for v in S.COMMAND_VERBS] + ["xwing/x1/sim/control"]
+            to_vehicle = to_gcs = 0  # foreign messages on keys the flight process / the gcs check
+            for i in range(1000):
+                payload = _junk(rng, i)
+                if i % 4 == 3:  # a query (command, sim control), fire and forget
+                    where = rng.choice(queries)
+                    if i % 8 == 3:
+                        sealed.session.get(where, payload=payload, attachment=sealed.auth.seal(where, payload),
+                                           timeout=1.0)
+                    else:
+                        foreign.get(where, payload=payload, timeout=1.0)
+                        to_vehicle += "/cmd/" in where
+                elif i % 2:
+                    sealed.publish(rng.choice(keys), payload)
+                else:
+                    where = rng.choice(keys)
+                    foreign.put(where, payload)
+                    to_vehicle += where.endswith(("/mocap", "/heartbeat/gcs"))
+                    to_gcs += where.endswith(("/status", "/state", "/telemetry", "/events"))
+                if i % 50 == 0:
+                    time.sleep(0.02)
+            time.sleep(3.0)
+            t_end = time.monotonic()
+            v = c.get("/api/vehicles/x1").json()
+            events = c.get("/api/vehicles/x1/events").json()
+            health = c.get("/api/health").json()
+        base = [s["position_error"] for t, s in states if t_base <= t < t_fuzz]
+        during = [s["position_error"] for t, s in states if t_fuzz <= t < t_end]
+        gaps = max(b[0] - a[0] for a, b in zip(states, states[1:], strict=False) if a[0] >= t_base)
+        rms = lambda xs: (sum(x * x for x in xs) / len(xs)) ** 0.5  # noqa: E731
+        failsafes = [e["text"] for e in events if e.get("topic") == "failsafe"]
+        print(f"hold error RMS {100 * rms(base):.2f} cm before, {100 * rms(during):.2f} cm during the 1000 "
+              f"messages ({t_end - t_fuzz:.1f} s); largest state gap {1000 * gaps:.0f} ms; mode {v['mode']}; "
+              f"vehicle refused {v['bus_refused']} of {to_vehicle} foreign; gcs {health['bus']} of {to_gcs} foreign; "
+              f"failsafe events {failsafes}")
+        assert v["mode"] == "hold" and health["vehicles"] == ["x1"], (v, health)
+        assert not failsafes, failsafes
+        assert len(during) >= 50 * (t_end - t_fuzz) and gaps < 0.5, (len(during), gaps)
+        assert abs(rms(during) - rms(base)) <= 0.01, (rms(base), rms(during))
+        # Every foreign one refused and counted (Zenoh on loopback drops none of these few hundred).
+        assert v["bus_refused"] >= 0.95 * to_vehicle and sum(health["bus"]["refused"].values()) >= 0.95 * to_gcs, \
+            (v["bus_refused"], to_vehicle, health, to_gcs)
+    finally:
+        foreign.close()
+        sealed.close()
+        watch.close()
+        rig.close()
