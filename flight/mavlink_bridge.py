@@ -325,8 +325,14 @@ def open_link(url: str):
     return link
 
 
+PEER_TTL = 3.0
+"""A peer the FC end has not heard a valid packet from for this long [s] gets no more of its streams."""
+MAX_PEERS = 4
+
+
 class UdpLink:
-    """A UDP endpoint: ``udp:HOST:PORT`` to listen on, sending to the last peer heard (or a given one)."""
+    """A UDP endpoint: ``udp:HOST:PORT`` to listen on, sending to a given peer, or (the FC's end) to every
+    peer it heard a valid packet from within PEER_TTL (:meth:`hear`), at most MAX_PEERS, newest kept."""
 
     def __init__(self, bind: tuple[str, int], peer: tuple[str, int] | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -334,6 +340,29 @@ class UdpLink:
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.peer = peer
+        """The peer heard last (or the one given)."""
+        self._heard: dict[tuple[str, int], float] = {}
+        self._targets: tuple = (peer,) if peer is not None else ()
+        self._expiry = math.inf
+
+    def hear(self, addr: tuple[str, int], now: float) -> None:
+        """``addr`` sent a valid packet at ``now`` (monotonic s): it gets the streams for PEER_TTL more.
+
+        Several peers at once: a restarted flight process gets the FC back at once, and a second tool on the
+        link (a MAVLink console that armed the FC behind the flight process's back) does not take the stream
+        from the flight process, which then sees the FC armed and disarms it."""
+        self.peer = addr
+        fresh = addr not in self._heard
+        self._heard[addr] = now
+        if fresh:
+            while len(self._heard) > MAX_PEERS:
+                del self._heard[min(self._heard, key=self._heard.get)]
+            self._retarget(now)
+
+    def _retarget(self, now: float) -> None:
+        self._heard = {a: t for a, t in self._heard.items() if now - t <= PEER_TTL}
+        self._targets = tuple(self._heard) or ((self.peer,) if self.peer is not None else ())  # the last, still
+        self._expiry = min(self._heard.values(), default=math.inf) + PEER_TTL
 
     @staticmethod
     def parse(url: str) -> tuple[str, int]:
@@ -350,9 +379,11 @@ class UdpLink:
         return parts[1], port
 
     def send(self, data: bytes) -> None:
-        if self.peer is not None:
+        if self._heard and time.monotonic() > self._expiry:
+            self._retarget(time.monotonic())
+        for addr in self._targets:
             try:
-                self.sock.sendto(data, self.peer)
+                self.sock.sendto(data, addr)
             except OSError:
                 pass
 
@@ -373,6 +404,7 @@ class UdpLink:
         got = self.recv_from_all(max_packets)
         if self.peer is None and got:
             self.peer = got[0][1]
+            self._targets = (self.peer,)
         return [data for data, _ in got]
 
     def fileno(self) -> int:

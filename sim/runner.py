@@ -125,9 +125,10 @@ class SimProcess:
             for reply in fc.receive(pkt, self.plant.t):
                 link.send(reply)
             if fc.codec.stats.received > before:
-                # Answer the peer that last sent a valid (with signing: signed) packet, not the first one
-                # ever heard: a restarted flight process gets the FC back on its new port.
-                link.peer = addr
+                # Answer every peer that sent a valid (with signing: signed) packet lately, not the first one
+                # ever heard: a restarted flight process gets the FC back on its new port, and a second tool
+                # does not take the stream from the flight process.
+                link.hear(addr, time.monotonic())
 
     def run(self, duration: float | None = None) -> None:
         p = self.plant

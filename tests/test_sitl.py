@@ -388,3 +388,98 @@ def test_signing_on_both_ends_flies_and_drops_forged_commands(tmp_path):
         assert r.wait(lambda: r.mode() == "hold", 15.0)
     finally:
         r.close()
+
+
+def test_the_fc_armed_by_a_foreign_tool_is_disarmed_within_half_a_second(record_property):
+    """No signing (a bench setup): a MAVLink tool on the FC's link arms it while the flight process is disarmed.
+    The FC keeps streaming to the flight process too (every recent peer), which sees the armed flag and disarms
+    it; the tool sees the FC's own heartbeats go armed, then disarmed."""
+    from flight.mavlink_bridge import HeartbeatMsg, MavCodec
+
+    r = Rig()
+    tool = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert r.ready(), r.last("status")
+        codec = MavCodec(1, 190)  # a ground tool's ids
+        tool.settimeout(0.05)
+        tool.sendto(codec.heartbeat(False, onboard=False), ("127.0.0.1", r.fc_port))
+        t_arm = time.monotonic()
+        tool.sendto(codec.arm(True), ("127.0.0.1", r.fc_port))
+        armed_at = disarmed_at = None
+        while time.monotonic() - t_arm < 3.0 and disarmed_at is None:
+            try:
+                data = tool.recv(4096)
+            except TimeoutError:
+                continue
+            for m in codec.feed(data):
+                if isinstance(m, HeartbeatMsg) and m.system_id == 1 and m.component_id == 1:
+                    if m.armed and armed_at is None:
+                        armed_at = time.monotonic() - t_arm
+                    elif not m.armed and armed_at is not None:
+                        disarmed_at = time.monotonic() - t_arm
+        r.wait(lambda: any("FC reports armed" in e["text"] for _, e in r.log["events"]), 2.0)
+        events = [e["text"] for _, e in r.log["events"]]
+        print(f"FC armed by a foreign tool: armed heartbeat at {armed_at}, disarmed at {disarmed_at} s; {events[-2:]}")
+        record_property("foreign_arm_disarmed_s", disarmed_at)
+        assert armed_at is not None and disarmed_at is not None and disarmed_at <= 0.5, (armed_at, disarmed_at)
+        assert any("FC reports armed" in t for t in events), events
+        assert r.mode() == "disarmed"
+        # The flight process kept its FC link all along (the tool did not take the stream).
+        assert r.wait(lambda: (s := r.last("status")) and s["fc_link_age"] is not None and s["fc_link_age"] < 1.5,
+                      3.0), r.last("status")
+    finally:
+        tool.close()
+        r.close()
+
+
+def _udp_port_of(pid: int) -> int:
+    """The local port of the one UDP socket process ``pid`` holds (from /proc)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    with open("/proc/net/udp") as fh:
+        for line in fh.readlines()[1:]:
+            f = line.split()
+            if f[9] in inodes:
+                return int(f[1].split(":")[1], 16)
+    raise AssertionError(f"no UDP socket in process {pid}")
+
+
+def test_unsigned_mavlink_to_either_end_is_not_acted_on(tmp_path):
+    """Signing on both ends: 200 forged IMU samples and heartbeats to the flight process's own port and 200
+    forged arm and motor commands to the FC's port: the vehicle stays disarmed with its motors still, and the
+    flight process's IMU count goes on at the FC's rate only."""
+    from flight.mavlink_bridge import MavCodec
+
+    kf = tmp_path / "mav.key"
+    kf.write_text(os.urandom(32).hex())
+    r = Rig(sim_args=("--signing-key-file", str(kf)), flight_args=("--signing-key-file", str(kf)))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert r.ready(), r.last("status")
+        flight_port = _udp_port_of(r.fl.pid)
+        forger = MavCodec(1, 1)  # the FC's own ids, unsigned
+        n0 = r.last("telemetry")["imu_received"]
+        t0 = time.monotonic()
+        for i in range(200):
+            s.sendto(forger.imu(i * 0.002, (0.0, 0.0, 30.0), (5.0, 0.0, 0.0)) + forger.heartbeat(True),
+                     ("127.0.0.1", flight_port))
+            s.sendto(forger.arm(True) + forger.motors(i * 0.002, (0.7, 0.7, 0.7, 0.7)), ("127.0.0.1", r.fc_port))
+            time.sleep(0.002)
+        time.sleep(0.3)
+        tel, span = r.last("telemetry"), time.monotonic() - t0
+        rate = (tel["imu_received"] - n0) / span
+        print(f"forged: 200 to flight's port {flight_port} and 200 to the FC; IMU {rate:.0f}/s meanwhile; "
+              f"mode {r.mode()}")
+        assert r.mode() == "disarmed" and r.last("status")["arming_failures"] == [], r.last("status")
+        assert all(m["motor_command"] == [0.0, 0.0, 0.0, 0.0] for _, m in r.log["truth"][-30:])
+        assert rate <= 520, rate  # the FC's 500 Hz, nothing forged on top
+        assert max(abs(x) for x in r.last("state")["omega_body"]) < 0.2  # no forged 5 rad/s roll in the estimate
+    finally:
+        s.close()
+        r.close()
