@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -202,6 +203,13 @@ energy {bat.get('energy', 0) / 1000:.2f} kJ, mean power {bat.get('mean_power', 0
 
 
 def list_logs(log_dir: Path) -> list[dict]:
+    """Every flight log in ``log_dir`` with its vehicle, airframe and duration; cut files (a gcs killed while
+    recording) are repaired first (gcs/recorder.py)."""
+    from gcs.recorder import repair_cut_logs
+
+    for name, kept in repair_cut_logs(log_dir):
+        print(f"xwing logs: repaired {name} (cut short: {kept} messages kept; the original is {name}.cut)",
+              file=sys.stderr)
     out = []
     for p in sorted(Path(log_dir).glob("*.mcap")):
         entry = {"name": p.name, "size": p.stat().st_size}

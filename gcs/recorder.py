@@ -8,17 +8,25 @@ airframe, controller and the parameters set through the gcs are MCAP metadata re
 Crash safety: the file is written without chunks, so every message is a complete record on its own, and
 the file is flushed to the OS at least every ``FLUSH_PERIOD``; a ``kill -9`` of the gcs loses at most that
 much and leaves a file every MCAP stream reader reads up to the last complete record (only the summary at
-the end is missing). A clean stop writes the summary too.
+the end is missing). A clean stop writes the summary too. The standard reader's default call
+(``mcap.reader.make_reader(f).iter_messages()``) needs that summary, so a cut file is repaired on the first
+listing of its folder (:func:`repair_cut_logs`, from ``xwing logs`` and ``GET /api/logs``): its complete
+records are rewritten into a chunked, indexed file of the same name, the original kept beside it as
+``NAME.mcap.cut``.
 """
 
 from __future__ import annotations
 
 import json
 import threading
+from struct import error as struct_error
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from flight import schemas as S
@@ -163,7 +171,81 @@ class Recorder:
                 if f.stop_at is not None and now >= f.stop_at:
                     self._close(vid)
 
+    def recording(self) -> set[Path]:
+        """The files being written now (never repaired)."""
+        with self._lock:
+            return {f.path for f in self.flights.values()}
+
     def close(self) -> None:
         with self._lock:
             for vid in list(self.flights):
                 self._close(vid)
+
+
+# ---- repairing a cut file ---------------------------------------------------------------------------------
+MAGIC = b"\x89MCAP0\r\n"
+BUSY_AGE = 10.0
+"""A file modified this recently may still be written (a flight being recorded): never repaired [s]."""
+RECORD_LIMIT = 64 * 1024 * 1024
+"""Largest record the repair reads [bytes]: a cut record's garbage length ends the read, not the memory."""
+
+
+def is_cut(path: Path) -> bool:
+    """An MCAP file without its closing magic: written by a process that died before ``finish()``."""
+    with open(path, "rb") as fh:
+        if fh.read(len(MAGIC)) != MAGIC:
+            return False
+        fh.seek(0, 2)
+        if fh.tell() < 2 * len(MAGIC):
+            return True
+        fh.seek(-len(MAGIC), 2)
+        return fh.read() != MAGIC
+
+
+def repair(path: Path) -> int:
+    """Rewrite the complete records of the cut file ``path`` into a valid, indexed MCAP of the same name; the
+    original is kept as ``NAME.mcap.cut``. Returns the number of messages kept."""
+    path = Path(path)
+    cut = path.with_name(path.name + ".cut")
+    tmp = path.with_name(path.name + ".repairing")
+    kept = 0
+    with open(path, "rb") as src, open(tmp, "wb") as out:
+        w = Writer(out)
+        w.start(profile="", library="xwing (repaired)")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        try:
+            for r in StreamReader(src, record_size_limit=RECORD_LIMIT).records:
+                if isinstance(r, Schema):
+                    schema_ids[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                elif isinstance(r, Channel) and r.schema_id in schema_ids | {0: 0}:
+                    channel_ids[r.id] = w.register_channel(r.topic, r.message_encoding,
+                                                           schema_ids.get(r.schema_id, 0), r.metadata)
+                elif isinstance(r, Message) and r.channel_id in channel_ids:
+                    w.add_message(channel_ids[r.channel_id], log_time=r.log_time, data=r.data,
+                                  publish_time=r.publish_time, sequence=r.sequence)
+                    kept += 1
+                elif isinstance(r, Metadata):
+                    w.add_metadata(r.name, r.metadata)
+        except (McapError, EOFError, ValueError, AssertionError, KeyError, struct_error):
+            pass  # the cut: everything before it is kept
+        w.finish()
+    path.rename(cut)
+    tmp.rename(path)
+    return kept
+
+
+def repair_cut_logs(log_dir: Path, busy: set[Path] | frozenset = frozenset()) -> list[tuple[str, int]]:
+    """Repair every cut MCAP file in ``log_dir`` not in ``busy`` and not modified within BUSY_AGE (a file a
+    recorder may still be writing). Returns (name, messages kept) per repaired file; a file that cannot be
+    repaired is left as it is."""
+    done = []
+    now = time.time()
+    for p in sorted(Path(log_dir).glob("*.mcap")):
+        try:
+            if p in busy or now - p.stat().st_mtime < BUSY_AGE or not is_cut(p):
+                continue
+            done.append((p.name, repair(p)))
+        except OSError:
+            continue
+    return done

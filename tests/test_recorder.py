@@ -171,6 +171,25 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
     assert t_kill - last <= 1.0, t_kill - last
     assert not data.endswith(b"\x89MCAP0\r\n")  # no summary: it was a crash, and still readable
 
+    # The first listing repairs it: the standard reader's default call then reads every message the crash left,
+    # and the original is kept beside it. (Aged first: a file modified in the last 10 s may still be recorded.)
+    old = time.time() - 60
+    os.utime(logs[0], (old, old))
+    out = subprocess.run([sys.executable, "-m", "gcs.cli", "logs", "--home", str(rig.home)], capture_output=True,
+                         text=True, timeout=120)
+    print(out.stderr.strip())
+    assert out.returncode == 0 and f"repaired {logs[0].name}" in out.stderr, (out.stdout, out.stderr)
+    from mcap.reader import make_reader
+
+    with open(logs[0], "rb") as fh:
+        read = list(make_reader(fh).iter_messages())
+    assert len(read) == len(msgs), (len(read), len(msgs))
+    assert (t_kill - max(m.log_time for _, _, m in read) / 1e9) <= 1.0
+    assert logs[0].with_name(logs[0].name + ".cut").read_bytes() == data
+    again = subprocess.run([sys.executable, "-m", "gcs.cli", "logs", "--home", str(rig.home)], capture_output=True,
+                           text=True, timeout=120)
+    assert "repaired" not in again.stderr  # once
+
 
 def test_onboard_log_survives_a_cut(tmp_path):
     log = OnboardLog(tmp_path, "x9", {"airframe": "quad"})
