@@ -197,6 +197,8 @@ class SimControl(BaseModel):
         None, description="(motor 1..4, share of thrust lost 0..1)")
     link_lost: bool | None = None
     battery_drain: float | None = Field(None, ge=0.0, le=200.0, description="extra current [A]")
+    flip: float | None = Field(None, ge=0.1, le=5.0, description="turn the vehicle upside down now and hold it "
+                                                                   "there this long [s] (a forced crash)")
 
 
 def key(vehicle: str, topic: str) -> str:

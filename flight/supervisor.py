@@ -13,7 +13,8 @@ Failsafes (thresholds in :class:`SupervisorParams`), most severe first:
 - battery low: failsafe-land; gcs heartbeat lost longer than ``gcs_land_after`` more: failsafe-land;
 - gcs heartbeat lost, geofence breach: failsafe-hold (a breach lands after ``fence_land_after``).
 Crash and attitude-failure detection (before the failsafes, in every flying mode): an attitude error above
-``crash_tilt_error_deg`` or a body upside down beyond ``crash_inverted_deg`` for ``crash_tilt_time``, or an
+``crash_tilt_error_deg`` or a body upside down beyond ``crash_inverted_deg`` for ``crash_tilt_time`` (net of a
+quarter of the time back within the limit: a tumble swings through it), or an
 impact (specific force above ``crash_impact_accel`` at ``crash_impact_speed`` or more, then still on the
 ground within ``crash_impact_window``), cut the motors and disarm, latched as "crash" until reset. A landing
 that makes no progress (no 5 cm of descent in ``land_progress_timeout``) or sits on the ground without
@@ -84,11 +85,13 @@ class SupervisorParams(BaseModel):
     still_rate: float = Field(0.2, ge=0.0, le=5.0, description="still below this body rate [rad/s]")
     # Crash and attitude-failure detection (docs/safety.md sets them beside PX4's and ArduPilot's).
     crash_detection: bool = Field(True, description="cut the motors and disarm on a crash (below)")
-    crash_tilt_error_deg: float = Field(60.0, ge=20.0, le=180.0,
+    crash_tilt_error_deg: float = Field(45.0, ge=20.0, le=180.0,
                                         description="thrust axis this far from the commanded one ... [deg]")
     crash_inverted_deg: float = Field(120.0, ge=90.0, le=180.0,
                                       description="... or body z this far from up (upside down) ... [deg]")
-    crash_tilt_time: float = Field(0.3, ge=0.02, le=5.0, description="... for this long: crash [s]")
+    crash_tilt_time: float = Field(0.25, ge=0.02, le=5.0,
+                                   description="... for this long, net of a quarter of the time back within the "
+                                               "limit (a tumble swings in and out): crash [s]")
     crash_impact_accel: float = Field(80.0, ge=20.0, le=1000.0,
                                       description="an impact: specific force above this ... [m/s^2]")
     crash_impact_speed: float = Field(2.0, ge=0.0, le=50.0,
@@ -173,11 +176,21 @@ class CrashDetector:
     """Attitude failure and impact detection, pure (time is an argument): the supervisor's in flight, the
     lockstep harness's to show it never trips in a documented experiment."""
 
-    _since: dict = field(default_factory=dict)
+    _bad: dict = field(default_factory=dict)
+    """key -> (time beyond the limit net of RECOVERY_WEIGHT x the time within it [s], last update t)."""
     _impact_t: float | None = None
 
-    def _held(self, key: str, cond: bool, t: float, duration: float) -> bool:
-        return held(self._since, key, cond, t, duration)
+    RECOVERY_WEIGHT = 0.25
+    """A second back within the limit takes a quarter second off the time beyond it: a tumbling vehicle, which
+    swings through the limit and back every few tenths of a second, adds up; a recovered one clears."""
+
+    def _beyond(self, key: str, cond: bool, t: float, duration: float) -> bool:
+        """True once ``cond`` has held for ``duration``, net of RECOVERY_WEIGHT of the time it did not."""
+        acc, last = self._bad.get(key, (0.0, t))
+        dt = max(0.0, t - last)
+        acc = acc + dt if cond else max(0.0, acc - self.RECOVERY_WEIGHT * dt)
+        self._bad[key] = (acc, t)
+        return cond and acc >= duration - 1e-9
 
     def update(self, t: float, p: SupervisorParams, tilt_error: float | None, tilt: float, specific_force: float,
                landing: bool, settled: bool, speed: float = 0.0) -> str | None:
@@ -187,10 +200,10 @@ class CrashDetector:
         the floor at a walking pace is no impact) [m/s]."""
         err = tilt_error
         bad = err is not None and not (err <= math.radians(p.crash_tilt_error_deg))
-        if self._held("tilt", bad, t, p.crash_tilt_time):
+        if self._beyond("tilt", bad, t, p.crash_tilt_time):
             return (f"crash: thrust axis {math.degrees(err):.0f} deg from the commanded one for "
                     f"{p.crash_tilt_time:g} s (limit {p.crash_tilt_error_deg:g} deg)")
-        if self._held("inverted", tilt > math.radians(p.crash_inverted_deg), t, p.crash_tilt_time):
+        if self._beyond("inverted", tilt > math.radians(p.crash_inverted_deg), t, p.crash_tilt_time):
             return f"crash: upside down ({math.degrees(tilt):.0f} deg from up for {p.crash_tilt_time:g} s)"
         if specific_force > p.crash_impact_accel and not landing and speed >= p.crash_impact_speed:
             self._impact_t = t

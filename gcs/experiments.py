@@ -259,6 +259,10 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
                            math.hypot(*est.v))
         if why and "crash" not in extra:
             extra["crash"], extra["crash_t"] = why, tr
+        if "flipped_t" not in extra:
+            _, qx, qy, _ = plant.q
+            if qx * qx + qy * qy > 0.5:  # the true body z axis more than 90 deg from up: the vehicle flipped
+                extra["flipped_t"] = tr
         if record is not None:
             record.append((tr, *est.v, *est.q, *gyro, *out.aero_accel, *krpm))
         # Metrics on the truth.

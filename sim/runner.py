@@ -64,6 +64,16 @@ class SimProcess:
         # Only the bus key's holders change the simulated world (wind, faults, link loss): the rest is refused.
         bus.serve(S.key(vehicle, "sim/control"), self._control, refuse=lambda _k, why: _reply(False, f"not from the gcs: {why}"))
         self._refused_reported = 0
+        self._flip: tuple[tuple[float, float, float, float], float] | None = None
+        """(attitude, until plant time) of a forced flip in progress."""
+
+    def _hold_flipped(self) -> None:
+        """sim control ``flip``: the vehicle held upside down, as if caught, until the time asked for."""
+        q, until = self._flip
+        if self.plant.t >= until:
+            self._flip = None
+            return
+        self.plant.set_state(q_wxyz=q, omega_body=(0.0, 0.0, 0.0))
 
     def _report_refused(self) -> None:
         """An event when sim control queries were refused since the last report (checked once a second)."""
@@ -111,6 +121,9 @@ class SimProcess:
                 self.fc.link_lost = req.link_lost
             if req.battery_drain is not None:
                 p.battery.drain_extra = req.battery_drain
+            if req.flip is not None:
+                qw, qx, qy, qz = p.q  # q (x) (0, 1, 0, 0): half a turn about body x
+                self._flip = ((-qx, qw, qz, -qy), now + req.flip)
         return _reply(True, "applied")
 
     # ---- the loop -------------------------------------------------------------------------------
@@ -163,6 +176,8 @@ class SimProcess:
                 for _ in range(2):
                     u, spinning = fc.motor_output(p.t)
                     self.applied = u if spinning else (0.0, 0.0, 0.0, 0.0)
+                    if self._flip is not None:
+                        self._hold_flipped()
                     p.step(u, armed=spinning)
                     out = fc.sample(p, p.t)
                     if out:  # one datagram for what is due at this step (IMU + ESC): half the syscalls

@@ -4,16 +4,34 @@ its thresholds against a fake clock; tests/test_sitl.py has it in the running sy
 
 import pytest
 
-from gcs.experiments import ExperimentSpec, run
+from flight.airframe import get_airframe
+from flight.control.params import controller_params
+from flight.traj import builtins
+from gcs.experiments import ExperimentSpec, fly, run
+from gcs.studies import TRACK
+from sim.plant import Plant, PlantConfig
+from sim.wind import WindParams
 
 
 def test_a_vehicle_held_upside_down_is_detected_within_half_a_second():
     r = run(ExperimentSpec(name="hover", duration=4.0, gust=0.0, flip_at=1.0))
     assert "crash" in r.extra, r.extra
-    assert 0.3 <= r.extra["crash_t"] - 1.0 <= 0.5, r.extra  # 0.3 s of persistence, then the next tick
+    assert 0.25 <= r.extra["crash_t"] - 1.0 <= 0.5, r.extra  # 0.25 s of persistence, then the next tick
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("spec", [
+    dict(name="circle", accel_g=3.0, radius=2.5, laps=3, motor_loss=(2, 1.0, 3.0)),
+    dict(name="hover", duration=6.0, gust=0.0, motor_loss=(1, 1.0, 1.0), airframe="quad"),
+], ids=["3g-circle-motor-2-lost", "quad-hover-motor-1-lost"])
+def test_a_motor_fault_that_flips_the_vehicle_is_detected_within_half_a_second(spec):
+    r = run(ExperimentSpec(**spec))
+    flipped, found = r.extra.get("flipped_t"), r.extra.get("crash_t")
+    print(f"{spec['name']}: motor {spec['motor_loss'][0]} lost at {spec['motor_loss'][2]:g} s, flipped (true tilt "
+          f"> 90 deg) at {flipped}, crash detected at {found}: {r.extra.get('crash')}")
+    assert flipped is not None and found is not None and found - flipped <= 0.5, r.extra
+
+
+@pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize("spec", [
     dict(name="circle", accel_g=3.0, radius=2.5, laps=3),
     dict(name="gust", gust=5.0),
@@ -23,3 +41,23 @@ def test_no_false_positive_in_the_documented_experiments(spec, seed):
     r = run(ExperimentSpec(seed=seed, **spec))
     assert "crash" not in r.extra, r.extra
     assert r.rms_position_error < 0.10  # and it flew the experiment as documented
+
+
+@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("speed", [8.0, 10.0])
+def test_no_false_positive_on_the_hall_racetrack(speed, seed):
+    """The efficiency study's racetrack in the thesis's hall at 8 and 10 m/s (its fastest tracked speed). At
+    10 m/s one seed of ten departs (a real tumble, issue 16's transition band): there the detector must trip,
+    on a vehicle that truly flipped; everywhere else it must stay silent."""
+    tr = builtins.racetrack(speed=speed, **TRACK)
+    m = tr.metadata
+    t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
+    plant = Plant(get_airframe("xwing-naca0015"), PlantConfig(seed=seed, wind=WindParams(), ground=False))
+    r = fly(plant, tr, controller_params(variant="indi"), (t_ramp, tr.duration - t_ramp), "the lap",
+            ExperimentSpec(name="racetrack", seed=seed))
+    if r.max_position_error < 0.3:  # tracked
+        assert "crash" not in r.extra and "flipped_t" not in r.extra, r.extra
+    else:  # departed: a true crash, caught within 0.5 s of the flip
+        print(f"{speed:g} m/s seed {seed}: departed {r.max_position_error:.2f} m; flipped at "
+              f"{r.extra.get('flipped_t')}, detected at {r.extra.get('crash_t')}")
+        assert "crash" in r.extra and r.extra["crash_t"] - r.extra["flipped_t"] <= 0.5, r.extra

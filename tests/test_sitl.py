@@ -42,8 +42,8 @@ class Rig:
         key_file = Path(self.key_dir.name) / "bus.key"
         ensure_key(key_file)
         key = ["--bus-key-file", str(key_file)]
-        self.sim = subprocess.Popen([*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}",
-                                     *key, *sim_args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.sim_argv = [*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}", *key, *sim_args]
+        self.sim = subprocess.Popen(self.sim_argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.fl = subprocess.Popen([*py, "flight", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_fl}",
                                     "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *key, *flight_args],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -79,6 +79,12 @@ class Rig:
         r = self.bus.query("xwing/x1/sim/control", json.dumps(kw).encode(), timeout=5.0)
         assert r, f"no reply to sim/control {kw}"
         return json.loads(r[0])
+
+    def restart_sim(self):
+        """kill -9 the sim and start a new one on the same ports: a fresh plant, on the ground, FC disarmed."""
+        self.sim.kill()
+        self.sim.communicate(timeout=10)
+        self.sim = subprocess.Popen(self.sim_argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def last(self, kind):
         return self.log[kind][-1][1] if self.log[kind] else None
@@ -483,3 +489,59 @@ def test_unsigned_mavlink_to_either_end_is_not_acted_on(tmp_path):
     finally:
         s.close()
         r.close()
+
+
+def _upside_down(q) -> bool:
+    w, x, y, z = q
+    return 1.0 - 2.0 * (x * x + y * y) < -0.5  # the body z axis more than 120 deg from up
+
+
+def test_a_vehicle_flipped_in_flight_stops_its_motors_within_half_a_second(rig, record_property):
+    rig.airborne()
+    i0 = len(rig.log["truth"])
+    assert rig.sim_control(flip=1.0)["accepted"]
+    assert rig.wait(lambda: any(_upside_down(m["q_wxyz"]) for _, m in rig.log["truth"][i0:]), 2.0)
+    t_flip = next(m["t"] for _, m in rig.log["truth"][i0:] if _upside_down(m["q_wxyz"]))
+    i_flip = next(i for i in range(i0, len(rig.log["truth"])) if rig.log["truth"][i][1]["t"] >= t_flip)
+    assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i_flip) is not None, 3.0), rig.last("status")
+    zero_s = _sim_time_of_zero_motors(rig, i_flip) - t_flip
+    assert rig.wait(lambda: rig.mode() in ("disarmed", "killed"), 2.0), rig.last("status")
+    crash = [e["text"] for _, e in rig.log["events"] if "crash" in e["text"]]
+    print(f"flipped at plant t {t_flip:.2f} s: motors zero {1000 * zero_s:.0f} ms later; mode {rig.mode()}; {crash}")
+    record_property("flip_to_zero_s", zero_s)
+    assert zero_s <= 0.5 and crash, (zero_s, crash)
+    # And they stay so: nothing spins them up again while it lies there.
+    time.sleep(1.0)
+    assert all(m["motor_command"] == [0.0, 0.0, 0.0, 0.0] for _, m in rig.log["truth"][-50:])
+
+
+def test_a_flight_process_kept_across_a_sim_restart_never_spins_on_the_ground(rig, record_property):
+    """Hovering, the sim dies and a new one starts (on the ground, FC disarmed): the kept flight process must not
+    spin the motors of the vehicle sitting on the ground, and a new takeoff either lifts it or is refused:
+    never a takeoff reported that did not happen."""
+    rig.airborne()
+    rig.restart_sim()
+    t_restart = time.monotonic()
+    assert rig.wait(lambda: rig.log["truth"] and rig.log["truth"][-1][0] > t_restart + 0.5, 20.0), "no truth"
+    assert rig.wait(lambda: rig.mode() in ("disarmed", "killed"), 10.0), rig.last("status")
+    i_new = next(i for i, (w, _) in enumerate(rig.log["truth"]) if w > t_restart)
+    time.sleep(3.0)
+    spun = [m["motor_command"] for _, m in rig.log["truth"][i_new:] if any(u > 0 for u in m["motor_command"])]
+    modes = [s["mode"] for w, s in rig.log["status"] if w > t_restart]
+    print(f"after the sim restart: modes {sorted(set(modes))}, {len(spun)} truth samples with a motor spinning")
+    assert spun == [], spun[:5]
+    if rig.mode() == "killed" or rig.last("status")["latched"]:  # the operator acknowledges the lost link
+        assert rig.cmd("reset")["accepted"], rig.last("status")
+    # A new flight from the ground: it takes off for real, or it is refused; never 'hold' on the ground.
+    ready = rig.ready()
+    print(f"ready for a new flight: {bool(ready)}; {rig.last('status')['arming_failures']}")
+    assert ready, rig.last("status")
+    if ready:
+        arm = rig.cmd("arm")
+        take = rig.cmd("takeoff") if arm["accepted"] else arm
+        print(f"new takeoff: arm {arm['reason']!r}, takeoff {take['reason']!r}")
+        if take["accepted"]:
+            assert rig.wait(lambda: rig.mode() == "hold", 15.0), rig.last("status")
+            z = rig.log["truth"][-1][1]["position"][2]
+            record_property("height_after_new_takeoff", z)
+            assert z >= 1.0, f"'hold' reported at {z:.2f} m"

@@ -192,24 +192,45 @@ def test_a_landing_lands_on_when_the_gcs_link_is_lost():
     assert sup.mode == Mode.FAILSAFE_LAND
 
 
-def test_attitude_error_beyond_60_deg_for_0_3_s_is_a_crash_that_disarms_and_latches():
+def test_attitude_error_beyond_45_deg_for_a_quarter_second_is_a_crash_that_disarms_and_latches():
     sup = Supervisor()
     t = airborne(sup)
-    # 50 deg of error (a hard manoeuvre) for a second: no crash.
-    assert run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=math.radians(50)), 1.0) == math.inf
+    # 40 deg of error (twice the worst of the documented experiments) for a second: no crash.
+    assert run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=math.radians(40)), 1.0) == math.inf
     took = run_until(sup, t + 1.0, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=math.radians(70)), 2.0)
-    assert took == pytest.approx(0.3, abs=0.005) and sup.mode == Mode.DISARMED and "crash" in sup.latched
+    assert took == pytest.approx(0.25, abs=0.005) and sup.mode == Mode.DISARMED and "crash" in sup.latched
     assert any("crash: thrust axis 70 deg" in e[2] for e in sup.events)
     # Latched through a disarm; only reset clears it.
     assert "crash" in sup.arming_failures(t + 5, inputs(t + 5))[0]
     assert sup.command(t + 5, "reset", inputs(t + 5)).accepted and not sup.arming_failures(t + 5, inputs(t + 5))
 
 
+def test_a_tumble_that_swings_through_the_limit_adds_up_and_a_recovery_clears():
+    def err(period_bad: float, period_good: float):
+        def f(s, t0):
+            phase = (s - t0) % (period_bad + period_good)
+            return math.radians(90 if phase < period_bad else 20)
+        return f
+
+    # 0.15 s beyond, 0.15 s within, over and over (a tumbling vehicle): 0.1125 s net after the first swing, the
+    # 0.25 s reached 0.1375 s into the second, at 0.4375 s.
+    sup = Supervisor()
+    t = airborne(sup)
+    f = err(0.15, 0.15)
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=f(s, t)), 2.0)
+    assert took == pytest.approx(0.4375, abs=0.005) and "crash" in sup.latched
+    # 0.2 s beyond (a hard gust), then a second within, then 0.2 s beyond again: recovered, no crash.
+    sup = Supervisor()
+    t = airborne(sup)
+    f = err(0.2, 1.0)
+    assert run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt_error=f(s, t)), 2.4) == math.inf
+
+
 def test_upside_down_is_a_crash_even_where_the_controller_asks_for_it():
     sup = Supervisor()
     t = airborne(sup)
     took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 1.5), tilt=math.radians(150), tilt_error=0.0), 2.0)
-    assert took == pytest.approx(0.3, abs=0.005) and sup.mode == Mode.DISARMED
+    assert took == pytest.approx(0.25, abs=0.005) and sup.mode == Mode.DISARMED
     # Wing-borne flight (thrust axis 88 deg from vertical, on command) is not a crash.
     sup = Supervisor()
     t = airborne(sup)
