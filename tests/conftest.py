@@ -1,6 +1,36 @@
+import atexit
+import os
+import subprocess
+import sys
+
 import pytest
 
 from flight.airframe import get_airframe
+
+
+def pytest_addoption(parser):
+    parser.addoption("--slow-host", action="store_true",
+                     help="a machine 2-4x slower: pin this run and every process it starts to CPU 0, beside a "
+                          "busy loop pinned there for the whole run (what ../shared/tools/slow-smoke does)")
+
+
+def pytest_configure(config):
+    if not config.getoption("--slow-host"):
+        return
+    os.sched_setaffinity(0, {0})  # inherited by every process the tests start
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    os.sched_setaffinity(hog.pid, {0})
+    atexit.register(hog.kill)
+    config.stash[_HOG] = hog
+
+
+def pytest_report_header(config):
+    if config.getoption("--slow-host"):
+        return "slow host: every process on CPU 0, beside a busy loop"
+    return None
+
+
+_HOG = pytest.StashKey[subprocess.Popen]()
 
 
 @pytest.fixture(scope="session")

@@ -545,3 +545,52 @@ def test_a_flight_process_kept_across_a_sim_restart_never_spins_on_the_ground(ri
             z = rig.log["truth"][-1][1]["position"][2]
             record_property("height_after_new_takeoff", z)
             assert z >= 1.0, f"'hold' reported at {z:.2f} m"
+
+
+def test_cpu_starvation_holds_or_lands_never_departs(rig, record_property):
+    """Two busy loops pinned to the core the sim and the flight process are pinned to, for 60 s of flight
+    (hover, then 1 g circles): at every moment the vehicle either tracks within 20 cm, or holds or lands; it
+    never leaves its reference with the motors at a bound."""
+    rig.airborne()
+    pids = [rig.sim.pid, rig.fl.pid]
+    before = {pid: os.sched_getaffinity(pid) for pid in pids}
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        for pid in (*pids, *(h.pid for h in hogs)):
+            os.sched_setaffinity(pid, {0})
+        i_state, i_tel = len(rig.log["state"]), len(rig.log["telemetry"])
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60.0:
+            if rig.mode() == "hold":
+                p = rig.last("state")["position"]
+                circle = builtins.circle(accel_g=1.0, radius=1.0, laps=2, altitude=p[2], center=(p[0] - 1.0, p[1]))
+                if rig.cmd("load", trajectory=circle.to_dict())["accepted"]:
+                    rig.cmd("start")
+            elif rig.mode() not in ("tracking",):
+                break  # landing or landed: a legitimate answer to starvation
+            time.sleep(1.0)
+    finally:
+        for h in hogs:
+            h.kill()
+        for pid, cpus in before.items():
+            try:
+                os.sched_setaffinity(pid, cpus)
+            except OSError:
+                pass
+    states = [s for _, s in rig.log["state"][i_state:]]
+    tel = [m for _, m in rig.log["telemetry"][i_tel:]]
+    tracking = [s["position_error"] for s in states if s["mode"] == "tracking"]
+    worst = max([s["position_error"] for s in states], default=0.0)
+    # A departure: far from the reference while a motor sits at a bound (a limit cycle or a tumble).
+    sat = [m for m in tel if any(m["saturated"])]
+    modes = sorted({s["mode"] for s in states})
+    st = rig.last("status")
+    print(f"60 s with two busy loops on the vehicle's core: modes {modes}, tracking error max "
+          f"{max(tracking, default=0):.3f} m over {len(tracking)} states, worst error {worst:.3f} m, "
+          f"{len(sat)} of {len(tel)} telemetry samples saturated; tick overruns {st['tick_overruns']}, "
+          f"worst tick {st['tick_worst_ms']:.1f} ms, IMU backlog {st['imu_backlog']}; "
+          f"events {[e['text'] for _, e in rig.log['events']][-4:]}")
+    record_property("starved_tracking_max_m", max(tracking, default=0.0))
+    assert all(e <= 0.20 for e in tracking), max(tracking)
+    assert worst <= 0.5 or rig.mode() in ("landing", "failsafe-land", "disarmed"), (worst, rig.mode())
+    assert len(sat) <= 0.05 * max(1, len(tel)), (len(sat), len(tel))
