@@ -298,6 +298,10 @@ class FlightProcess:
             elif mode in (Mode.DISARMED, Mode.KILLED):
                 self.onboard.close()
         p = tuple(self.est.p)
+        if not all(math.isfinite(c) for c in p):
+            # A lost estimate: every reference below is built around the origin (finite, meaningless); the
+            # supervisor's estimate failsafe flies the blind descent on the IMU attitude, not this position.
+            p = (0.0, 0.0, 0.0)
         w, x, y, z = self.est.q
         yaw_deg = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # keep the heading
         if not math.isfinite(yaw_deg):
@@ -322,8 +326,7 @@ class FlightProcess:
             ground = min(ground, p[2] - 0.06)
             build = lambda: builtins.land(position=p, ground=ground, speed=0.4, yaw_deg=yaw_deg,  # noqa: E731
                                           velocity=v0, acceleration=a0, decel=HOLD_DECEL)
-            fallback = builtins.Descent(p, ground, 0.3, yaw_deg) if math.isfinite(p[2]) else builtins.Still(
-                (0.0, 0.0, 0.0))
+            fallback = builtins.Descent(p, ground, 0.3, yaw_deg)
         # The reference runs on the FC's clock (the vehicle's physical time): a host that falls behind
         # real time (a busy simulator) then delays the reference with it instead of leaving it behind.
         if mode == Mode.TRACKING:
