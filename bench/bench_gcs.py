@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import httpx  # noqa: E402
 import websockets  # noqa: E402
-from gcs_rig import GcsRig  # noqa: E402
+from gcs_rig import GcsRig, ws_auth  # noqa: E402
 
 from flight.bus import Bus  # noqa: E402
 
@@ -45,11 +45,11 @@ def pct(values: list[float], q: float) -> float:
 
 
 async def viewers(rig: GcsRig, n: int, seconds: float) -> list[list[float]]:
-    url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?token={rig.viewer}&rate=50"
+    url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?rate=50"
 
     async def one() -> list[float]:
         ages = []
-        async with websockets.connect(url, origin=rig.url, max_queue=None) as ws:
+        async with websockets.connect(url, origin=rig.url, max_queue=None, **ws_auth(rig.viewer)) as ws:
             end = time.monotonic() + seconds
             while time.monotonic() < end:
                 msg = await asyncio.wait_for(ws.recv(), 5)

@@ -8,7 +8,9 @@
 
 Tokens come from the environment (``XWING_TOKEN``, ``XWING_VIEWER_TOKEN``) or from ``tokens.json`` in the
 gcs home directory, generated at first start with 0600 permissions. Tokens are compared in constant time
-and never logged.
+and never logged. HTTP requests send one in a header (``Authorization: Bearer T`` or ``X-Xwing-Token: T``); a
+browser's WebSocket cannot set headers, so it offers the subprotocols ``xwing`` and ``xwing-token.T`` (the
+gcs accepts with ``xwing``). A token is therefore made of characters a subprotocol may hold (:data:`TOKEN_RE`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import hmac
 import json
 import os
+import re
 import secrets
 import threading
 import time
@@ -23,6 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 OPERATOR, VIEWER = "operator", "viewer"
+TOKEN_RE = re.compile(r"[A-Za-z0-9._~-]{16,}")
+"""What a token may be: at least 16 characters, each valid in a header and in a WebSocket subprotocol."""
+WS_PROTOCOL = "xwing"
+"""The subprotocol the gcs accepts a console's WebSocket with (the page offers it beside its token)."""
+WS_TOKEN_PREFIX = "xwing-token."
+"""An offered subprotocol ``xwing-token.TOKEN`` carries the token of a browser's WebSocket."""
 
 
 class TokenFileError(RuntimeError):
@@ -45,7 +54,8 @@ class Tokens:
 
 
 def load_tokens(home: Path) -> Tokens:
-    """Tokens from the environment, else from ``home/tokens.json`` (created 0600 when missing)."""
+    """Tokens from the environment, else from ``home/tokens.json`` (created 0600 when missing); TokenFileError
+    when a token does not match :data:`TOKEN_RE` (the message names the token and where it came from)."""
     env_op, env_view = os.environ.get("XWING_TOKEN"), os.environ.get("XWING_VIEWER_TOKEN")
     path = Path(home) / "tokens.json"
     stored: dict = {}
@@ -57,6 +67,8 @@ def load_tokens(home: Path) -> Tokens:
             stored = json.loads(path.read_text())
         except ValueError as err:
             raise TokenFileError(f"{path}: not valid JSON ({err})") from None
+        if not isinstance(stored, dict):
+            raise TokenFileError(f"{path}: expected an object with 'operator' and 'viewer' tokens")
     if not (env_op and env_view) and not {"operator", "viewer"} <= set(stored):
         stored = {"operator": stored.get("operator") or secrets.token_urlsafe(24),
                   "viewer": stored.get("viewer") or secrets.token_urlsafe(24)}
@@ -66,9 +78,13 @@ def load_tokens(home: Path) -> Tokens:
             json.dump(stored, fh)
         os.chmod(path, 0o600)
     op, view = env_op or stored["operator"], env_view or stored["viewer"]
-    for name, tok in (("operator", op), ("viewer", view)):
-        if len(tok) < 16:
-            raise TokenFileError(f"the {name} token must be at least 16 characters")
+    sources = (("operator", op, env_op and "XWING_TOKEN"), ("viewer", view, env_view and "XWING_VIEWER_TOKEN"))
+    for name, tok, env in sources:
+        if not isinstance(tok, str) or not TOKEN_RE.fullmatch(tok):
+            size = f"{len(tok)} characters" if isinstance(tok, str) else f"a {type(tok).__name__}"
+            raise TokenFileError(f"the {name} token (from {env or path}) must be at least 16 characters of "
+                                 f"A-Z a-z 0-9 . _ ~ - (it travels in headers and WebSocket subprotocols); "
+                                 f"got {size}")
     if op == view:
         raise TokenFileError("the operator and viewer tokens must differ")
     return Tokens(op, view)

@@ -496,6 +496,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--no-3d", action="store_true", help="no viser 3D view")
         sp.add_argument("--no-browser", action="store_true", help="do not open a browser")
         sp.add_argument("--origin", action="append", metavar="URL", help="another allowed browser origin")
+        sp.add_argument("--allowed-host", action="append", metavar="NAME",
+                        help="another Host name the gcs answers to, e.g. the name or LAN address browsers use with "
+                             "--host 0.0.0.0 (repeatable; always: 127.0.0.1, localhost, [::1], the bind address and "
+                             "the hosts of --origin)")
+        sp.add_argument("--plan-budget", type=float, metavar="SECONDS",
+                        help="planning time budget: a plan taking longer is refused (default 10)")
         sp.add_argument("--bus-key-file", metavar="FILE",
                         help="the bus key that seals commands (default HOME/bus.key, created 0600 at first start; "
                              "copy it to each real vehicle: docs/security.md)")
@@ -668,9 +674,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     kw: dict = {"host": args.host, "port": args.port, "vehicles": args.vehicles, "airframe": args.airframe,
                 "controller": args.controller, "zenoh_mode": args.zenoh_mode or "peer", "scene": not args.no_3d,
                 "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
-                "origins": args.origin or [], "insecure_bus": args.insecure_bus}
+                "origins": args.origin or [], "allowed_hosts": args.allowed_host or [],
+                "insecure_bus": args.insecure_bus}
     if args.bus_key_file:
         kw["bus_key_file"] = args.bus_key_file
+    if args.plan_budget is not None:
+        kw["plan_budget"] = args.plan_budget
     if args.vehicles:
         _airframe(args.airframe)
     if args.geofence:

@@ -2,35 +2,42 @@
 
 Routes are thin: they check who is asking (gcs/auth.py), validate the body (pydantic), and hand over to the
 fleet (Zenoh), the launcher (local processes), the planning service (gcs/mission.py) or the scene. Anything
-that would reach a vehicle is validated first, so a refused request sends nothing.
+that would reach a vehicle is validated first, so a refused request sends nothing. In front of the routes
+(gcs/guards.py): the Host allow-list, the refusal of query-string tokens, the anonymous planning rate limit
+and the body size limits. A 422 echoes at most a short excerpt of the input.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
+import re
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Body, Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Body, Depends, FastAPI, HTTPException, Query, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from flight import schemas as S
-from flight.airframe import AIRFRAME_DIR, get_airframe
+from flight.airframe import get_airframe
 from flight.control.params import ControllerParams, ControllerParamsError, controller_params
 from flight.supervisor import SupervisorParams
-from flight.traj.trajectory import Trajectory, TrajectoryFormatError
-from gcs import mission, replay
+from gcs import guards, mission, replay
 from gcs.analyze import LogError
-from gcs.auth import OPERATOR, VIEWER, ControlLeases, Tokens
+from gcs.auth import OPERATOR, VIEWER, WS_PROTOCOL, WS_TOKEN_PREFIX, ControlLeases, Tokens
 from gcs.fleet import CommandTimeout, Fleet
 from gcs.launcher import Launcher, VehicleSpec
+from gcs.plan_workers import PlanCrashed, PlanRefused, PlanWorkers
+from gcs.viser_proxy import COOKIE as VISER_COOKIE
+from gcs.viser_proxy import ViserSessions
 
 
 def _web_dir() -> Path:
@@ -45,6 +52,17 @@ def _web_dir() -> Path:
 WEB_DIR = _web_dir()
 VERBS = ("arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "start")
 STREAM_KINDS = ("state", "telemetry", "status", "events")
+BODY_MAX = 2 * 2**20
+"""Largest request body [bytes]: a plan request with the largest waypoint file (mission.MAX_TEXT characters, up
+to 4 bytes each in UTF-8) fits."""
+UPLOAD_BODY_MAX = 10 * 2**20
+"""Largest body of an operator's trajectory upload [bytes]: a planned trajectory of mission.UPLOAD_SEGMENTS_MAX
+segments at about 440 bytes each."""
+PLAN_RATE = 5.0
+"""POST /api/plan without the operator token: requests per second per client address (bursts of as many)."""
+EXCERPT = 200
+"""A 422 echoes at most this many characters of the input."""
+_UPLOAD_PATH = re.compile(r"/api/vehicles/[^/]+/trajectory")
 
 
 @dataclass
@@ -57,6 +75,12 @@ class Gcs:
     scene: Any = None
     """gcs.scene.Scene, or None when the 3D view is off."""
     allowed_origins: set[str] = field(default_factory=set)
+    allowed_hosts: set[str] = field(default_factory=lambda: set(guards.LOOPBACK_HOSTS))
+    """Host names the gcs answers to (gcs/guards.py allowed_hosts); any other Host header is refused."""
+    viser_sessions: ViserSessions = field(default_factory=ViserSessions)
+    """The session cookies of the 3D view (POST /api/viser/session issues them, the /viser proxy checks them)."""
+    planner: PlanWorkers = field(default_factory=PlanWorkers)
+    """The planning processes (each plan with its time budget; gcs/plan_workers.py), started on first use."""
     leases: ControlLeases = field(default_factory=ControlLeases)
     trajectories: dict[str, dict] = field(default_factory=dict)
     """Per vehicle: the last plan response uploaded (trajectory, report, preview)."""
@@ -87,10 +111,11 @@ class ParamsRequest(_Body):
 
 
 class SourceRequest(_Body):
-    airframe: str | None = Field(None, description="simulated airframe to switch to")
+    airframe: mission.AirframeName | None = Field(None, description="simulated airframe to switch to, by name")
     controller: Literal["indi", "ndi", "indi-noaero", "ndi-aero"] | None = None
-    fc: str | None = Field(None, description="real FC link for flight: udp:HOST:PORT or serial:DEVICE:BAUD; "
-                                             "null with 'simulated': true goes back to the simulator")
+    fc: str | None = Field(None, max_length=255,
+                           description="real FC link for flight: udp:HOST:PORT or serial:DEVICE:BAUD; "
+                                       "null with 'simulated': true goes back to the simulator")
     simulated: bool | None = None
 
 
@@ -105,17 +130,103 @@ class ReplayControl(_Body):
 
 
 class UploadRequest(mission.PlanRequest):
-    """A plan request, or ``trajectory``: an already planned trajectory JSON (``xwing plan -o``)."""
+    """A plan request, or ``trajectory``: an already planned trajectory JSON (``xwing plan -o``).
 
-    trajectory: dict | None = None
+    The vehicle's airframe and geofence always apply: ``airframe`` and ``geofence``, when given, must be the
+    vehicle's (a request cannot widen the fence or check against a lighter airframe)."""
+
+    trajectory: dict | None = Field(None, description=f"a planned trajectory; at most "
+                                                      f"{mission.UPLOAD_SEGMENTS_MAX} segments")
 
 
 # ---- helpers ---------------------------------------------------------------------------------------
-def _token(request: Request) -> str | None:
-    auth = request.headers.get("authorization", "")
+def _header_token(authorization: str | None, x_token: str | None) -> str | None:
+    """The token of ``Authorization: Bearer T`` or else of ``X-Xwing-Token: T``; never from the query string."""
+    auth = authorization or ""
     if auth.lower().startswith("bearer "):
         return auth[7:].strip()
-    return request.headers.get("x-xwing-token") or request.query_params.get("token")
+    return x_token or None
+
+
+def _token(request: Request) -> str | None:
+    return _header_token(request.headers.get("authorization"), request.headers.get("x-xwing-token"))
+
+
+def _ws_token(ws: WebSocket) -> str | None:
+    """A WebSocket's token: an offered subprotocol ``xwing-token.T`` (browsers), else the Authorization or
+    X-Xwing-Token header (scripts)."""
+    for proto in ws.scope.get("subprotocols") or ():
+        if proto.startswith(WS_TOKEN_PREFIX):
+            return proto[len(WS_TOKEN_PREFIX):]
+    return _header_token(ws.headers.get("authorization"), ws.headers.get("x-xwing-token"))
+
+
+def _ws_subprotocol(ws: WebSocket) -> str | None:
+    """The subprotocol to accept with: ``xwing`` when offered (never the token's)."""
+    return WS_PROTOCOL if WS_PROTOCOL in (ws.scope.get("subprotocols") or ()) else None
+
+
+def _excerpt(text: str, n: int = EXCERPT) -> str:
+    """At most ``n`` characters of ``text`` (the cut marked with an ellipsis)."""
+    return text if len(text) <= n else text[:n - 1] + "\u2026"
+
+
+def _short_input(value: Any) -> Any:
+    """A 422's ``input``: the value when its JSON is short, else the first :data:`EXCERPT` characters of it."""
+    try:
+        text = value if isinstance(value, str) else json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError):
+        text = repr(value)
+    else:
+        if len(text) <= EXCERPT:
+            return value
+    return _excerpt(text)
+
+
+def _json_safe(value: Any) -> bool:
+    try:
+        json.dumps(value, allow_nan=False)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+async def validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 shape (``detail``: [{loc, msg, type, input, ctx}]) with ``input`` cut to a short excerpt
+    and ``ctx`` only when it is plain JSON: a 10 MB field never comes back whole."""
+    out = []
+    for e in exc.errors()[:20]:
+        item = {"loc": list(e.get("loc", ())), "msg": _excerpt(str(e.get("msg", "")), 500),
+                "type": e.get("type", "value_error")}
+        if "input" in e:
+            item["input"] = _short_input(e["input"])
+        ctx = e.get("ctx")
+        if ctx is not None and _json_safe(ctx) and len(json.dumps(ctx)) <= EXCERPT:
+            item["ctx"] = ctx
+        out.append(item)
+    return JSONResponse({"detail": out}, status_code=422)
+
+
+def _refuse(err: Exception) -> HTTPException:
+    """A 422 for a planning or format error; its message is at most 2000 characters."""
+    return HTTPException(422, detail=_excerpt(str(err), 2000))
+
+
+def _planned(gcs: Gcs, task: str, payload: dict, operator: bool, as_json: bool = False) -> dict | bytes:
+    """The plan response from a planning worker (``as_json``: its JSON, serialised there); HTTPException for
+    bad input, cost and busy planners (what needs no parsing is checked here first: an oversized request never
+    waits for a worker)."""
+    try:
+        if task == "plan":
+            mission.precheck(payload["request"])
+        return gcs.planner.run(task, payload, operator, as_json)
+    except mission.MissionError as err:
+        raise _refuse(err) from None
+    except PlanRefused as err:
+        headers = {"Retry-After": str(err.retry_after)} if err.retry_after else None
+        raise HTTPException(err.status, detail=err.detail, headers=headers) from None
+    except PlanCrashed as err:
+        raise HTTPException(500, detail=f"planner error: {_excerpt(str(err), 300)}") from None
 
 
 def _console(request: Request) -> str:
@@ -153,15 +264,36 @@ def require_operator(request: Request) -> str:
 Operator = Annotated[str, Depends(require_operator)]
 
 
+def _is_operator(gcs: Gcs, scope: dict) -> bool:
+    token = _header_token(guards.header(scope, b"authorization"), guards.header(scope, b"x-xwing-token"))
+    return gcs.tokens.role(token) == OPERATOR
+
+
+def _body_limit(gcs: Gcs, scope: dict) -> int | None:
+    """The trajectory upload's larger body limit, for the operator only (others get the default)."""
+    if scope.get("method") == "POST" and _UPLOAD_PATH.fullmatch(scope["path"]) and _is_operator(gcs, scope):
+        return UPLOAD_BODY_MAX
+    return None
+
+
 def create_app(gcs: Gcs) -> FastAPI:
     app = FastAPI(title="xwing ground server", version="0.1.0",
                   description="Vehicles, commands, trajectory planning and validation, sim controls, logs. "
-                              "Every state-changing route needs the operator token (Authorization: Bearer ...); "
-                              "reads are open; the live streams need a viewer or operator token.")
+                              "Every state-changing route needs the operator token in a header (Authorization: "
+                              "Bearer ..., or X-Xwing-Token); reads are open; the live streams need a viewer or "
+                              "operator token (WebSocket: the subprotocol xwing-token.TOKEN or the header).")
     app.state.gcs = gcs
+    app.add_exception_handler(RequestValidationError, validation_error)
+    # Added innermost first: a request meets the Host check, CORS, the query-token refusal, the rate limit
+    # and the body limit, in this order, before any route.
+    app.add_middleware(guards.BodyLimit, limit=BODY_MAX, routes=lambda scope: _body_limit(gcs, scope))
+    app.add_middleware(guards.PlanRateLimit, exempt=lambda scope: _is_operator(gcs, scope), rate=PLAN_RATE,
+                       burst=PLAN_RATE)
+    app.add_middleware(guards.QueryTokenRefusal)
     app.add_middleware(CORSMiddleware, allow_origins=sorted(gcs.allowed_origins), allow_credentials=False,
                        allow_methods=["GET", "POST", "DELETE"], allow_headers=["Authorization", "Content-Type",
                                                                                "X-Xwing-Console", "X-Xwing-Token"])
+    app.add_middleware(guards.HostAllowList, hosts=gcs.allowed_hosts)
 
     def role(request: Request) -> str | None:
         return gcs.tokens.role(_token(request))
@@ -169,7 +301,8 @@ def create_app(gcs: Gcs) -> FastAPI:
     def vehicle(vid: str):
         v = gcs.fleet.get(vid)
         if v is None:
-            raise HTTPException(404, detail=f"no vehicle '{vid}' (known: {', '.join(gcs.fleet.ids()) or 'none'})")
+            raise HTTPException(404, detail=f"no vehicle '{_excerpt(vid, 64)}' "
+                                            f"(known: {', '.join(gcs.fleet.ids()) or 'none'})")
         return v
 
     def control(vid: str, console: str, takeover: bool = False) -> None:
@@ -197,7 +330,8 @@ def create_app(gcs: Gcs) -> FastAPI:
 
     # ---- read-only --------------------------------------------------------------------------------
     @app.get("/api/health", tags=["server"])
-    def health():
+    async def health():
+        """Uptime and vehicles; answered on the event loop itself (no thread), so it shows the loop's health."""
         return {"ok": True, "uptime": round(time.time() - gcs.started, 1), "vehicles": gcs.fleet.ids(),
                 "bus": gcs.fleet.bus_counts()}
 
@@ -233,9 +367,10 @@ def create_app(gcs: Gcs) -> FastAPI:
 
     @app.get("/api/airframes", tags=["planning"])
     def airframes():
+        """The airframes a request may name (``airframe`` fields accept only these names)."""
         out = []
-        for p in sorted(AIRFRAME_DIR.glob("*.toml")):
-            af = get_airframe(p.stem)
+        for name in mission.AIRFRAMES:
+            af = get_airframe(name)
             out.append({"name": af.name, "description": af.params.description, "mass": af.mass,
                         "cells": af.params.battery.cells,
                         "max_thrust_per_motor": af.thrust_map.max_thrust(af.params.rotor.v_ref)})
@@ -264,13 +399,15 @@ def create_app(gcs: Gcs) -> FastAPI:
 
     # ---- planning (pure: nothing reaches a vehicle) ----------------------------------------------------
     @app.post("/api/plan", tags=["planning"])
-    def plan(req: mission.PlanRequest):
-        """Plan a trajectory and check it against the airframe: the feasibility report and preview samples."""
-        try:
-            traj, report, _ = mission.build(req)
-        except mission.MissionError as err:
-            raise HTTPException(422, detail=str(err)) from None
-        return mission.plan_response(traj, report, req.preview_samples)
+    def plan(req: mission.PlanRequest, request: Request):
+        """Plan a trajectory and check it against the airframe: the feasibility report and preview samples.
+
+        Open to anyone (it changes nothing), within limits: at most mission.MAX_WAYPOINTS waypoints and
+        mission.PLAN_SEGMENTS_MAX segments (422), the planning time budget (422), a body of at most 2 MiB
+        (413); without the operator token 5 requests per second per client and one plan at a time (429).
+        Planned in a worker process: the event loop never waits on it, nor shares its interpreter."""
+        body = _planned(gcs, "plan", {"request": req}, role(request) == OPERATOR, as_json=True)
+        return Response(body, media_type="application/json")
 
     # ---- commands ------------------------------------------------------------------------------------
     @app.post("/api/vehicles/{vid}/control", tags=["control"])
@@ -300,29 +437,34 @@ def create_app(gcs: Gcs) -> FastAPI:
     def upload(vid: str, console: Operator, req: UploadRequest):
         """Plan (or take a planned trajectory), validate against the vehicle's airframe and geofence, load it.
 
-        Infeasible: 422 with every violation, nothing sent."""
+        Infeasible: 422 with every violation, nothing sent. The vehicle's airframe and geofence always apply: a
+        request naming another airframe or geofence gets 422 naming both."""
         v = vehicle(vid)
-        airframe = req.airframe or (v.status or {}).get("airframe") or "xwing-naca0015"
         spec = gcs.launcher.spec(vid) if gcs.launcher else None
-        fence = spec.geofence if spec else None
-        try:
-            if req.trajectory is not None:
-                if req.builtin or req.waypoints or req.text:
-                    raise mission.MissionError("give a trajectory or a plan request, not both")
-                traj = Trajectory.from_dict(req.trajectory, "trajectory")
-                if req.start_at is not None:
-                    traj = mission.translated(traj, req.start_at)
-                report = mission.check(traj, req, airframe, fence)
-            else:
-                data = req.model_dump(exclude={"trajectory"})
-                traj, report, _ = mission.build(mission.PlanRequest(**data), airframe, fence)
-        except (mission.MissionError, TrajectoryFormatError) as err:
-            raise HTTPException(422, detail=str(err)) from None
-        resp = mission.plan_response(traj, report, req.preview_samples)
-        if not report.feasible:
+        airframe = (v.status or {}).get("airframe") or (spec.airframe if spec else None) or "xwing-naca0015"
+        fence = tuple(spec.geofence) if spec and spec.geofence is not None else None
+        if not mission.known_airframe(airframe):
+            raise HTTPException(409, detail=f"vehicle '{vid}' reports airframe '{_excerpt(str(airframe), 64)}', "
+                                             f"not one this gcs knows ({', '.join(mission.AIRFRAMES)})")
+        if req.airframe is not None and req.airframe != airframe:
+            raise HTTPException(422, detail=f"airframe: the request names '{req.airframe}' but vehicle '{vid}' "
+                                            f"flies '{airframe}'; its own airframe always applies (omit the field)")
+        if req.geofence is not None and not _same_box(req.geofence, fence):
+            raise HTTPException(422, detail=f"geofence: the request gives {list(req.geofence)} but vehicle '{vid}' "
+                                            f"has {list(fence) if fence else 'none'}; its own geofence always "
+                                            "applies (omit the field)")
+        fields = {name: getattr(req, name) for name in mission.PlanRequest.model_fields}
+        own = mission.PlanRequest.model_construct(**{**fields, "airframe": airframe, "geofence": fence})
+        if req.trajectory is not None:
+            if req.builtin or req.waypoints or req.text:
+                raise HTTPException(422, detail="give a trajectory or a plan request, not both")
+            resp = _planned(gcs, "check", {"request": own, "trajectory": req.trajectory}, True)
+        else:
+            resp = _planned(gcs, "plan", {"request": own}, True)
+        if not resp["report"]["feasible"]:
             raise HTTPException(422, detail={"reason": f"infeasible for {airframe}: nothing was sent",
                                              "violations": resp["report"]["violations"], "report": resp["report"]})
-        reply = _reply_or_raise(command(vid, "load", console, {"trajectory": traj.to_dict()}))
+        reply = _reply_or_raise(command(vid, "load", console, {"trajectory": resp["trajectory"]}))
         gcs.trajectories[vid] = resp
         if gcs.recorder is not None:
             gcs.recorder.on_trajectory(vid, resp["trajectory"])
@@ -379,11 +521,7 @@ def create_app(gcs: Gcs) -> FastAPI:
         if (v.status or {}).get("armed") or (v.status or {}).get("mode") not in ("disarmed", None):
             raise HTTPException(409, detail=f"vehicle '{vid}' is {v.status.get('mode')}: switch only when disarmed")
         old = gcs.launcher.spec(vid)
-        airframe = req.airframe or old.airframe
-        try:
-            get_airframe(airframe)
-        except Exception as err:  # noqa: BLE001 - the loader's own message names the problem
-            raise HTTPException(422, detail=f"airframe: {err}") from None
+        airframe = req.airframe or old.airframe  # a registered name (SourceRequest) or the one it flies
         fc = old.fc
         if req.simulated is True:
             fc = None
@@ -431,7 +569,7 @@ def create_app(gcs: Gcs) -> FastAPI:
     def log_download(name: str):
         p = log_files().get(name)
         if p is None:
-            raise HTTPException(404, detail=f"no log '{name}'")
+            raise HTTPException(404, detail=f"no log '{_excerpt(name, 64)}'")
         return FileResponse(p, filename=name, media_type="application/octet-stream")
 
     def flight_log(name: str):
@@ -441,7 +579,8 @@ def create_app(gcs: Gcs) -> FastAPI:
         folders is reachable."""
         p = log_files().get(name)
         if p is None or p.suffix != ".mcap":
-            raise replay.ReplayInputError("log", f"no flight log '{name}' (an .mcap listed by GET /api/logs)", 404)
+            raise replay.ReplayInputError("log", f"no flight log '{_excerpt(name, 64)}' (an .mcap listed by "
+                                                 "GET /api/logs)", 404)
         try:
             return gcs.log_cache.get(p)
         except LogError as err:
@@ -467,29 +606,47 @@ def create_app(gcs: Gcs) -> FastAPI:
         now = time.monotonic()
         return [s.summary(now) for s in gcs.replays.all()]
 
+    # ---- the 3D view's session ------------------------------------------------------------------------
+    @app.post("/api/viser/session", tags=["server"], status_code=204, response_class=Response)
+    async def viser_session(request: Request):
+        """A session cookie for the 3D view (``xwing_viser``: HttpOnly, SameSite=Strict, Path=/viser, 12 h); a
+        viewer or operator token in the header. The /viser proxy refuses any request without a live one."""
+        if role(request) not in (OPERATOR, VIEWER):
+            raise HTTPException(401, detail="the 3D view needs the viewer or operator token "
+                                            "(Authorization: Bearer TOKEN)", headers={"WWW-Authenticate": "Bearer"})
+        if gcs.scene is None:
+            raise HTTPException(404, detail="3D view off (the gcs runs with --no-3d)")
+        sessions = gcs.viser_sessions
+        out = Response(status_code=204)
+        out.set_cookie(VISER_COOKIE, sessions.issue(time.monotonic()), max_age=int(sessions.lifetime),
+                       path="/viser", httponly=True, samesite="strict", secure=request.url.scheme == "https")
+        return out
+
     # ---- live streams -------------------------------------------------------------------------------
     async def ws_allowed(ws: WebSocket) -> bool:
-        """The handshake checks of every WebSocket: an allowed origin and a viewer or operator token."""
+        """The handshake checks of every WebSocket: an allowed origin and a viewer or operator token (an offered
+        subprotocol ``xwing-token.T`` or the Authorization header; a query token never reaches here)."""
         origin = ws.headers.get("origin")
         if origin is not None and origin not in gcs.allowed_origins:
             await ws.close(code=1008, reason="origin not allowed")
             return False
-        if gcs.tokens.role(ws.query_params.get("token")) not in (OPERATOR, VIEWER):
-            await ws.close(code=1008, reason="token required")
+        if gcs.tokens.role(_ws_token(ws)) not in (OPERATOR, VIEWER):
+            await ws.close(code=1008, reason="token required: subprotocol xwing-token.TOKEN or Authorization")
             return False
         return True
 
     @app.websocket("/api/vehicles/{vid}/stream")
     async def stream(ws: WebSocket, vid: str, rate: float = 50.0):
-        """state, telemetry, status and events of one vehicle as JSON text frames; ``?token=`` required.
+        """state, telemetry, status and events of one vehicle as JSON text frames; a viewer or operator token
+        required (the subprotocols ``xwing`` + ``xwing-token.TOKEN``, or ``Authorization: Bearer TOKEN``).
 
         ``rate`` caps the state and telemetry frames per second (status and events always pass)."""
         if not await ws_allowed(ws):
             return
-        await ws.accept()
+        await ws.accept(subprotocol=_ws_subprotocol(ws))
         loop = asyncio.get_running_loop()
         queue: asyncio.Queue = asyncio.Queue(maxsize=256)
-        period = 1.0 / max(1.0, min(rate, 200.0))
+        period = 1.0 / max(1.0, min(rate, 200.0)) if math.isfinite(rate) else 1.0 / 50.0
         last = {"state": 0.0, "telemetry": 0.0}
 
         def put(item):
@@ -533,7 +690,8 @@ def create_app(gcs: Gcs) -> FastAPI:
 
     @app.websocket("/api/replay")
     async def replay_socket(ws: WebSocket, console: str = "console"):
-        """One console's replay session while the socket is open; ``?token=`` (viewer enough) required.
+        """One console's replay session while the socket is open; a viewer or operator token required (as for the
+        stream: subprotocol ``xwing-token.TOKEN`` or the Authorization header).
 
         The console sends ReplayControl messages; the gcs runs the playback clock, moves the session's ghost
         (``replay.<n>``) through the 3D scene at 30 Hz and answers each message, and 15 times a second while
@@ -547,7 +705,7 @@ def create_app(gcs: Gcs) -> FastAPI:
         if session is None:
             await ws.close(code=1013, reason=f"{gcs.replays.max_sessions} replays run already; try later")
             return
-        await ws.accept()
+        await ws.accept(subprotocol=_ws_subprotocol(ws))
         loop = asyncio.get_running_loop()
 
         def error(field_name: str, detail: str, status: int = 422) -> str:
@@ -617,4 +775,11 @@ def create_app(gcs: Gcs) -> FastAPI:
             return RedirectResponse("/docs")
 
     return app
+
+
+def _same_box(a, b) -> bool:
+    """Whether two geofence boxes (x0, y0, z0, x1, y1, z1) [m] are the same (to 1 um); None is no fence."""
+    if a is None or b is None:
+        return a is None and b is None
+    return all(abs(float(x) - float(y)) <= 1e-6 for x, y in zip(a, b, strict=True))
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -24,11 +25,15 @@ from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
+from gcs.guards import allowed_hosts
 from gcs.launcher import Launcher, VehicleSpec
+from gcs.plan_workers import PLAN_TIME_BUDGET, PlanWorkers
 from gcs.recorder import Recorder
 from gcs.server import Gcs, create_app
 
 DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
+_HOST_NAME = re.compile(r"[a-z0-9]([a-z0-9.-]{0,251}[a-z0-9])?|\[[0-9a-f:.]{2,45}\]")
+"""An allowed Host name: a DNS name or IPv4 address, or an IPv6 address in brackets; no port."""
 SCENE_POSE_INTERVAL = 1.0 / 25.0
 """The 3D view moves a vehicle at most this often [s]: a screen needs no more, and each viser update costs
 the gcs ~0.5 ms on a slow machine (at the state's 100 Hz that was two thirds of the gcs's CPU)."""
@@ -54,6 +59,11 @@ class GcsSettings(BaseModel):
     home: Path = Field(default_factory=lambda: Path(os.environ.get("XWING_HOME", Path.home() / ".xwing")))
     scene: bool = Field(True, description="the viser 3D view under /viser")
     origins: list[str] = Field(default_factory=list, description="extra allowed browser origins")
+    allowed_hosts: list[str] = Field(
+        default_factory=list, description="extra Host names the gcs answers to (beside 127.0.0.1, localhost, [::1], "
+                                          "the bind address and the hosts of the origins)")
+    plan_budget: float = Field(PLAN_TIME_BUDGET, ge=0.5, le=600.0,
+                               description="planning time budget [s]: a plan taking longer is refused")
     bus_key_file: Path | None = Field(None, description="the bus key (default HOME/bus.key, created 0600 at first "
                                                         "start); the vehicles' processes get the same file")
     insecure_bus: bool = Field(False, description="no bus key: vehicles obey anyone on the Zenoh network")
@@ -65,6 +75,18 @@ class GcsSettings(BaseModel):
         if self.zenoh_mode == "peer" and not self.zenoh_listen:
             self.zenoh_listen = ["tcp/127.0.0.1:7447"]
         return self
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, v):
+        out = []
+        for name in v:
+            low = name.strip().lower()
+            if not _HOST_NAME.fullmatch(low):
+                raise ValueError(f"'{name[:64]}' is not a host name (letters, digits, '.', '-'; an IPv6 address in "
+                                 "brackets; no port, no scheme)")
+            out.append(low)
+        return out
 
     @field_validator("geofence")
     @classmethod
@@ -89,6 +111,7 @@ class GroundStation:
         self.scene = None
         self.app = None
         self.recorder: Recorder | None = None
+        self.planner: PlanWorkers | None = None
         self._closing = threading.Event()
         self._known: set[str] = set()
         self._scene_next: dict[str, float] = {}
@@ -123,8 +146,12 @@ class GroundStation:
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)
-        gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins,
-                  log_dirs=[s.home / "logs", s.home / "onboard", self.run_dir], recorder=self.recorder)
+        hosts = allowed_hosts(s.host, origins, s.allowed_hosts)
+        self.planner = PlanWorkers(budget=s.plan_budget)
+        self.planner.start()  # the workers import the planner while the rest starts
+        gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins, allowed_hosts=hosts,
+                  planner=self.planner, log_dirs=[s.home / "logs", s.home / "onboard", self.run_dir],
+                  recorder=self.recorder)
         self.gcs = gcs
         self.fleet.add_listener(self.recorder.on_message)
         self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)
@@ -133,7 +160,7 @@ class GroundStation:
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
 
-            mount_viser(self.app, self.scene.port, "/viser", allowed_origins=origins)
+            mount_viser(self.app, self.scene.port, "/viser", allowed_origins=origins, sessions=gcs.viser_sessions)
             self.fleet.add_listener(self._to_scene)
         for i in range(s.vehicles):
             self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i))
@@ -224,6 +251,9 @@ class GroundStation:
             self.scene = None
         if self.recorder is not None:
             self.recorder.close()
+        if self.planner is not None:
+            self.planner.close()
+            self.planner = None
         if self.bus is not None:
             self.bus.close()
             self.bus = None

@@ -9,12 +9,21 @@ the client's ``viser-v<version>`` subprotocol is passed through (viser refuses a
 
 CORS middleware does not cover WebSockets, so the handshake checks the Origin header here: with
 ``allowed_origins`` given, any other origin (or none) is refused before the upgrade (HTTP 403, close 1008).
+
+The scene is live: only a browser holding a session cookie (``xwing_viser``, issued by
+``POST /api/viser/session`` to a viewer or operator token, :class:`ViserSessions`) gets the page or the
+socket; without one HTTP answers 401 saying how to get one, and the WebSocket is closed with 1008 before
+it is accepted.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import secrets
+import threading
+import time
+from collections import OrderedDict
 from urllib.parse import quote
 
 import fastapi
@@ -30,9 +39,54 @@ HTTP_TIMEOUT = 10.0
 """Upper bound on one proxied HTTP request to viser [s]."""
 MAX_BODY = 64 * 1024 * 1024
 """Largest proxied HTTP body or WebSocket message [bytes] (viser's client page is about 0.8 MB)."""
+COOKIE = "xwing_viser"
+"""The session cookie's name (HttpOnly, SameSite=Strict, Path=/viser)."""
+SESSION_SECONDS = 12 * 3600
+"""A session cookie's lifetime [s]."""
+MAX_SESSIONS = 256
+"""Live session cookies kept at most; issuing one more forgets the oldest."""
+NO_SESSION_TEXT = ("401 Unauthorized: the 3D view needs a session cookie: POST /api/viser/session with the viewer "
+                   "or operator token (Authorization: Bearer TOKEN); the console does this when it opens\n")
 _PATH_SAFE = "/!$&'()*+,;=:@~-._"
 # Codes a close frame may carry (RFC 6455 7.4): 1005, 1006 and 1015 only describe what happened.
 _UNSENDABLE = {1004, 1005, 1006, 1015}
+
+
+class ViserSessions:
+    """The session cookie values that open the 3D view, each with its expiry (monotonic time [s], an argument).
+
+    At most ``max_sessions`` live at once: issuing one more forgets the oldest (its browser asks again)."""
+
+    def __init__(self, lifetime: float = SESSION_SECONDS, max_sessions: int = MAX_SESSIONS):
+        if not (lifetime > 0 and max_sessions >= 1):
+            raise ValueError(f"lifetime {lifetime} s must be > 0 and max_sessions {max_sessions} >= 1")
+        self.lifetime, self.max_sessions = float(lifetime), max_sessions
+        self._expiry: OrderedDict[str, float] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def issue(self, now: float) -> str:
+        """A new random cookie value, valid until ``now + lifetime``."""
+        value = secrets.token_urlsafe(32)
+        with self._lock:
+            self._expiry[value] = now + self.lifetime
+            while len(self._expiry) > self.max_sessions:
+                self._expiry.popitem(last=False)
+        return value
+
+    def valid(self, value: str | None, now: float) -> bool:
+        """Whether ``value`` was issued here and has not expired at ``now`` (an expired one is forgotten)."""
+        if not value:
+            return False
+        with self._lock:
+            expiry = self._expiry.get(value)
+            if expiry is not None and expiry <= now:
+                del self._expiry[value]
+                expiry = None
+        return expiry is not None
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._expiry)
 
 
 def mount_viser(
@@ -40,11 +94,14 @@ def mount_viser(
     target_port: int,
     prefix: str = "/viser",
     allowed_origins: set[str] | None = None,
+    *,
+    sessions: ViserSessions,
 ) -> None:
     """Proxy ``GET {prefix}/...`` and the viser WebSocket to viser on 127.0.0.1:``target_port``.
 
     ``{prefix}`` redirects to ``{prefix}/``. ``allowed_origins`` holds origins such as
-    ``"http://127.0.0.1:8000"`` (compared case-insensitively); None accepts any origin.
+    ``"http://127.0.0.1:8000"`` (compared case-insensitively); None accepts any origin. Every request needs
+    a cookie ``xwing_viser`` that ``sessions`` issued (401, or close 1008 before accept, without one).
     """
     if not prefix.startswith("/") or prefix.endswith("/"):
         raise ValueError(f"prefix {prefix!r}: must start with '/' and not end with '/'")
@@ -52,11 +109,21 @@ def mount_viser(
         raise ValueError(f"target_port {target_port}: not a TCP port")
     origins = None if allowed_origins is None else {_norm_origin(o) for o in allowed_origins}
 
-    async def redirect(request: Request) -> RedirectResponse:
+    def no_session() -> Response:
+        return Response(NO_SESSION_TEXT, status_code=401, media_type="text/plain")
+
+    def has_session(conn: Request | WebSocket) -> bool:
+        return sessions.valid(conn.cookies.get(COOKIE), time.monotonic())
+
+    async def redirect(request: Request) -> Response:
+        if not has_session(request):
+            return no_session()
         query = request.url.query
         return RedirectResponse(f"{prefix}/" + (f"?{query}" if query else ""), status_code=307)
 
     async def static(request: Request, path: str) -> Response:
+        if not has_session(request):
+            return no_session()
         target = "/" + quote(path, safe=_PATH_SAFE) + (f"?{request.url.query}" if request.url.query else "")
         gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
         try:
@@ -74,6 +141,9 @@ def mount_viser(
     async def socket(websocket: WebSocket) -> None:
         if origins is not None and _norm_origin(websocket.headers.get("origin", "")) not in origins:
             await websocket.close(code=1008)  # before accept(): the server answers the upgrade with 403
+            return
+        if not has_session(websocket):
+            await websocket.close(code=1008, reason="no 3D view session: POST /api/viser/session first")
             return
         path = websocket.path_params.get("path", "")
         url = f"ws://{UPSTREAM_HOST}:{target_port}/{quote(path, safe=_PATH_SAFE)}"

@@ -98,11 +98,21 @@ class GcsRig:
         self._log.close()
 
 
-def ws_refused(url: str, **kw):
-    """The close or refusal a WebSocket at ``url`` meets (None if it was accepted and sent a frame)."""
+def ws_auth(token: str | None) -> dict:
+    """``websockets.connect`` keywords that send ``token`` as a browser does: the subprotocols ``xwing`` and
+    ``xwing-token.TOKEN`` (the gcs accepts with ``xwing``)."""
+    return {"subprotocols": ["xwing", f"xwing-token.{token}"] if token else ["xwing"]}
+
+
+def ws_refused(url: str, token: str | None = None, **kw):
+    """The close or refusal a WebSocket at ``url`` meets (None if it was accepted and sent a frame); ``token``
+    is offered as a subprotocol (:func:`ws_auth`)."""
     import asyncio
 
     import websockets
+
+    if token is not None:
+        kw = {**ws_auth(token), **kw}
 
     async def attempt():
         try:

@@ -10,10 +10,13 @@ import time
 import httpx
 import pytest
 import websockets
-from gcs_rig import GcsRig, ws_refused
+from gcs_rig import GcsRig, ws_auth, ws_refused
 
 from gcs.client import Client, GcsError
+from gcs.up import DEFAULT_FENCE
 
+READ_ONLY_POSTS = ("/api/plan", "/api/viser/session")
+"""POST routes that change nothing: planning (anyone), the 3D view's session cookie (viewers too)."""
 CIRCLE = {"builtin": "circle", "params": {"accel_g": 1.0, "radius": 1.5, "laps": 1.0, "altitude": 1.2}}
 
 
@@ -52,7 +55,7 @@ def _wait_ready(c: httpx.Client, timeout: float = 30.0) -> dict:
 def test_security_every_state_changing_route_needs_the_operator(rig):
     spec = httpx.get(f"{rig.url}/openapi.json").json()
     changing = [(m.upper(), p.replace("{vid}", "x1")) for p, ops in spec["paths"].items() for m in ops
-                if m in ("post", "delete", "put", "patch") and p != "/api/plan"]
+                if m in ("post", "delete", "put", "patch") and p not in READ_ONLY_POSTS]
     assert len(changing) >= 15, changing  # arm .. start, trajectory, params, sim, source, control, heartbeat
     anon, viewer = rig.http(), rig.http(rig.viewer)
     for method, path in changing:
@@ -70,7 +73,8 @@ def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one
 
     async def receive(n):
         kinds = {}
-        async with websockets.connect(f"{ws_url}?token={rig.viewer}", origin=rig.url, open_timeout=5) as ws:
+        async with websockets.connect(ws_url, origin=rig.url, open_timeout=5, **ws_auth(rig.viewer)) as ws:
+            assert ws.subprotocol == "xwing"  # never the token's own subprotocol echoed back
             t0 = time.monotonic()
             for _ in range(n):
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 3))
@@ -78,8 +82,10 @@ def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one
             return kinds, time.monotonic() - t0
 
     assert ws_refused(ws_url) is not None  # no token
-    assert ws_refused(f"{ws_url}?token=not-a-token-at-all") is not None
-    assert ws_refused(f"{ws_url}?token={rig.viewer}", origin="http://evil.example") is not None
+    assert ws_refused(ws_url, token="not-a-token-at-all") is not None
+    assert ws_refused(ws_url, token=rig.viewer, origin="http://evil.example") is not None
+    # The query string carries no token any more, even a good one.
+    assert ws_refused(f"{ws_url}?token={rig.viewer}") is not None
     kinds, dt = asyncio.run(receive(200))
     assert kinds.get("state", 0) > 50 and kinds.get("telemetry", 0) > 50 and kinds.get("status", 0) >= 1, kinds
     # 100 Hz state + 50 Hz telemetry capped at 50 Hz each: 200 frames take about 2 s (not 1.3 s).
@@ -111,6 +117,46 @@ def test_bad_input_gets_4xx_and_nothing_reaches_the_vehicle(rig):
     after = c.get("/api/vehicles/x1").json()
     assert after["status"]["trajectory"] is None and after["mode"] == "disarmed"
     assert after["status"]["seq"] > seq_before  # the vehicle kept talking
+    c.delete("/api/vehicles/x1/control")
+
+
+def test_an_upload_cannot_change_the_vehicles_airframe_or_geofence(rig):
+    c = rig.http(rig.operator, "fence")
+    before = c.get("/api/vehicles/x1").json()
+    far = {"waypoints": {"waypoints": [{"position": [0, 0, 1]}, {"position": [50, 0, 1]}]}}
+    wide = [-100.0, -100.0, -1.0, 100.0, 100.0, 50.0]
+    # Another airframe, or a wider geofence: 422 naming the request's and the vehicle's.
+    r = c.post("/api/vehicles/x1/trajectory", json={**CIRCLE, "airframe": "quad"})
+    assert r.status_code == 422 and "'quad'" in r.json()["detail"] and "'xwing-naca0015'" in r.json()["detail"]
+    r = c.post("/api/vehicles/x1/trajectory", json={**far, "geofence": wide})
+    d = r.json()["detail"]
+    assert r.status_code == 422 and str(wide) in d and str(list(DEFAULT_FENCE)) in d, d
+    # No geofence in the request, or the vehicle's own named: the vehicle's applies (x = 50 m is outside it).
+    for body in (far, {**far, "geofence": list(DEFAULT_FENCE), "airframe": "xwing-naca0015"}):
+        r = c.post("/api/vehicles/x1/trajectory", json=body)
+        assert r.status_code == 422 and "outside the geofence" in r.json()["detail"], r.text
+    # A planned trajectory with another airframe: refused the same way.
+    planned = c.post("/api/plan", json=CIRCLE).json()["trajectory"]
+    r = c.post("/api/vehicles/x1/trajectory", json={"trajectory": planned, "airframe": "xwing-ag25"})
+    assert r.status_code == 422 and "'xwing-ag25'" in r.json()["detail"]
+    # Planned trajectories whose numbers overflow: 422, never a 500.
+    huge = json.loads(json.dumps(planned))
+    huge["position"]["coefficients"][0][0] = [1e308, 0.0, 1.0]
+    short = {**planned, "durations": [1e-300] * len(planned["durations"])}
+    for traj in (huge, short):
+        r = c.post("/api/vehicles/x1/trajectory", json={"trajectory": traj})
+        assert r.status_code == 422 and ("not finite" in r.text or "reaches" in r.text), r.text[:300]
+    nan = json.loads(json.dumps(planned))
+    nan["position"]["coefficients"][1][2] = [float("nan"), 0.0, 0.0]
+    r = c.post("/api/vehicles/x1/trajectory", content=json.dumps({"trajectory": nan}),  # NaN as a bare token
+               headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "finite" in r.text, r.text[:300]
+    # Pure planning keeps its own airframe and geofence.
+    r = c.post("/api/plan", json={**far, "geofence": wide, "airframe": "quad"})
+    assert r.status_code == 200 and r.json()["airframe"] == "quad" and r.json()["report"]["min_fence_margin"] > 0
+    # Nothing reached the vehicle.
+    after = c.get("/api/vehicles/x1").json()
+    assert after["status"]["trajectory"] == before["status"]["trajectory"] and after["mode"] == before["mode"]
     c.delete("/api/vehicles/x1/control")
 
 

@@ -18,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from gcs_rig import GcsRig
+from gcs_rig import GcsRig, ws_auth
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -49,8 +49,8 @@ def _fly_hold(c: httpx.Client, hold_s: float) -> None:
 def _live_states(rig: GcsRig, seconds_max: float, out: list) -> None:
     """Every state frame of the WebSocket stream while the vehicle tracks (the live view of the flight)."""
     async def run():
-        url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?token={rig.viewer}&rate=200"
-        async with websockets.connect(url, origin=rig.url) as ws:
+        url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?rate=200"
+        async with websockets.connect(url, origin=rig.url, **ws_auth(rig.viewer)) as ws:
             end = time.monotonic() + seconds_max
             seen = False
             while time.monotonic() < end:

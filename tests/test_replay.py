@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from gcs_rig import GcsRig, ws_refused
+from gcs_rig import GcsRig, ws_auth, ws_refused
 
 from flight import schemas as S
 from flight.rotation import quat_from_axis_angle
@@ -318,9 +318,8 @@ def test_rest_replay_route(rig, log_path):
     assert r.status_code == 404
 
 
-def _ws_url(rig: GcsRig, token: str | None, console: str = "t") -> str:
-    q = f"?console={console}" + (f"&token={token}" if token else "")
-    return f"ws://127.0.0.1:{rig.port}/api/replay{q}"
+def _ws_url(rig: GcsRig, console: str = "t") -> str:
+    return f"ws://127.0.0.1:{rig.port}/api/replay?console={console}"
 
 
 async def _send(ws, msg) -> dict:
@@ -337,8 +336,9 @@ def _scene(rig: GcsRig) -> dict:
 
 
 def test_replay_socket_refuses_without_token_or_from_a_foreign_origin(rig):
-    for url, kw in ((_ws_url(rig, None), {}), (_ws_url(rig, "wrong"), {}),
-                    (_ws_url(rig, rig.viewer), {"origin": "http://evil.example"})):
+    for url, kw in ((_ws_url(rig), {}), (_ws_url(rig), {"token": "wrong-but-long-enough"}),
+                    (_ws_url(rig), {"token": rig.viewer, "origin": "http://evil.example"}),
+                    (f"{_ws_url(rig)}&token={rig.viewer}", {})):  # a query token: refused, even a good one
         err = ws_refused(url, **kw)
         assert err is not None, url
         code = getattr(getattr(err, "rcvd", None), "code", None) or getattr(getattr(err, "response", None),
@@ -351,8 +351,9 @@ def test_replay_sessions_play_seek_pause_and_do_not_fight(rig, log_path):
     name = log_path.name
 
     async def run():
-        async with websockets.connect(_ws_url(rig, rig.viewer, "alpha"), origin=rig.url) as a, \
-                websockets.connect(_ws_url(rig, rig.operator, "beta"), origin=rig.url) as b:
+        async with websockets.connect(_ws_url(rig, "alpha"), origin=rig.url, **ws_auth(rig.viewer)) as a, \
+                websockets.connect(_ws_url(rig, "beta"), origin=rig.url,
+                                   additional_headers={"Authorization": f"Bearer {rig.operator}"}) as b:
             # Bad input first: each refused with the field named, nothing loaded.
             for msg, field, status in (({"t": 1.0}, "log", 409), ({"log": "nope.mcap"}, "log", 404),
                                        ({"log": "broken.mcap"}, "log", 422), ({"speed": 20}, "speed", 422),

@@ -32,7 +32,7 @@ from PIL import Image
 
 from flight.rotation import quat_from_euler, quat_multiply, rotate
 from gcs.scene import PROP_MAX_STEP, THRUST_SCALE, TRAIL_SECONDS, Scene, wing_mesh
-from gcs.viser_proxy import mount_viser
+from gcs.viser_proxy import COOKIE, NO_SESSION_TEXT, ViserSessions, mount_viser
 
 ARTIFACTS = Path(__file__).with_name("artifacts")
 CHROMIUM = "/usr/bin/chromium"
@@ -250,9 +250,22 @@ def test_calls_from_many_threads(local_scene, naca):
 # -- through the proxy -------------------------------------------------------------------------------------
 
 
+class Stack:
+    """The proxy test's pieces: the scene, the gcs's port and origin, and a live session cookie header."""
+
+    def __init__(self, scene: Scene, port: int, origin: str, sessions: ViserSessions):
+        self.scene, self.port, self.origin, self.sessions = scene, port, origin, sessions
+        self.cookie = {"Cookie": f"{COOKIE}={sessions.issue(time.monotonic())}"}
+
+    def __iter__(self):  # scene, port, origin = stack
+        return iter((self.scene, self.port, self.origin))
+
+
 @pytest.fixture(scope="module")
 def stack():
-    """A scene with one X-wing flying a circle, served by a real uvicorn gcs on a free loopback port."""
+    """A scene with one X-wing flying a circle, served by a real uvicorn gcs on a free loopback port; the
+    proxy wants a session cookie (``stack.cookie``; ``GET /session`` sets one in a browser and goes to the view,
+    as the console's POST /api/viser/session does before it loads the frame)."""
     from flight.airframe import get_airframe
 
     scene = Scene()
@@ -275,14 +288,22 @@ def stack():
         time.sleep(0.02)
     port = server.servers[0].sockets[0].getsockname()[1]
     origin = f"http://127.0.0.1:{port}"
+    sessions = ViserSessions()
     # Routes may be added after start-up: the router is read per request.
-    mount_viser(app, scene.port, allowed_origins={origin})
+    mount_viser(app, scene.port, allowed_origins={origin}, sessions=sessions)
+
+    @app.get("/session")
+    def session():
+        out = fastapi.responses.RedirectResponse("/viser/", status_code=307)
+        out.set_cookie(COOKIE, sessions.issue(time.monotonic()), path="/viser", httponly=True, samesite="strict")
+        return out
+
     # A second mount whose viser is not running, for the failure path.
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         dead_port = s.getsockname()[1]
-    mount_viser(app, dead_port, prefix="/dead")
-    yield scene, port, origin
+    mount_viser(app, dead_port, prefix="/dead", sessions=sessions)
+    yield Stack(scene, port, origin, sessions)
     server.should_exit = True
     thread.join(10.0)
     scene.close()
@@ -300,24 +321,46 @@ def get(port, path, headers=None):
 
 
 def test_http_through_the_proxy(stack):
-    _, port, _ = stack
+    port, cookie = stack.port, stack.cookie
     page = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_bytes()
-    status, headers, _ = get(port, "/viser?x=1")
+    status, headers, _ = get(port, "/viser?x=1", cookie)
     assert status == 307 and headers["location"] == "/viser/?x=1"
-    status, headers, body = get(port, "/viser/")
+    status, headers, body = get(port, "/viser/", cookie)
     assert status == 200 and headers["content-type"].startswith("text/html") and body == page
     assert b"<title>Viser</title>" in body
-    status, headers, body = get(port, "/viser/", {"Accept-Encoding": "gzip"})
+    status, headers, body = get(port, "/viser/", {"Accept-Encoding": "gzip", **cookie})
     assert status == 200 and headers["content-encoding"] == "gzip" and gzip.decompress(body) == page
     # The build is one file: every src/href in the page is inline (data:), and the file itself is an asset
     # the proxy serves by name.
     refs = re.findall(rb"""(?:src|href)\s*=\s*["']([^"']*)""", page)
     assert refs and all(r.startswith(b"data:") for r in refs)
-    status, headers, body = get(port, "/viser/index.html")
+    status, headers, body = get(port, "/viser/index.html", cookie)
     assert status == 200 and headers["content-type"] == "text/html; charset=utf-8" and body == page
-    assert get(port, "/viser/no-such-file.js")[0] == 404
-    assert get(port, "/viser/../../../etc/passwd")[0] == 404
-    assert get(port, "/dead/")[0] == 502
+    assert get(port, "/viser/no-such-file.js", cookie)[0] == 404
+    assert get(port, "/viser/../../../etc/passwd", cookie)[0] == 404
+    assert get(port, "/dead/", cookie)[0] == 502
+
+
+def test_http_without_a_session_cookie_is_refused(stack):
+    port = stack.port
+    for path in ("/viser/", "/viser", "/viser/index.html", "/dead/"):
+        for headers in ({}, {"Cookie": f"{COOKIE}=forged-value"}, {"Cookie": f"other={COOKIE}"}):
+            status, h, body = get(port, path, headers)
+            assert status == 401 and body.decode() == NO_SESSION_TEXT, (path, headers, status, body[:80])
+            assert h["content-type"].startswith("text/plain")
+    assert "POST /api/viser/session" in NO_SESSION_TEXT
+
+
+def test_session_cookies_expire_and_the_oldest_is_forgotten():
+    sessions = ViserSessions(lifetime=100.0, max_sessions=3)
+    a = sessions.issue(0.0)
+    assert sessions.valid(a, 99.9) and not sessions.valid(a, 100.0)
+    assert not sessions.valid(a, 50.0)  # an expired value is forgotten, not revived
+    values = [sessions.issue(10.0 + i) for i in range(4)]
+    assert len(sessions) == 3 and not sessions.valid(values[0], 20.0)
+    assert all(sessions.valid(v, 20.0) for v in values[1:])
+    assert len(set(values)) == 4 and all(len(v) >= 40 for v in values)  # 32 random bytes, URL-safe
+    assert not sessions.valid(None, 0.0) and not sessions.valid("", 0.0)
 
 
 def established(port: int) -> int:
@@ -343,7 +386,8 @@ def test_websocket_through_the_proxy(stack):
     async def session():
         names: set[str] = set()
         t0 = time.monotonic()
-        async with websockets.connect(url, subprotocols=[VIEWER_PROTOCOL], origin=origin, proxy=None) as ws:
+        async with websockets.connect(url, subprotocols=[VIEWER_PROTOCOL], origin=origin, proxy=None,
+                                      additional_headers=stack.cookie) as ws:
             assert ws.subprotocol == VIEWER_PROTOCOL
             first = await asyncio.wait_for(ws.recv(), 5.0)
             latency = time.monotonic() - t0
@@ -370,20 +414,30 @@ def test_websocket_refuses_foreign_origins_and_passes_close_codes(stack):
     _, port, origin = stack
     url = f"ws://127.0.0.1:{port}/viser"
 
-    async def refused(target=url, **kw):
+    async def refused(target=url, cookie=True, **kw):
+        headers = kw.pop("additional_headers", stack.cookie if cookie else None)
         with pytest.raises(websockets.exceptions.InvalidStatus) as err:
-            async with websockets.connect(target, subprotocols=[VIEWER_PROTOCOL], proxy=None, **kw):
+            async with websockets.connect(target, subprotocols=[VIEWER_PROTOCOL], proxy=None,
+                                          additional_headers=headers, **kw):
                 pass
         return err.value.response.status_code
 
     async def version_mismatch():
-        async with websockets.connect(url, subprotocols=["viser-v0.0.0"], origin=origin, proxy=None) as ws:
+        async with websockets.connect(url, subprotocols=["viser-v0.0.0"], origin=origin, proxy=None,
+                                      additional_headers=stack.cookie) as ws:
             with pytest.raises(websockets.exceptions.ConnectionClosedError):
                 await asyncio.wait_for(ws.recv(), 5.0)
             return ws.close_code
 
     assert asyncio.run(refused(origin="http://evil.example")) == 403
     assert asyncio.run(refused(origin=None)) == 403
+    # No session cookie, or one the gcs never issued: closed with 1008 before accept (the upgrade gets 403),
+    # and nothing reaches viser.
+    before = established(stack.scene.port)
+    assert asyncio.run(refused(origin=origin, cookie=False)) == 403
+    assert asyncio.run(refused(origin=origin, cookie=False,
+                               additional_headers={"Cookie": f"{COOKIE}=forged-value"})) == 403
+    assert established(stack.scene.port) == before
     assert asyncio.run(version_mismatch()) == 1002  # viser's own refusal, through the proxy
     # No viser behind the mount: the upgrade is refused rather than accepted and dropped.
     assert asyncio.run(refused(f"ws://127.0.0.1:{port}/dead", origin=None)) == 403
@@ -439,7 +493,8 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     # scene's nodes not yet in: path 83, fence 93, dark 0 px) while the same test passes here every time.
     # Every threshold below holds for the load that is kept.
     for attempt in range(3):
-        screenshot(f"http://127.0.0.1:{port}/viser/", scene_png, tmp_path / f"profile-{attempt}")
+        # /session sets the cookie and redirects to /viser/ (the console asks POST /api/viser/session first).
+        screenshot(f"http://127.0.0.1:{port}/session", scene_png, tmp_path / f"profile-{attempt}")
         img = pixels(scene_png)
         path_px, fence_px, dark_px = counts(img)
         if path_px > 800 and fence_px > 450 and dark_px > 150:

@@ -91,8 +91,21 @@ export const get = (path) => api("GET", path);
 export const post = (path, body) => api("POST", path, body);
 export const del = (path) => api("DELETE", path);
 
-export function streamUrl(vid, rate) {
+/** ws:// or wss:// URL of a path on this gcs (no token in it: the token travels as a subprotocol). */
+export function wsUrl(path) {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
-  return `${scheme}://${window.location.host}/api/vehicles/${encodeURIComponent(vid)}/stream`
-    + `?token=${encodeURIComponent(token)}&rate=${rate}`;
+  return `${scheme}://${window.location.host}${path}`;
+}
+
+export function streamUrl(vid, rate) {
+  return wsUrl(`/api/vehicles/${encodeURIComponent(vid)}/stream?rate=${rate}`);
+}
+
+/**
+ * A WebSocket to the gcs with this tab's token. A browser cannot set headers on a WebSocket, so the token goes
+ * as an offered subprotocol "xwing-token.TOKEN" beside "xwing", the one the gcs accepts (never in the URL,
+ * which ends up in logs and histories).
+ */
+export function openSocket(url) {
+  return new WebSocket(url, token ? ["xwing", `xwing-token.${token}`] : ["xwing"]);
 }

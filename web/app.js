@@ -1,6 +1,6 @@
 // The operator console: vehicle selection, the live stream and its status strip, commands, plots, events.
 
-import { ApiError, consoleId, del, describeDetail, get, post, streamUrl, token } from "./api.js";
+import { ApiError, consoleId, del, describeDetail, get, openSocket, post, streamUrl, token } from "./api.js";
 import { holdToConfirm } from "./hold.js";
 import { refreshLogs } from "./logs.js";
 import { LivePlots } from "./plots.js";
@@ -37,6 +37,7 @@ const app = {
   lastFrameMs: 0,
   ws: null,
   wsLive: false,
+  streamLost: false,  // the last stream closed on its own (not replaced): the next open renews the 3D session
   backoff: BACKOFF_MIN_MS,
   reconnectTimer: null,
   eventKeys: new Set(),
@@ -218,11 +219,15 @@ function connect() {
     return;
   }
   const vid = app.vid;
-  const ws = new WebSocket(streamUrl(vid, STREAM_RATE));
+  const ws = openSocket(streamUrl(vid, STREAM_RATE));
   app.ws = ws;
   setConn("connecting…", "warn");
   ws.onopen = () => {
-    if (app.ws === ws) setConn("stream open", "ok");
+    if (app.ws !== ws) return;
+    setConn("stream open", "ok");
+    // Back after a lost stream: the gcs may have restarted and forgotten the 3D view's session cookie.
+    if (app.streamLost) renewView3dSession();
+    app.streamLost = false;
   };
   ws.onmessage = (e) => {
     if (app.ws !== ws) return;
@@ -245,6 +250,7 @@ function connect() {
     app.wsLive = false;
     const wait = app.backoff;
     app.backoff = Math.min(app.backoff * 2, BACKOFF_MAX_MS);
+    app.streamLost = true;
     const why = e.reason ? `: ${e.reason}` : e.code ? ` (${e.code})` : "";
     setConn(`stream closed${why}; reconnecting in ${(wait / 1000).toFixed(1)} s`, "bad");
     app.reconnectTimer = setTimeout(() => {
@@ -493,24 +499,58 @@ async function initAirframes() {
 }
 
 const VIEW3D_KEY = "xwing.view3d";
+/** The 3D view's session cookie lives 12 h; a page open longer asks for a new one this often [ms]. */
+const VIEW3D_SESSION_MS = 3600 * 1000;
+
+/**
+ * The 3D view's session cookie (POST /api/viser/session with this tab's token; the /viser proxy refuses
+ * anything without one): "ok", or the note to show instead of the view.
+ */
+let view3dSession = null;  // the promise of the first session cookie, asked for once the view is first shown
+
+async function openView3dSession() {
+  if (!token) return "3D view: open the console with the viewer or operator token (?token=...) to see it";
+  try {
+    await post("/api/viser/session");
+    return "ok";
+  } catch (err) {
+    if (err instanceof ApiError && err.status === 404) return "3D view off (the gcs runs with --no-3d)";
+    return `3D view refused: ${err.message}`;
+  }
+}
+
+/** A fresh session cookie for a page open long, or back after the gcs restarted (its sessions live in memory). */
+function renewView3dSession() {
+  if (view3dSession && token) post("/api/viser/session").catch(() => {});
+}
 
 function initView3d() {
   const frame = $("view3d");
   const toggle = $("view3d-toggle");
+  const note = $("view3d-off");
   const src = frame.dataset.src;
   // Software WebGL (no GPU) can take a whole core: the operator may pause the view; the choice is kept.
-  const show = (on) => {
+  const show = async (on) => {
     toggle.checked = on;
     localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
     $("view3d-paused").hidden = on;
-    frame.hidden = !on;
-    const want = on ? src : "about:blank";
+    if (on && !view3dSession) {
+      view3dSession = openView3dSession();
+      setInterval(renewView3dSession, VIEW3D_SESSION_MS);
+    }
+    const state = on ? await view3dSession : "ok";
+    if (toggle.checked !== on) return;  // toggled again while the session was asked for
+    const ready = state === "ok";
+    note.textContent = ready ? note.textContent : state;
+    note.hidden = !on || ready;
+    frame.hidden = !on || !ready;
+    const want = on && ready ? src : "about:blank";
     if (frame.getAttribute("src") !== want) frame.setAttribute("src", want);
   };
   toggle.addEventListener("change", () => show(toggle.checked));
   show(localStorage.getItem(VIEW3D_KEY) !== "off");
   frame.addEventListener("load", () => {
-    if (!toggle.checked) return;
+    if (!toggle.checked || frame.getAttribute("src") !== src) return;
     // Same origin: a JSON 404 body in the frame means the gcs runs without the 3D view.
     let off = false;
     try {

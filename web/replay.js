@@ -1,7 +1,7 @@
 // Replay of a recorded flight "as if live": the gcs runs the playback clock of this console's replay session
 // (WS /api/replay) and moves its ghost through the shared 3D view; this page gets the clock 15 times a second
 // and feeds the live plots from the log (GET /api/logs/{name}/replay), stamped with the recorded times.
-import { consoleId, describeDetail, get, token } from "./api.js";
+import { consoleId, describeDetail, get, openSocket, token, wsUrl } from "./api.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -33,9 +33,7 @@ function lowerBound(list, t) {
 }
 
 function replayUrl() {
-  const scheme = window.location.protocol === "https:" ? "wss" : "ws";
-  return `${scheme}://${window.location.host}/api/replay?token=${encodeURIComponent(token)}`
-    + `&console=${encodeURIComponent(consoleId)}`;
+  return wsUrl(`/api/replay?console=${encodeURIComponent(consoleId)}`);
 }
 
 /** Energy per metre at each telemetry sample, from the energy since the first sample over the distance flown. */
@@ -156,7 +154,7 @@ export class Replay {
   }
 
   connect(first) {
-    const ws = new WebSocket(replayUrl());
+    const ws = openSocket(replayUrl());
     this.ws = ws;
     $("replay-link").textContent = "connecting…";
     ws.onopen = () => {
