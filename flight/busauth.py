@@ -150,7 +150,8 @@ class BusAuth:
             return "forged: MAC does not match (another key, or the message was altered)"
         counter, now = int(c), self._clock()
         if abs(now - counter) > self.window_ns:
-            return f"stale: sent {(now - counter) / 1e9:+.1f} s from this host's clock (window {self.window_ns / 1e9:g} s)"
+            return (f"stale: sent {(now - counter) / 1e9:+.1f} s from this host's clock "
+                    f"(window {self.window_ns / 1e9:g} s)")
         with self._lock:
             order, seen = self._order, self._seen
             while order and order[0][0] < now - 2 * self.window_ns:

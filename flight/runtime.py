@@ -57,6 +57,9 @@ class _PendingReference(NamedTuple):
     """What to fly if the build fails (builtins.Still or builtins.Descent: analytic, cannot fail)."""
 
 
+EVENT_LEVELS = {"failsafe": "warning", "security": "warning", "error": "error"}
+"""The level of a supervisor event by its kind (the rest are info)."""
+
 class FlightProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc: str, bus: Bus, controller: str = "indi",
                  signing_key: bytes | None = None, geofence=None, log_dir: str | None = None):
@@ -181,8 +184,8 @@ class FlightProcess:
         n = self._bus_refused()
         if n > self._refused_reported:
             reasons = ", ".join(f"{k} {v}" for k, v in sorted(self.bus.auth.refused.items()))
-            self.sup.events.append((t, "security", f"refused {n - self._refused_reported} message(s) not sealed with the bus key "
-                                    f"({n} since start: {reasons})"))
+            self.sup.events.append((t, "security", f"refused {n - self._refused_reported} message(s) not sealed "
+                                                   f"with the bus key ({n} since start: {reasons})"))
             self._refused_reported = n
 
     def _on_command(self, key: str, payload: bytes) -> bytes:
@@ -561,7 +564,7 @@ class FlightProcess:
             events = self.sup.drain_events()
         for _ev_t, kind, text in events:
             bus.publish(self.keys["events"], reliable=True, payload=S.encode(S.Event(
-                **self._common(), level={"failsafe": "warning", "security": "warning", "error": "error"}.get(kind, "info"), topic=kind,
+                **self._common(), level=EVENT_LEVELS.get(kind, "info"), topic=kind,
                 text=text)))
         status_key = (self.sup.mode, tuple(sorted(self.sup.latched)))
         if t >= nx["status"] or status_key != self._last_status:

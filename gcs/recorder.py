@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import json
 import threading
-from struct import error as struct_error
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from struct import error as struct_error
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema

@@ -62,7 +62,8 @@ class SimProcess:
         """Periods the plant waited for a late motor command."""
         self.keys = {k: S.key(vehicle, k) for k in ("mocap", "truth", "events")}
         # Only the bus key's holders change the simulated world (wind, faults, link loss): the rest is refused.
-        bus.serve(S.key(vehicle, "sim/control"), self._control, refuse=lambda _k, why: _reply(False, f"not from the gcs: {why}"))
+        bus.serve(S.key(vehicle, "sim/control"), self._control,
+                  refuse=lambda _k, why: _reply(False, f"not from the gcs: {why}"))
         self._refused_reported = 0
         self._flip: tuple[tuple[float, float, float, float], float] | None = None
         """(attitude, until plant time) of a forced flip in progress."""

@@ -13,7 +13,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import zenoh
@@ -190,7 +189,8 @@ def test_a_foreign_session_commands_nothing_and_a_replay_is_refused(up):
 # ---- malformed messages in flight -----------------------------------------------------------------------------
 def _junk(rng, i: int) -> bytes:
     pool = [b"{}", b"[]", b"null", b"nan", b"\xff\xfe\x00", b"{" * 2000, b'{"verb": "kill"}', b'{"position": [1e308]}',
-            b'{"kind": "mocap", "vehicle": "x1", "seq": 1, "t": NaN}', json.dumps({"vehicle": "x1", "mode": 7}).encode(),
+            b'{"kind": "mocap", "vehicle": "x1", "seq": 1, "t": NaN}',
+            json.dumps({"vehicle": "x1", "mode": 7}).encode(),
             json.dumps({"verb": "params", "args": {"supervisor": {"gcs_timeout": -1}}}).encode()]
     return rng.choice(pool) if i % 3 else rng.randbytes(rng.randint(0, 400))
 

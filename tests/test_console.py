@@ -407,7 +407,8 @@ def replay_reading(page: Page) -> dict:
     r = page.evaluate("""() => {
         const t = document.getElementById("replay-time").dataset, p = document.getElementById("replay-pose").dataset;
         return {t: Number(t.t), playing: t.playing === "true", x: Number(p.x), y: Number(p.y), z: Number(p.z),
-                received: Number(t.receivedMs) / 1000, sent: Number(t.sentMs) / 1000, mode: document.getElementById("replay-mode").textContent};
+                received: Number(t.receivedMs) / 1000, sent: Number(t.sentMs) / 1000,
+                mode: document.getElementById("replay-mode").textContent};
     }""")
     r["wall"] = time.monotonic()
     return r

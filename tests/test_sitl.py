@@ -286,8 +286,9 @@ def test_sixty_seconds_of_real_time_flight_no_missed_imu_and_a_loop_that_keeps_u
         record_property(k, tel[k])
     record_property("tick_overruns", st["tick_overruns"])
     record_property("realtime_factor", plant_s / wall_s)
-    print(f"60 s: plant {plant_s:.1f} s (real-time factor {plant_s / wall_s:.3f}), IMU {tel['imu_received'] - tel0['imu_received']}"
-          f" received, {tel['imu_missed']} missed, tick p50 {tel['loop_p50_ms']:.2f} ms p99 {tel['loop_p99_ms']:.2f} ms")
+    print(f"60 s: plant {plant_s:.1f} s (real-time factor {plant_s / wall_s:.3f}), "
+          f"IMU {tel['imu_received'] - tel0['imu_received']} received, {tel['imu_missed']} missed, "
+          f"tick p50 {tel['loop_p50_ms']:.2f} ms p99 {tel['loop_p99_ms']:.2f} ms")
     assert tel["imu_received"] - tel0["imu_received"] > 0.95 * 500 * plant_s
     assert tel["imu_missed"] == 0
     assert tel["loop_p50_ms"] < 2.0, tel
