@@ -36,6 +36,7 @@ from gcs.auth import OPERATOR, VIEWER, WS_PROTOCOL, WS_TOKEN_PREFIX, ControlLeas
 from gcs.fleet import CommandTimeout, Fleet
 from gcs.launcher import Launcher, VehicleSpec
 from gcs.plan_workers import PlanCrashed, PlanRefused, PlanWorkers
+from gcs.streams import StreamHub
 from gcs.viser_proxy import COOKIE as VISER_COOKIE
 from gcs.viser_proxy import ViserSessions
 
@@ -283,6 +284,7 @@ def create_app(gcs: Gcs) -> FastAPI:
                               "Bearer ..., or X-Xwing-Token); reads are open; the live streams need a viewer or "
                               "operator token (WebSocket: the subprotocol xwing-token.TOKEN or the header).")
     app.state.gcs = gcs
+    app.state.streams = None  # gcs.streams.StreamHub of the live viewers, made on the event loop by the first
     app.add_exception_handler(RequestValidationError, validation_error)
     # Added innermost first: a request meets the Host check, CORS, the query-token refusal, the rate limit
     # and the body limit, in this order, before any route.
@@ -640,52 +642,36 @@ def create_app(gcs: Gcs) -> FastAPI:
         """state, telemetry, status and events of one vehicle as JSON text frames; a viewer or operator token
         required (the subprotocols ``xwing`` + ``xwing-token.TOKEN``, or ``Authorization: Bearer TOKEN``).
 
-        ``rate`` caps the state and telemetry frames per second (status and events always pass)."""
+        ``rate`` caps the state and telemetry frames per second (status and events always pass). A viewer gets
+        the newest frame of each stream when it is free to take one (never a backlog; gcs/streams.py); while
+        the event loop is late, viewers that are not an operator's console drop to 5 per second."""
         if not await ws_allowed(ws):
             return
         await ws.accept(subprotocol=_ws_subprotocol(ws))
-        loop = asyncio.get_running_loop()
-        queue: asyncio.Queue = asyncio.Queue(maxsize=256)
-        period = 1.0 / max(1.0, min(rate, 200.0)) if math.isfinite(rate) else 1.0 / 50.0
-        last = {"state": 0.0, "telemetry": 0.0}
-
-        def put(item):
-            if queue.full():  # a slow viewer loses old frames, never the gcs its memory
-                try:
-                    queue.get_nowait()
-                except asyncio.QueueEmpty:
-                    pass
-            queue.put_nowait(item)
-
-        def listener(v: str, kind: str, payload: bytes):
-            if v != vid:
-                return
-            if kind in last:
-                now = time.monotonic()
-                if now - last[kind] < 0.8 * period:  # 0.8: a jittery 100 Hz source still gives the full rate
-                    return
-                last[kind] = now
-            loop.call_soon_threadsafe(put, payload)
-
-        v = gcs.fleet.get(vid)
-        if v is not None and v.status is not None:
-            await ws.send_text(json.dumps(v.status))
-        gcs.fleet.add_listener(listener)
+        hub = app.state.streams
+        if hub is None:  # made on the event loop, at the first viewer
+            hub = app.state.streams = StreamHub(gcs.fleet)
+        viewer = hub.viewer(vid, max(1.0, min(rate, 200.0)) if math.isfinite(rate) else 50.0,
+                            privileged=gcs.tokens.role(_ws_token(ws)) == OPERATOR)
+        receiver = asyncio.ensure_future(ws.receive_text())
         try:
-            receiver = asyncio.ensure_future(ws.receive_text())
             while True:
-                getter = asyncio.ensure_future(queue.get())
-                done, _ = await asyncio.wait({getter, receiver}, return_when=asyncio.FIRST_COMPLETED)
+                viewer.wake.clear()
+                frames, retry = viewer.frames(time.monotonic())
+                for text in frames:  # the newest of each stream, every event: nothing queues up for a slow page
+                    await ws.send_text(text)
+                waiter = asyncio.ensure_future(viewer.wake.wait())
+                timeout = None if retry is None else max(0.0, retry - time.monotonic())
+                done, _ = await asyncio.wait({waiter, receiver}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+                if waiter not in done:
+                    waiter.cancel()
                 if receiver in done:
-                    getter.cancel()
                     receiver.result()  # raises WebSocketDisconnect when the viewer left
                     receiver = asyncio.ensure_future(ws.receive_text())
-                    continue
-                await ws.send_text(getter.result().decode())
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
-            gcs.fleet.remove_listener(listener)
+            viewer.close()
             receiver.cancel()
 
     @app.websocket("/api/replay")
