@@ -6,7 +6,9 @@ A real `xwing up` (gcs + one simulated vehicle: sim and flight processes) is sta
 1. State age: N WebSocket viewers (default 10) at 50 Hz each on ``/api/vehicles/x1/stream``; the age of each
    state frame is the receive time minus the flight process's publish time (the message's ``wall``; one
    machine, one clock). The peer in the same run: a direct Zenoh subscriber to ``xwing/x1/state``, the floor
-   any gcs adds its latency to. Target: p99 <= 50 ms.
+   any gcs adds its latency to. Target: p99 <= 50 ms. Meanwhile the operator's console polls its vehicle
+   over REST at 10 Hz (its p99, issue 14's target <= 100 ms) and the sim's real-time factor is read off its
+   truth messages (target >= 0.98).
 2. CPU: the gcs process's CPU time over S seconds with 3 viewers, as a share of one core (target <= 25 %),
    beside the flight process's own share in the same window.
 """
@@ -61,13 +63,28 @@ async def viewers(rig: GcsRig, n: int, seconds: float) -> list[list[float]]:
     return await asyncio.gather(*(one() for _ in range(n)))
 
 
-def zenoh_peer(rig: GcsRig, seconds: float) -> list[float]:
+def zenoh_peer(rig: GcsRig, seconds: float, truth: list | None = None) -> list[float]:
+    """State ages seen by a direct Zenoh subscriber (the peer); ``truth`` gets (monotonic s, plant s) of the sim's
+    truth messages (the sim's real-time factor)."""
     ages: list[float] = []
     bus = Bus(connect=[rig.zenoh])
     bus.subscribe("xwing/x1/state", lambda _k, p: ages.append(time.time() - json.loads(p)["wall"]))
+    if truth is not None:
+        bus.subscribe("xwing/x1/truth", lambda _k, p: truth.append((time.monotonic(), json.loads(p)["t"])))
     time.sleep(seconds)
     bus.close()
     return ages
+
+
+def operator_rest(rig: GcsRig, seconds: float, out: list[float]) -> None:
+    """The operator's console polling its vehicle at 10 Hz meanwhile: each request's latency [s]."""
+    with rig.http(rig.operator, "bench-operator") as c:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t0 = time.monotonic()
+            c.get("/api/vehicles/x1")
+            out.append(time.monotonic() - t0)
+            time.sleep(max(0.0, 0.1 - (time.monotonic() - t0)))
 
 
 def main() -> int:
@@ -82,10 +99,15 @@ def main() -> int:
             rig.wait_vehicle("x1")
             time.sleep(2.0)
             peer: list[float] = []
-            th = threading.Thread(target=lambda: peer.extend(zenoh_peer(rig, args.seconds)))
+            truth: list[tuple[float, float]] = []
+            rest: list[float] = []
+            th = threading.Thread(target=lambda: peer.extend(zenoh_peer(rig, args.seconds, truth)))
+            op = threading.Thread(target=operator_rest, args=(rig, args.seconds, rest))
             th.start()
+            op.start()
             per_viewer = asyncio.run(viewers(rig, args.viewers, args.seconds))
             th.join()
+            op.join()
             ages = [a for v in per_viewer for a in v]
             # CPU with 3 viewers.
             vehicle = httpx.get(f"{rig.url}/api/vehicles").json()[0]
@@ -106,6 +128,9 @@ def main() -> int:
         "gcs_cpu_share_3_viewers": gcs_cpu, "flight_cpu_share": flight_cpu,
     }
     res["p99_ratio_ws_over_zenoh"] = res["ws_age_p99_ms"] / res["zenoh_age_p99_ms"]
+    res["operator_rest_p50_ms"], res["operator_rest_p99_ms"] = 1e3 * pct(rest, 0.5), 1e3 * pct(rest, 0.99)
+    res["sim_realtime_factor"] = ((truth[-1][1] - truth[0][1]) / (truth[-1][0] - truth[0][0])
+                                  if len(truth) > 1 else float("nan"))
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -114,6 +139,9 @@ def main() -> int:
           f"p99 {res['ws_age_p99_ms']:.1f} ms (target p99 <= 50 ms)")
     print(f"direct Zenoh subscriber (peer):   age p50 {res['zenoh_age_p50_ms']:.1f} ms, "
           f"p99 {res['zenoh_age_p99_ms']:.1f} ms; ratio of p99s {res['p99_ratio_ws_over_zenoh']:.1f}x")
+    print(f"meanwhile: the operator's REST p50 {res['operator_rest_p50_ms']:.1f} ms, p99 "
+          f"{res['operator_rest_p99_ms']:.1f} ms (target <= 100 ms); the sim's real-time factor "
+          f"{res['sim_realtime_factor']:.3f} (target >= 0.98)")
     print(f"gcs CPU with 3 viewers: {100 * gcs_cpu:.1f} % of one core (target <= 25 %); "
           f"the flight process in the same window: {100 * flight_cpu:.1f} %")
     return 0
