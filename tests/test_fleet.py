@@ -31,6 +31,20 @@ MISSIONS = {
 }
 
 
+def _vehicle_processes(pids: list[int]) -> list[int]:
+    """Of ``pids``, the vehicles' sim and flight processes (the gcs has planning workers beside them)."""
+    out = []
+    for k in pids:
+        try:
+            with open(f"/proc/{k}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except OSError:
+            continue
+        if b"gcs.cli" in argv and (b"sim" in argv or b"flight" in argv):
+            out.append(k)
+    return out
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for d in os.listdir("/proc"):
@@ -192,8 +206,8 @@ def test_sigkill_of_xwing_up_holds_the_vehicles_then_leaves_no_process(fleet):
     c = rig.http(rig.operator, "fleet")
     for vid in VEHICLES:  # still tracking their 3 laps from the test above, or holding at the end
         assert _get(c, vid)["mode"] in ("tracking", "hold"), _get(c, vid)["mode"]
-    kids = _children(rig.proc.pid)
-    assert len(kids) == 2 * len(VEHICLES), kids
+    kids = _children(rig.proc.pid)  # every process of it must go, the planning workers too
+    assert len(_vehicle_processes(kids)) == 2 * len(VEHICLES), kids
     killed = time.monotonic()
     rig.proc.kill()
     rig.proc.wait(5)
@@ -219,7 +233,7 @@ def test_sigterm_stops_the_vehicle_processes_with_the_gcs(tmp_path):
     try:
         rig.wait_vehicle("x1", ready=False)
         kids = _children(rig.proc.pid)
-        assert len(kids) == 2, kids
+        assert len(_vehicle_processes(kids)) == 2, kids
         rig.proc.send_signal(signal.SIGTERM)
         assert rig.proc.wait(20.0) == 0
         end = time.monotonic() + 10.0
