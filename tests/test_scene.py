@@ -489,10 +489,10 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
         view = img[160:, :680]
         return (near(view, (44, 106, 227)), near(view, (220, 30, 30), 40), int((view.max(axis=2) < 90).sum()))
 
-    # Up to three page loads: in CI one headless Chromium took its screenshot with only the grid drawn (the
-    # scene's nodes not yet in: path 83, fence 93, dark 0 px) while the same test passes here every time.
-    # Every threshold below holds for the load that is kept.
-    for attempt in range(3):
+    # Up to five page loads: on a loaded machine a headless Chromium takes its screenshot with only the grid
+    # drawn (the scene's nodes not yet in over the proxied WebSocket: path 83, fence 93, dark 0 px), in about
+    # one load of three under the full suite here. Every threshold below holds for the load that is kept.
+    for attempt in range(5):
         # /session sets the cookie and redirects to /viser/ (the console asks POST /api/viser/session first).
         screenshot(f"http://127.0.0.1:{port}/session", scene_png, tmp_path / f"profile-{attempt}")
         img = pixels(scene_png)
