@@ -172,8 +172,7 @@ class FlightProcess:
                               failing=list(failing)).model_dump_json().encode()
 
     def _refuse_foreign(self, key: str, reason: str) -> bytes:
-        verb = key.rsplit("/", 1)[-1]
-        return self._reply(verb if verb in S.COMMAND_VERBS else "arm", False, f"not from the gcs: {reason}")
+        return self._reply(key.rsplit("/", 1)[-1], False, f"not from the gcs: {reason}")
 
     def _bus_refused(self) -> int:
         auth = self.bus.auth

@@ -20,6 +20,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def socket_inodes(pid: int) -> set[str]:
+    """The inodes of the sockets process ``pid`` holds (match them against /proc/net/tcp, udp, ...)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    return inodes
+
+
 class GcsRig:
     def __init__(self, home: Path, vehicles: int = 1, scene: bool = False, extra=(), router: str | None = None,
                  command: str = "up", port: int | None = None, nice: int = 0):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import secrets
-import socket
 import subprocess
 import sys
 import time
@@ -21,13 +20,7 @@ from flight import schemas as S
 from flight.bus import Bus
 from flight.busauth import WINDOW_S, BusAuth, BusKeyError, ensure_key, load_key
 from gcs.fleet import Fleet
-from tests.gcs_rig import GcsRig
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.gcs_rig import GcsRig, free_port
 
 
 # ---- the authenticator ----------------------------------------------------------------------------------------
@@ -75,7 +68,7 @@ def _status(vid: str, seq: int, mode: str = "disarmed") -> bytes:
 
 def test_the_fleet_lists_only_vehicles_that_hold_the_key():
     key = secrets.token_bytes(32)
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     gcs_bus = Bus(listen=[ep], auth=BusAuth(key, "gcs"))
     fleet = Fleet(gcs_bus)
     vehicle = Bus(connect=[ep], auth=BusAuth(key, "flight.x1"))
@@ -124,7 +117,7 @@ def _session(endpoint: str, mode: str) -> zenoh.Session:
 def up(request, tmp_path):
     router = None
     if request.param == "router":
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = f"tcp/127.0.0.1:{free_port()}"
         log = open(tmp_path / "router.out", "wb")  # noqa: SIM115
         router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--listen", ep], stdout=log,
                                   stderr=subprocess.STDOUT)

@@ -21,7 +21,7 @@ import httpx
 import pytest
 import viser
 import websockets
-from gcs_rig import GcsRig, ws_auth, ws_refused
+from gcs_rig import GcsRig, socket_inodes, ws_auth, ws_refused
 
 from flight.traj import builtins
 from gcs import mission
@@ -126,14 +126,7 @@ def test_the_3d_view_needs_a_session_cookie(rig):
 
 def _listening(pid: int) -> list[tuple[str, int]]:
     """(address, port) of every TCP socket process ``pid`` listens on (from /proc: its fds' inodes)."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = socket_inodes(pid)
     out = []
     for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
         with open(table) as f:

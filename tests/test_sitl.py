@@ -21,6 +21,7 @@ from flight import schemas as S
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key, load_key
 from flight.traj import builtins
+from tests.gcs_rig import socket_inodes
 
 
 def _free_port(kind=socket.SOCK_STREAM) -> int:
@@ -448,14 +449,7 @@ def test_the_fc_armed_by_a_foreign_tool_is_disarmed_within_half_a_second(record_
 
 def _udp_port_of(pid: int) -> int:
     """The local port of the one UDP socket process ``pid`` holds (from /proc)."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            link = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if link.startswith("socket:["):
-            inodes.add(link[8:-1])
+    inodes = socket_inodes(pid)
     with open("/proc/net/udp") as fh:
         for line in fh.readlines()[1:]:
             f = line.split()

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import json
 import secrets
-import socket
 import threading
 import time
 
@@ -15,12 +14,7 @@ from flight.bus import Bus
 from flight.busauth import BusAuth
 from gcs.fleet import Fleet
 from gcs.streams import StreamHub
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.gcs_rig import free_port
 
 
 def _vehicle(bus: Bus, stop: threading.Event, events_every: int = 50) -> None:
@@ -45,7 +39,7 @@ def _vehicle(bus: Bus, stop: threading.Event, events_every: int = 50) -> None:
 
 def test_viewers_get_the_newest_frames_at_their_rate_and_every_event_in_order():
     key = secrets.token_bytes(32)
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     gcs_bus = Bus(listen=[ep], auth=BusAuth(key, "gcs"))
     fleet = Fleet(gcs_bus, heartbeat=False)
     vbus = Bus(connect=[ep], auth=BusAuth(key, "flight.x1"))
