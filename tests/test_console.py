@@ -177,7 +177,13 @@ def wait_3d_rendered(page: Page, name: str, timeout: float = 90.0) -> tuple[int,
     end = time.monotonic() + timeout
     counts = (0, 0)
     while time.monotonic() < end:
-        png = frame.screenshot(timeout=60_000)
+        # A page screenshot clipped to the frame: an element screenshot (and playwright's scrolling) first waits
+        # for the element to stand still over two animation frames, which a page busy with software WebGL on a
+        # slow machine took longer than a minute to grant (CI, 2026-12-16) though the frame never moves.
+        frame.evaluate("el => el.scrollIntoView({block: 'center'})")
+        box = frame.bounding_box()
+        assert box is not None, "the 3D view's frame has no box (hidden?)"
+        png = page.screenshot(clip=box, timeout=60_000)
         px = decode_png(png)
         h, w, _ = px.shape
         counts = (distinct_colours(px), distinct_colours(px[h // 2:, : w // 2]))

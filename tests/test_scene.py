@@ -294,7 +294,7 @@ def stack():
 
     @app.get("/session")
     def session():
-        out = fastapi.responses.RedirectResponse("/viser/", status_code=307)
+        out = fastapi.responses.RedirectResponse("/viser/?darkMode", status_code=307)
         out.set_cookie(COOKIE, sessions.issue(time.monotonic()), path="/viser", httponly=True, samesite="strict")
         return out
 
@@ -486,31 +486,34 @@ def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     screenshot("data:text/html,<html><body></body></html>", empty_png, tmp_path / "profile-empty")
 
     def counts(img):
-        view = img[160:, :680]
-        return (near(view, (44, 106, 227)), near(view, (220, 30, 30), 40), int((view.max(axis=2) < 90).sum()))
+        """(blue, red) pixels of the 3D view left of the control panel, below the software-WebGL notice, by hue
+        so that the count does not hang on the theme: the path (30, 100, 255) renders (44, 106, 227) on the light
+        theme, (29, 56, 108) on the dark; the geofence (220, 30, 30) as (220, 30, 30) / (109, 16, 23)."""
+        view = img[190:, :680]
+        r, g, b = view[..., 0], view[..., 1], view[..., 2]
+        return int(((b > r + 60) & (b > g + 40)).sum()), int(((r > g + 60) & (r > b + 60)).sum())
 
     # Up to five page loads: on a loaded machine a headless Chromium takes its screenshot with only the grid
-    # drawn (the scene's nodes not yet in over the proxied WebSocket: path 83, fence 93, dark 0 px), in about
-    # one load of three under the full suite here. Every threshold below holds for the load that is kept.
+    # drawn (the scene's nodes not yet in over the proxied WebSocket), in about one load of three under the
+    # full suite here. Every threshold below holds for the load that is kept.
     for attempt in range(5):
         # /session sets the cookie and redirects to /viser/ (the console asks POST /api/viser/session first).
         screenshot(f"http://127.0.0.1:{port}/session", scene_png, tmp_path / f"profile-{attempt}")
         img = pixels(scene_png)
-        path_px, fence_px, dark_px = counts(img)
-        if path_px > 800 and fence_px > 450 and dark_px > 150:
+        path_px, fence_px = counts(img)
+        if path_px > 1000 and fence_px > 600:
             break
     empty = pixels(empty_png)
     assert img.shape == empty.shape == (768, 1024, 3)
     distinct = len(np.unique(img.reshape(-1, 3), axis=0))
-    # Measured once (1024 x 768, SwiftShader): this scene about 4250 colours, standard deviation 32; the same
-    # page with only the grid and origin axes about 1280 colours, deviation 26; the empty page one colour.
-    assert distinct > 2500 and img.std() > 15.0, (distinct, img.std())
+    # Measured (1024 x 768, SwiftShader, dark theme): this scene 2750-3300 colours, standard deviation 23-26;
+    # on the light theme with only the grid and origin axes about 1280 colours; the empty page one colour.
+    assert distinct > 2000 and img.std() > 15.0, (distinct, img.std())
     assert len(np.unique(empty.reshape(-1, 3), axis=0)) <= 2
     assert (np.abs(img - empty).max(axis=2) > 30).mean() > 0.05
-    # The 3D view left of the control panel, below the software-WebGL notice. Pixel counts measured with the
-    # scene / with only grid and axes: path blue (drawn (30, 100, 255), rendered (44, 106, 227) after colour
-    # management) 2240 / 83, geofence red 814 / 170, the vehicle's dark hub and motors 341 / 0.
-    assert path_px > 800 and fence_px > 450 and dark_px > 150, (path_px, fence_px, dark_px, attempt)
+    # Measured on the dark theme (the console's, ?darkMode): path 1938, geofence 1192 px with the scene; with
+    # only the grid and the origin's axes each is the origin's one axis, under 200.
+    assert path_px > 1000 and fence_px > 600, (path_px, fence_px, attempt)
 
 
 def test_a_fleet_shares_the_view_each_vehicle_labelled_and_moved_alone(local_scene, naca, quad):
