@@ -140,6 +140,54 @@ class UploadRequest(mission.PlanRequest):
                                                       f"{mission.UPLOAD_SEGMENTS_MAX} segments")
 
 
+# ---- what the console colours a vehicle's readings by (GET /api/vehicles/{vid}/limits) -------------------
+INDI_RESIDUAL_WARN = 2.0
+"""|INDI residual| shown amber above this [N m]: hover reads about 0.7, the 3 g circle about 1.6."""
+INDI_RESIDUAL_BAD = 4.0
+"""|INDI residual| shown red above this [N m]."""
+CELL_FULL = 4.2
+"""A charged LiPo cell at rest [V] (sim/battery.py's open-circuit voltage at full charge): 100 % on the console."""
+AGE_WARN = {"fc_link_age": 1.2, "mocap_age": 0.1, "gcs_age": 0.3}
+"""Link ages shown amber above these [s] (or above the red limit, if that is lower); red above the supervisor's."""
+
+
+class Band(BaseModel):
+    """A reading's colours on the console: amber above ``warn``, red above ``bad``."""
+
+    warn: float
+    bad: float
+
+
+class ConsoleLimits(BaseModel):
+    """The numbers the console's status strip compares one vehicle's readings with: its airframe's battery and
+    its supervisor's limits as set through the gcs, so that the page copies none of them."""
+
+    vehicle: str
+    cells: int | None = Field(description="battery cells in series of the vehicle's airframe (null: an airframe "
+                                          "this gcs does not know; the console then shows no percentage)")
+    cell_empty: float = Field(description="cell voltage shown as 0 %: the supervisor's battery_low_cell, below "
+                                          "which it lands [V]")
+    cell_full: float = Field(description="cell voltage shown as 100 % [V]")
+    fc_link_age: Band = Field(description="FC heartbeat age [s]; red above the supervisor's fc_heartbeat_timeout")
+    mocap_age: Band = Field(description="mocap age [s]; red above the supervisor's estimate_timeout")
+    gcs_age: Band = Field(description="gcs heartbeat age [s]; red above the supervisor's gcs_timeout (it holds)")
+    indi_residual: Band = Field(description="norm of the INDI residual [N m]")
+
+
+def console_limits(vid: str, airframe: str | None, supervisor: dict) -> ConsoleLimits:
+    """The limits of vehicle ``vid`` flying ``airframe`` with the supervisor parameters set through the gcs."""
+    sp = SupervisorParams(**supervisor)
+    cells = get_airframe(airframe).params.battery.cells if mission.known_airframe(airframe) else None
+
+    def age(name: str, bad: float) -> Band:
+        return Band(warn=min(AGE_WARN[name], bad), bad=bad)
+
+    return ConsoleLimits(vehicle=vid, cells=cells, cell_empty=sp.battery_low_cell, cell_full=CELL_FULL,
+                         fc_link_age=age("fc_link_age", sp.fc_heartbeat_timeout),
+                         mocap_age=age("mocap_age", sp.estimate_timeout), gcs_age=age("gcs_age", sp.gcs_timeout),
+                         indi_residual=Band(warn=INDI_RESIDUAL_WARN, bad=INDI_RESIDUAL_BAD))
+
+
 # ---- helpers ---------------------------------------------------------------------------------------
 def _header_token(authorization: str | None, x_token: str | None) -> str | None:
     """The token of ``Authorization: Bearer T`` or else of ``X-Xwing-Token: T``; never from the query string."""
@@ -366,6 +414,14 @@ def create_app(gcs: Gcs) -> FastAPI:
     @app.get("/api/vehicles/{vid}/events", tags=["vehicles"])
     def events(vid: str, limit: int = 200):
         return list(vehicle(vid).events)[-max(1, min(limit, 500)):]
+
+    @app.get("/api/vehicles/{vid}/limits", tags=["vehicles"], response_model=ConsoleLimits)
+    def vehicle_limits(vid: str) -> ConsoleLimits:
+        """What the console colours this vehicle's battery, link ages and INDI residual by (ConsoleLimits)."""
+        v = vehicle(vid)
+        spec = gcs.launcher.spec(vid) if gcs.launcher else None
+        airframe = (v.status or {}).get("airframe") or (spec.airframe if spec else None)
+        return console_limits(vid, airframe, gcs.params.get(vid, {}).get("supervisor", {}))
 
     @app.get("/api/airframes", tags=["planning"])
     def airframes():
