@@ -57,7 +57,7 @@ def time_rotorpy_controller(ticks: int) -> float | None:
 
 
 def lockstep_factor() -> float:
-    from gcs.experiments import ExperimentSpec, run
+    from sim.lab.experiment import ExperimentSpec, run
 
     return run(ExperimentSpec(name="circle", controller="indi", accel_g=3.0, radius=2.5, laps=3)).realtime_factor
 

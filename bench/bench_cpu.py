@@ -59,7 +59,8 @@ def hover_cpu(tree: Path, seconds: float, scene: bool = True) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("XWING_TOKEN", "XWING_VIEWER_TOKEN", "PYTHONPATH")}
     env["PYTHONPATH"] = str(tree)  # the tree's packages first, whatever is installed
     log = open(home / "up.out", "wb")  # noqa: SIM115
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "up", "--no-browser", "--home", str(home),
+    entry = "xwing" if (tree / "xwing" / "cli.py").exists() else "gcs.cli"  # the CLI's home before issue 15
+    proc = subprocess.Popen([sys.executable, "-m", entry, "up", "--no-browser", "--home", str(home),
                              "--port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
                              *([] if scene else ["--no-3d"])],
                             cwd=tree, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -146,7 +146,7 @@ def main() -> int:
     router = None
     if args.router:
         router = f"tcp/127.0.0.1:{free_port()}"
-        router_proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--listen", router],
+        router_proc = subprocess.Popen([sys.executable, "-m", "xwing", "router", "--listen", router],
                                        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         time.sleep(1.0)
     runs = []

@@ -23,8 +23,9 @@ COPY pyproject.toml README.md ./
 COPY flight flight
 COPY sim sim
 COPY gcs gcs
+COPY xwing xwing
 WORKDIR /
-RUN pip install --only-binary=:all: /tmp/xwing-src \
+RUN pip install --only-binary=:all: '/tmp/xwing-src[flight]' \
  && rm -rf /tmp/xwing-src \
  && xwing flight --help >/dev/null
 

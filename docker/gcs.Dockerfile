@@ -19,12 +19,13 @@ COPY pyproject.toml README.md ./
 COPY flight flight
 COPY sim sim
 COPY gcs gcs
+COPY xwing xwing
 COPY web web
 # The wheel carries the console under share/xwing/web (pyproject data-files), where gcs/server.py looks.
 WORKDIR /
 # The trim run compiles the wings' numba kernel into NUMBA_CACHE_DIR, handed to the image's user (numba wants a
 # cache folder it can write), so a container's first simulated step does not wait a second for the compiler.
-RUN pip install --only-binary=:all: /tmp/xwing-src \
+RUN pip install --only-binary=:all: '/tmp/xwing-src[gcs]' \
  && rm -rf /tmp/xwing-src \
  && test -f /usr/local/share/xwing/web/index.html \
  && xwing gcs --help >/dev/null \

@@ -18,10 +18,11 @@ COPY pyproject.toml README.md ./
 COPY flight flight
 COPY sim sim
 COPY gcs gcs
+COPY xwing xwing
 WORKDIR /
 # The trim run compiles the wings' numba kernel into NUMBA_CACHE_DIR, handed to the image's user (numba wants a
 # cache folder it can write), so a container's first simulated step does not wait a second for the compiler.
-RUN pip install --only-binary=:all: /tmp/xwing-src \
+RUN pip install --only-binary=:all: '/tmp/xwing-src[sim]' \
  && rm -rf /tmp/xwing-src \
  && xwing sim --help >/dev/null \
  && xwing trim --airframe xwing-naca0015 --speed 12 >/dev/null \

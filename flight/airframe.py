@@ -135,6 +135,10 @@ def _format_validation(source: str, err: ValidationError) -> str:
     return "\n".join(lines)
 
 
+DEFAULT_AIRFRAME = "xwing-naca0015"
+"""The airframe every command, process and request assumes when none is named: the thesis's X-wing."""
+
+
 def available_airframes() -> list[str]:
     """Names of the airframes that ship with xwing."""
     return sorted(p.stem for p in AIRFRAME_DIR.glob("*.toml"))

@@ -2,44 +2,129 @@
 
 from __future__ import annotations
 
+import argparse
 import gc
 import os
 import signal
 import threading
 import time
+from typing import Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from flight.airframe import DEFAULT_AIRFRAME
 
 
-def bus_auth_from_args(args, sender: str):
+class LinkSettings(BaseModel):
+    """What a vehicle process (``xwing sim``, ``xwing flight``) is told: which vehicle, its airframe and FC
+    link, its Zenoh session and keys. The entry modules fill it from the command line
+    (``add_link_arguments`` / ``settings_from_args``); tests and scripts may build it directly."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vehicle: str = Field("x1", pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    airframe: str = DEFAULT_AIRFRAME
+    fc: str = "udp:127.0.0.1:14550"
+    zenoh_mode: Literal["peer", "client"] | None = None
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+    zenoh_multicast: bool = False
+    signing_key_file: str | None = None
+    bus_key_file: str | None = None
+    insecure_bus: bool = False
+    duration: float | None = Field(None, gt=0.0, allow_inf_nan=False)
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, listen_help: str) -> None:
+    """The Zenoh session's options, the same for every process (docs/deployment.md)."""
+    z = parser.add_argument_group("zenoh", "the Zenoh session (docs/deployment.md)")
+    z.add_argument("--zenoh-mode", choices=["peer", "client"],
+                   help="peer (default: one machine, endpoints given) or client (against a router)")
+    z.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help=listen_help)
+    z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   help="e.g. a router tcp/192.168.1.10:7447 (repeatable)")
+    z.add_argument("--zenoh-config", metavar="FILE",
+                   help="a Zenoh JSON5 config (TLS, authentication); the options above override it")
+    z.add_argument("--zenoh-multicast", action="store_true", help="multicast scouting on (default off)")
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``LinkSettings``."""
+    from flight.airframe import available_airframes
+
+    parser.add_argument("--vehicle", default="x1", help="vehicle id: the key prefix xwing/ID/ (default x1)")
+    parser.add_argument("--airframe", default=DEFAULT_AIRFRAME,
+                        help=f"name or TOML path ({', '.join(available_airframes())})")
+    parser.add_argument("--fc", default="udp:127.0.0.1:14550",
+                        help="flight controller link udp:HOST:PORT (flight also serial:DEVICE:BAUD)")
+    add_zenoh_arguments(parser, "e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--signing-key-file", help="MAVLink 2 signing key (32 bytes or 64 hex digits)")
+    parser.add_argument("--bus-key-file", metavar="FILE",
+                        help="the gcs's bus key: only messages sealed with it are obeyed (default "
+                             "$XWING_BUS_KEY_FILE or ~/.xwing/bus.key; see docs/security.md)")
+    parser.add_argument("--insecure-bus", action="store_true",
+                        help="no bus key: obey commands from anyone on the Zenoh network (bench use only)")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+
+
+S = TypeVar("S", bound=BaseModel)
+
+
+def settings_from_args(cls: type[S], args: argparse.Namespace, **converted) -> S:
+    """``cls`` from the parsed command line: every field of ``cls`` that the namespace holds (lists become
+    tuples), then ``converted`` (fields the entry parsed itself); a UsageError naming the option otherwise."""
+    from pydantic import ValidationError
+
+    from flight.cli_common import UsageError
+
+    kw = {}
+    for name in cls.model_fields:
+        if name in converted:
+            kw[name] = converted[name]
+        elif hasattr(args, name):
+            value = getattr(args, name)
+            kw[name] = tuple(value) if isinstance(value, list) else value
+    kw = {k: v for k, v in kw.items() if v is not None or cls.model_fields[k].default is None}
+    try:
+        return cls(**kw)
+    except ValidationError as err:
+        e = err.errors()[0]
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        flag = "--" + "-".join(str(x) for x in e["loc"][:1]).replace("_", "-") if e["loc"] else ""
+        raise UsageError(f"{flag}: {msg}" if flag else msg) from None
+
+
+def bus_auth(settings: LinkSettings, sender: str):
     """The bus authenticator: the key of --bus-key-file, else $XWING_BUS_KEY_FILE, else ~/.xwing/bus.key (a
     BusKeyError, exit code 2, when there is none); None with --insecure-bus (said on stderr)."""
     import sys
 
     from flight.busauth import KEY_ENV, BusAuth, default_key_path, load_key
 
-    if getattr(args, "insecure_bus", False):
+    if settings.insecure_bus:
         print(f"xwing {sender}: --insecure-bus: commands from ANY process that reaches this Zenoh network are "
               "obeyed", file=sys.stderr, flush=True)
         return None
-    path = getattr(args, "bus_key_file", None) or os.environ.get(KEY_ENV) or default_key_path()
+    path = settings.bus_key_file or os.environ.get(KEY_ENV) or default_key_path()
     return BusAuth(load_key(path), sender)
 
 
-def bus_from_args(args, sender: str):
-    """The Zenoh session the command line asks for, sealing and checking with the bus key (``sender``: this
+def open_bus(settings: LinkSettings, sender: str):
+    """The Zenoh session the settings ask for, sealing and checking with the bus key (``sender``: this
     process's name in its authenticators, e.g. ``flight.x1``)."""
     from flight.bus import Bus
 
-    auth = bus_auth_from_args(args, sender)
-    return Bus(mode=args.zenoh_mode, listen=args.zenoh_listen or (), connect=args.zenoh_connect or (),
-               multicast=True if getattr(args, "zenoh_multicast", False) else None,
-               config_file=getattr(args, "zenoh_config", None), auth=auth)
+    auth = bus_auth(settings, sender)
+    return Bus(mode=settings.zenoh_mode, listen=settings.zenoh_listen, connect=settings.zenoh_connect,
+               multicast=True if settings.zenoh_multicast else None, config_file=settings.zenoh_config, auth=auth)
 
 
-def signing_key_from_args(args) -> bytes | None:
+def signing_key(settings: LinkSettings) -> bytes | None:
     """--signing-key-file, else $XWING_MAVLINK_KEY (64 hex digits), else no signing."""
     from flight.mavlink_bridge import load_signing_key
 
-    return load_signing_key(getattr(args, "signing_key_file", None))
+    return load_signing_key(settings.signing_key_file)
 
 
 PARENT_ENV = "XWING_PARENT_PID"

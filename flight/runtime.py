@@ -625,30 +625,3 @@ class FlightProcess:
         if self.onboard is not None:
             self.onboard.close()
 
-
-def main(args) -> int:
-    from flight.airframe import get_airframe
-    from flight.process import bus_from_args, refuse_duplicate, run_until_signalled, signing_key_from_args
-
-    af = get_airframe(args.airframe)
-    link = open_link(args.fc)  # validates the URL before anything else starts
-    link.close()
-    fence = None
-    if args.geofence:
-        from flight.traj.feasibility import Geofence
-
-        vals = [float(x) for x in args.geofence.split(",")]
-        if len(vals) != 6:
-            raise ValueError(f"--geofence: expected X0,Y0,Z0,X1,Y1,Z1 (got {args.geofence})")
-        fence = Geofence.box(*vals)
-    key = signing_key_from_args(args)
-    bus = bus_from_args(args, f"flight.{args.vehicle}")
-    try:
-        refuse_duplicate(bus, args.vehicle)
-    except ValueError:
-        bus.close()
-        raise
-    proc = FlightProcess(af, args.vehicle, args.fc, bus, controller=args.controller, signing_key=key,
-                         geofence=fence, log_dir=None if args.log_dir == "none" else args.log_dir)
-    return run_until_signalled(proc, bus, f"xwing flight: vehicle {args.vehicle} ({af.name}, {args.controller}) "
-                                          f"FC {args.fc}", args.duration)

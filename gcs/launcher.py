@@ -105,7 +105,7 @@ class Launcher:
         with self._lock:
             if spec.id in self.vehicles:
                 raise ValueError(f"vehicle '{spec.id}' is already running")
-            py = [self.python, "-m", "gcs.cli"]
+            py = [self.python, "-m", "xwing"]
             p_fl = free_port()
             # The hub every process of the vehicle connects to: the gcs (peer mode) or the router.
             hub = [a for ep in (self.router or [self.gcs_endpoint]) for a in ("--zenoh-connect", ep)]

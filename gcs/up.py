@@ -20,9 +20,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from flight.airframe import get_airframe
+from flight.airframe import DEFAULT_AIRFRAME, get_airframe
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key
+from flight.control.params import VARIANTS
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
 from gcs.guards import allowed_hosts
@@ -46,8 +47,8 @@ class GcsSettings(BaseModel):
     host: str = Field("127.0.0.1", description="HTTP bind address (the console and API)")
     port: int = Field(8000, ge=0, le=65535)
     vehicles: int = Field(1, ge=0, le=16, description="simulated vehicles to start")
-    airframe: str = "xwing-naca0015"
-    controller: str = "indi"
+    airframe: str = DEFAULT_AIRFRAME
+    controller: Literal[VARIANTS] = "indi"  # type: ignore[valid-type]
     geofence: tuple[float, float, float, float, float, float] | None = DEFAULT_FENCE
     zenoh_mode: Literal["peer", "client"] = Field(
         "peer", description="peer: vehicles connect to the gcs's listen endpoint; client: all go through a router")
@@ -195,7 +196,7 @@ class GroundStation:
             self._known.add(vid)
             try:
                 # Labelled with its id: the fleet shares one view.
-                self.scene.add_vehicle(vid, get_airframe((v.status or {}).get("airframe", "xwing-naca0015")),
+                self.scene.add_vehicle(vid, get_airframe((v.status or {}).get("airframe", DEFAULT_AIRFRAME)),
                                        label=vid)
             except Exception:  # noqa: BLE001 - an unknown airframe name draws nothing, the rest still works
                 self._known.discard(vid)

@@ -212,19 +212,3 @@ class SimProcess:
                 wall0 += lag
         link.close()
 
-
-def main(args) -> int:
-    """Entry of ``xwing sim`` (arguments parsed in gcs/cli.py)."""
-    from flight.airframe import get_airframe
-    from flight.process import bus_from_args, run_until_signalled, signing_key_from_args
-
-    af = get_airframe(args.airframe)
-    if not (0.0 <= args.sync_wait <= 0.1):  # NaN fails too
-        raise ValueError(f"--sync-wait: 0 to 0.1 s (got {args.sync_wait})")
-    host, port = UdpLink.parse(args.fc)
-    key = signing_key_from_args(args)
-    bus = bus_from_args(args, f"sim.{args.vehicle}")
-    proc = SimProcess(af, args.vehicle, (host, port), bus, seed=args.seed, noise=args.noise == "on",
-                      signing_key=key, battery_soc=args.battery_soc, sync_wait=args.sync_wait)
-    return run_until_signalled(proc, bus, f"xwing sim: vehicle {args.vehicle} ({af.name}) FC on udp:{host}:{port}",
-                               args.duration)

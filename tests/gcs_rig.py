@@ -41,7 +41,7 @@ class GcsRig:
         self.port = port or free_port()
         self.zenoh = router or f"tcp/127.0.0.1:{free_port()}"
         zenoh = ["--zenoh-mode", "client", "--zenoh-connect", router] if router else ["--zenoh-listen", self.zenoh]
-        argv = [sys.executable, "-m", "gcs.cli", command, "--no-browser", "--home", str(self.home), "--port",
+        argv = [sys.executable, "-m", "xwing", command, "--no-browser", "--home", str(self.home), "--port",
                 str(self.port), "--vehicles", str(vehicles), *zenoh, *extra]
         if not scene:
             argv.append("--no-3d")

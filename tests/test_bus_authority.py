@@ -119,7 +119,7 @@ def up(request, tmp_path):
     if request.param == "router":
         ep = f"tcp/127.0.0.1:{free_port()}"
         log = open(tmp_path / "router.out", "wb")  # noqa: SIM115
-        router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--listen", ep], stdout=log,
+        router = subprocess.Popen([sys.executable, "-m", "xwing", "router", "--listen", ep], stdout=log,
                                   stderr=subprocess.STDOUT)
         time.sleep(1.5)
     rig = GcsRig(tmp_path / "home", vehicles=1, router=ep if router else None)

@@ -8,7 +8,7 @@ import pytest
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "xwing", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_trim_json_hover_and_cruise():

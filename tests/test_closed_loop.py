@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from gcs.experiments import ExperimentError, ExperimentSpec, run
+from sim.lab.experiment import ExperimentError, ExperimentSpec, run
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_bad_experiment_requests():
 
 
 def test_experiment_cli_json():
-    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiment", "hover", "--duration", "2", "--json"],
+    r = subprocess.run([sys.executable, "-m", "xwing", "experiment", "hover", "--duration", "2", "--json"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -78,7 +78,7 @@ def test_experiment_cli_json():
                 "wall_seconds", "realtime_factor"):
         assert key in out
     assert math.isfinite(out["rms_position_error"]) and out["rms_position_error"] < 0.02
-    bad = subprocess.run([sys.executable, "-m", "gcs.cli", "experiment", "hover", "--wind", "1,2"],
+    bad = subprocess.run([sys.executable, "-m", "xwing", "experiment", "hover", "--wind", "1,2"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--wind: expected 3 numbers" in bad.stderr
 
@@ -86,7 +86,7 @@ def test_experiment_cli_json():
 def test_estimator_tracks_the_truth_in_flight():
     from flight.control.estimator import Estimator
     from flight.traj import builtins
-    from gcs import experiments
+    from sim.lab import experiment as experiments
 
     errs = []
     orig = Estimator.predict
@@ -134,7 +134,7 @@ def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_propert
     assert ours.mean_power < 700.0  # measured 597 W; departed: ~1.5 kW
     assert thesis.rms_position_error > 0.20  # measured 86 cm
     # And in turns: the hall racetrack at 10 m/s (10 m turns, 1 g), where the full cross-path feedforward departed.
-    from gcs.studies import efficiency_study
+    from sim.lab.studies import efficiency_study
 
     lap = efficiency_study(speeds=(10.0,), airframes=("xwing-naca0015",))["rows"][0]
     record_property("racetrack_10_rms_m", lap["rms_position_error"])
@@ -155,7 +155,7 @@ def test_ag25_cruise_holds_with_the_longitudinal_feedforward_slowed(record_prope
     assert ours.rms_position_error < 0.02  # measured 0.5 cm
     assert ours.mean_power < 500.0 and ours.wing_lift_share > 0.3  # measured 404 W, 43 %; departed: 1344 W
     assert unslowed.rms_position_error > 0.20  # measured 63 cm (max 1.5 m)
-    from gcs.studies import efficiency_study
+    from sim.lab.studies import efficiency_study
 
     lap = efficiency_study(speeds=(8.0,), airframes=("xwing-ag25",))["rows"][0]
     record_property("racetrack_8_rms_m", lap["rms_position_error"])

@@ -7,8 +7,8 @@ import pytest
 from flight.airframe import get_airframe
 from flight.control.params import controller_params
 from flight.traj import builtins
-from gcs.experiments import ExperimentSpec, fly, run
-from gcs.studies import TRACK
+from sim.lab.experiment import ExperimentSpec, fly, run
+from sim.lab.studies import TRACK
 from sim.plant import Plant, PlantConfig
 from sim.wind import WindParams
 

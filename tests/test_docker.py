@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import importlib
 import importlib.metadata
 import io
 import json
@@ -155,7 +156,7 @@ def xwing_services(services: dict) -> dict[str, dict]:
 # ---- the real command line ------------------------------------------------------------------------------
 @functools.cache
 def help_options(sub: str) -> frozenset[str]:
-    res = subprocess.run([sys.executable, "-m", "gcs.cli", sub, "--help"], capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-m", "xwing", sub, "--help"], capture_output=True, text=True,
                          cwd=REPO, timeout=60)
     assert res.returncode == 0, f"xwing {sub} --help: {res.stderr[-500:]}"
     return frozenset(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", res.stdout))
@@ -163,7 +164,7 @@ def help_options(sub: str) -> frozenset[str]:
 
 def check_command(cmd: list[str], where: str) -> None:
     """``cmd`` (after ``xwing``) names a real subcommand, only its options, and parses."""
-    from gcs.cli import build_parser
+    from xwing.cli import COMMANDS
 
     assert cmd and cmd[0] in {"gcs", "up", "sim", "flight", "router"}, f"{where}: not an xwing subcommand: {cmd}"
     known = help_options(cmd[0])
@@ -174,7 +175,7 @@ def check_command(cmd: list[str], where: str) -> None:
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            ns = build_parser().parse_args(cmd)
+            ns = importlib.import_module(COMMANDS[cmd[0]][0]).build_parser(cmd[0]).parse_args(cmd[1:])
     except SystemExit:
         pytest.fail(f"{where}: `xwing {' '.join(cmd)}` does not parse: {err.getvalue().strip()}")
     assert isinstance(ns, argparse.Namespace)
@@ -361,9 +362,11 @@ def test_dockerfile(role):
         assert not ARCH_WORDS.search(body), f"{path.name}: architecture-specific: {ARCH_WORDS.search(body)[0]}"
     runs = [a for k, a in ins if k == "RUN"]
     # The repository, copied to the source folder, installed with pip from wheels only (no compiler needed on
-    # any architecture), then removed.
+    # any architecture) with the extra of its role alone (the flight image: no fastapi, viser, plotly), then
+    # removed.
     (src,) = {a for k, a in ins if k == "WORKDIR" and a.startswith("/tmp/")}
-    assert any(f"pip install --only-binary=:all: {src}" in r and f"rm -rf {src}" in r for r in runs), path.name
+    assert any(f"pip install --only-binary=:all: '{src}[{role}]'" in r and f"rm -rf {src}" in r for r in runs), \
+        path.name
     assert any(f"--uid {IMAGE_UID}" in r and f"--gid {IMAGE_UID}" in r for r in runs), path.name
     users = [a for k, a in ins if k == "USER"]
     assert users and users[-1] == f"{IMAGE_UID}:{IMAGE_UID}", f"{path.name}: USER {users} (not root, numeric)"
@@ -399,7 +402,7 @@ def test_dockerfile(role):
 
 def test_the_build_context_holds_the_sources_and_no_secrets():
     for rel in ("pyproject.toml", "README.md", "flight/bus.py", "flight/airframes/xwing-naca0015.toml",
-                "sim/airfoils/ag25.toml", "gcs/cli.py", "web/index.html"):
+                "sim/airfoils/ag25.toml", "xwing/cli.py", "web/index.html"):
         assert (REPO / rel).exists(), rel
         assert not dockerignore_excludes(rel), f".dockerignore drops {rel}"
     for rel in ("docker/secrets/x1/key.pem", "docker/secrets/zenohd/credentials.txt", ".git/config",

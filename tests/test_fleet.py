@@ -40,7 +40,7 @@ def _vehicle_processes(pids: list[int]) -> list[int]:
                 argv = f.read().split(b"\0")
         except OSError:
             continue
-        if b"gcs.cli" in argv and (b"sim" in argv or b"flight" in argv):
+        if b"xwing" in argv and (b"sim" in argv or b"flight" in argv):
             out.append(k)
     return out
 
@@ -112,7 +112,7 @@ def fleet(tmp_path_factory):
     home = tmp_path_factory.mktemp("fleet")
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     router_log = open(home / "router.out", "wb")  # noqa: SIM115
-    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--listen", router_ep],
+    router = subprocess.Popen([sys.executable, "-m", "xwing", "router", "--listen", router_ep],
                               stdout=router_log, stderr=subprocess.STDOUT)
     time.sleep(1.0)
     rig = watch = None

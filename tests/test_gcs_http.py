@@ -197,7 +197,7 @@ def test_requests_for_other_hosts_are_refused(rig):
 
 
 def test_allowed_host_names_are_checked_at_start(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "--no-browser", "--home", str(tmp_path),
+    run = subprocess.run([sys.executable, "-m", "xwing", "gcs", "--no-browser", "--home", str(tmp_path),
                           "--allowed-host", "evil.example:80"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "evil.example:80" in run.stderr and "not a host name" in run.stderr, run.stderr
 

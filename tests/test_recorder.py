@@ -108,7 +108,7 @@ def test_flight_recorded_arm_to_disarm_with_schemas_and_analyzed(tmp_path):
     path = tmp_path / logs[0]
     path.write_bytes(data)
     # xwing analyze: the tracking RMS of the log equals the live stream's to 1 %.
-    run = subprocess.run([sys.executable, "-m", "gcs.cli", "analyze", str(path), "--json", "--html",
+    run = subprocess.run([sys.executable, "-m", "xwing", "analyze", str(path), "--json", "--html",
                           str(tmp_path / "report.html")], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     res = json.loads(run.stdout)
@@ -175,7 +175,7 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
     # and the original is kept beside it. (Aged first: a file modified in the last 10 s may still be recorded.)
     old = time.time() - 60
     os.utime(logs[0], (old, old))
-    out = subprocess.run([sys.executable, "-m", "gcs.cli", "logs", "--home", str(rig.home)], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(rig.home)], capture_output=True,
                          text=True, timeout=120)
     print(out.stderr.strip())
     assert out.returncode == 0 and f"repaired {logs[0].name}" in out.stderr, (out.stdout, out.stderr)
@@ -186,7 +186,7 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
     assert len(read) == len(msgs), (len(read), len(msgs))
     assert (t_kill - max(m.log_time for _, _, m in read) / 1e9) <= 1.0
     assert logs[0].with_name(logs[0].name + ".cut").read_bytes() == data
-    again = subprocess.run([sys.executable, "-m", "gcs.cli", "logs", "--home", str(rig.home)], capture_output=True,
+    again = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(rig.home)], capture_output=True,
                            text=True, timeout=120)
     assert "repaired" not in again.stderr  # once
 

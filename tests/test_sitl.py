@@ -37,7 +37,7 @@ class Rig:
         self.p_sim, self.p_fl = _free_port(), _free_port()
         fc = f"udp:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
         self.fc_port = int(fc.rsplit(":", 1)[1])
-        py = [sys.executable, "-m", "gcs.cli"]
+        py = [sys.executable, "-m", "xwing"]
         # This rig is the vehicle's gcs: it holds the bus key it hands the processes.
         self.key_dir = tempfile.TemporaryDirectory(prefix="xwing-sitl-")
         key_file = Path(self.key_dir.name) / "bus.key"
@@ -152,7 +152,7 @@ def test_takeoff_hover_circle_land_disarm(rig, record_property):
     errs = [s["position_error"] for t, s in rig.log["state"] if s["mode"] == "tracking"
             and s["traj_time"] is not None and t_ramp <= s["traj_time"] <= circle.duration - t_ramp]
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))
-    from gcs.experiments import ExperimentSpec, run
+    from sim.lab.experiment import ExperimentSpec, run
 
     lock = run(ExperimentSpec(name="circle", accel_g=1.0, radius=1.5, laps=2)).rms_position_error
     tel = rig.last("telemetry")

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from gcs.studies import StudyError, read_bench_csv, thrust_map_study
+from sim.lab.studies import StudyError, read_bench_csv, thrust_map_study
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--no-first-run"]
@@ -56,7 +56,7 @@ def test_bench_csv_is_fitted_and_bad_files_refused(tmp_path):
     bad.write_text("command,rpm,thrust\n0.1,4000,x\n")
     with pytest.raises(StudyError, match="line 2: not a number"):
         read_bench_csv(bad)
-    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "thrust-map", "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "xwing", "experiments", "thrust-map", "--out", str(tmp_path / "o"),
                         "--bench-csv", str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "line 2" in r.stderr
 
@@ -65,7 +65,7 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
     from playwright.sync_api import sync_playwright
 
     out = tmp_path / "reports"
-    r = subprocess.run([sys.executable, "-m", "gcs.cli", "experiments", "all", "--out", str(out), "--json",
+    r = subprocess.run([sys.executable, "-m", "xwing", "experiments", "all", "--out", str(out), "--json",
                         "--speeds", "4,8"], capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
@@ -109,7 +109,7 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
 
 
 def test_aero_id_recovers_the_lift_slope_from_noisy_flight_data():
-    from gcs.aero_id import aero_id_study
+    from sim.lab.aero_id import aero_id_study
 
     res = aero_id_study(seeds=(0, 1, 2))
     assert len(res["runs"]) == 6

@@ -258,7 +258,7 @@ def test_bad_builtin_parameters():
 
 # ---- CLI ------------------------------------------------------------------------------------------
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "gcs.cli", "plan", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "xwing", "plan", *args], capture_output=True, text=True,
                           timeout=120)
 
 

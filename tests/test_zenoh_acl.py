@@ -258,7 +258,7 @@ def test_real_sim_and_flight_processes_through_the_acl_router(secrets, tmp_path)
     endpoint = f"tcp/127.0.0.1:{port}"
     router_file = config_file(DOCKER / "zenohd.json5", {ROUTER_SECRETS: f"{secrets}/zenohd/"}, tmp_path / "r.json5")
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "XWING_HOME": str(tmp_path / "home")}
-    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--config", str(router_file),
+    router = subprocess.Popen([sys.executable, "-m", "xwing", "router", "--config", str(router_file),
                                "--listen", endpoint, "--duration", "60"], cwd=REPO, env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
@@ -275,7 +275,7 @@ def test_real_sim_and_flight_processes_through_the_acl_router(secrets, tmp_path)
     fleet = gcs_bus = viewer_bus = None
     try:
         for argv in (["sim", *common], ["flight", *common, "--log-dir", "none"]):
-            procs.append(subprocess.Popen([sys.executable, "-m", "gcs.cli", *argv], cwd=REPO, env=env,
+            procs.append(subprocess.Popen([sys.executable, "-m", "xwing", *argv], cwd=REPO, env=env,
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
         gcs_bus = Bus("client", connect=[endpoint], config_file=secrets / "gcs" / "usrpwd.json5",
                       auth=BusAuth(bus_key, "gcs"))

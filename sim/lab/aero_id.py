@@ -203,7 +203,7 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
     if h_force not in ("airframe", "fit"):
         raise ValueError(f"h_force must be 'airframe' or 'fit' (got {h_force!r})")
     from flight.control.params import controller_params
-    from gcs.experiments import ExperimentSpec, fly
+    from sim.lab.experiment import ExperimentSpec, fly
     from sim.plant import Plant, PlantConfig
     from sim.sensors import SensorParams
     from sim.wind import WindParams

@@ -6,7 +6,7 @@ and ``DIR/NAME.html`` (table and plots, self-contained: plotly inlined, opens of
 - ``thrust-map`` (thesis 8.1): a simulated bench sweep of one rotor on a load cell, and the fits of the
   thesis (thrust vs RPM quadratic, RPM vs command linear) against the airframe's true map.
 - ``agility`` (8.2): 3 g circles, RMS position and altitude error and control effort, ``indi`` vs ``ndi``.
-- ``aero-id``: the wings' lift slope identified from logged flight data alone (gcs/aero_id.py) against the
+- ``aero-id``: the wings' lift slope identified from logged flight data alone (sim/lab/aero_id.py) against the
   simulator's polar, with and without sensor noise, three seeds.
 - ``efficiency`` (8.4): power and J/m against speed on a racetrack in the thesis's 60 m x 45 m hall for
   ``xwing-naca0015``, ``xwing-ag25`` and ``quad``; saving from passive lift; commanded thrust against what a
@@ -211,7 +211,7 @@ def thrust_map_html(res: dict) -> str:
 
 # ---- agility (8.2) ----------------------------------------------------------------------------------
 def agility_study(airframe: str = "xwing-naca0015", seed: int = 0, laps: float = 3.0) -> dict:
-    from gcs.experiments import ExperimentSpec, run
+    from sim.lab.experiment import ExperimentSpec, run
 
     rows = []
     for ctrl in ("indi", "ndi"):
@@ -253,7 +253,7 @@ BASELINE_RUNS = (
 
 
 def baseline_study(seed: int = 0) -> dict:
-    from gcs.experiments import ExperimentSpec, run
+    from sim.lab.experiment import ExperimentSpec, run
 
     rows = []
     for label, spec in BASELINE_RUNS:
@@ -303,7 +303,7 @@ def efficiency_study(seed: int = 0, speeds=EFFICIENCY_SPEEDS, airframes=EFFICIEN
     """Power and J/m against speed on a hall racetrack, closed loop, beside the trim sweep's steady level flight."""
     from flight.control.params import controller_params
     from flight.traj import builtins
-    from gcs.experiments import ExperimentSpec, fly
+    from sim.lab.experiment import ExperimentSpec, fly
     from sim.plant import Plant, PlantConfig
     from sim.trim import trim
     from sim.wind import WindParams
@@ -437,7 +437,7 @@ def run_study(name: str, out_dir: Path, seed: int = 0, airframe: str = "xwing-na
         res = baseline_study(seed)
         html = baseline_html(res)
     elif name == "aero-id":
-        from gcs.aero_id import aero_id_study
+        from sim.lab.aero_id import aero_id_study
 
         res = aero_id_study(airframe)
         html = aero_id_html(res)

@@ -1,0 +1,109 @@
+"""Entry of ``xwing up`` (the ground server with simulated vehicles) and ``xwing gcs`` (the ground server alone,
+real vehicles on the Zenoh network): their options become ``gcs.up.GcsSettings``.
+
+    xwing up --vehicles 3 --airframe xwing-ag25 --no-browser
+    xwing gcs --host 0.0.0.0 --allowed-host gcs.lab --zenoh-mode client --zenoh-connect tcp/10.0.0.2:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from flight.airframe import DEFAULT_AIRFRAME, available_airframes
+from flight.cli_common import UsageError, airframe_arg, floats
+from flight.control.params import VARIANTS
+from flight.process import add_zenoh_arguments
+
+COMMANDS = ("up", "gcs")
+
+
+def build_parser(command: str) -> argparse.ArgumentParser:
+    """The parser of ``xwing up`` or ``xwing gcs`` (the same options; ``gcs`` starts no vehicle by default)."""
+    if command == "up":
+        p = argparse.ArgumentParser(
+            prog="xwing up", formatter_class=argparse.RawDescriptionHelpFormatter,
+            description="Starts the gcs and, per vehicle, an `xwing sim` and an `xwing flight` process; supervises "
+                        "them and stops them on Ctrl-C. Prints the console URL with the operator token.",
+            epilog="examples:\n  xwing up\n  xwing up --vehicles 3 --airframe xwing-ag25 --no-browser")
+        vehicles_default = 1
+    elif command == "gcs":
+        p = argparse.ArgumentParser(
+            prog="xwing gcs",
+            description="The gcs without simulated vehicles: flight processes anywhere on the Zenoh network appear "
+                        "as they publish their status.")
+        vehicles_default = 0
+    else:
+        raise KeyError(command)
+    names = ", ".join(available_airframes())
+    p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="HTTP port of the console and API (default 8000)")
+    p.add_argument("--vehicles", type=int, default=vehicles_default,
+                   help=f"simulated vehicles to start (default {vehicles_default})")
+    p.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"airframe of the simulated vehicles ({names})")
+    p.add_argument("--controller", default="indi", choices=VARIANTS)
+    p.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help="box geofence of the simulated vehicles [m] (default -10,-10,-1,10,10,8; 'none': off)")
+    add_zenoh_arguments(p, "where vehicles reach the gcs in peer mode (default tcp/127.0.0.1:7447)")
+    p.add_argument("--home", help="tokens, runs and logs (default $XWING_HOME or ~/.xwing)")
+    p.add_argument("--no-3d", action="store_true", help="no viser 3D view")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    p.add_argument("--origin", action="append", metavar="URL", help="another allowed browser origin")
+    p.add_argument("--allowed-host", action="append", metavar="NAME",
+                   help="another Host name the gcs answers to, e.g. the name or LAN address browsers use with "
+                        "--host 0.0.0.0 (repeatable; always: 127.0.0.1, localhost, [::1], the bind address and the "
+                        "hosts of --origin)")
+    p.add_argument("--plan-budget", type=float, metavar="SECONDS",
+                   help="planning time budget: a plan taking longer is refused (default 10)")
+    p.add_argument("--bus-key-file", metavar="FILE",
+                   help="the bus key that seals commands (default HOME/bus.key, created 0600 at first start; copy "
+                        "it to each real vehicle: docs/security.md)")
+    p.add_argument("--insecure-bus", action="store_true",
+                   help="no bus key: vehicles obey anyone on the Zenoh network (bench use only)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from gcs.auth import TokenFileError
+    from gcs.up import GcsSettings, GroundStation
+
+    kw: dict = {"host": args.host, "port": args.port, "vehicles": args.vehicles, "airframe": args.airframe,
+                "controller": args.controller, "zenoh_mode": args.zenoh_mode or "peer", "scene": not args.no_3d,
+                "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
+                "origins": args.origin or [], "allowed_hosts": args.allowed_host or [],
+                "insecure_bus": args.insecure_bus}
+    if args.bus_key_file:
+        kw["bus_key_file"] = args.bus_key_file
+    if args.plan_budget is not None:
+        kw["plan_budget"] = args.plan_budget
+    if args.vehicles:
+        airframe_arg(args.airframe)
+    if args.geofence:
+        kw["geofence"] = None if args.geofence == "none" else tuple(floats(args.geofence, "--geofence", 6))
+    if args.zenoh_listen:
+        kw["zenoh_listen"] = args.zenoh_listen
+    if args.zenoh_connect:
+        kw["zenoh_connect"] = args.zenoh_connect
+    if args.home:
+        kw["home"] = args.home
+    try:
+        settings = GcsSettings(**kw)
+    except ValidationError as err:
+        e = err.errors()[0]
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        raise UsageError(f"--{'-'.join(str(x) for x in e['loc'])}: {msg}" if e["loc"] else msg) from None
+    try:
+        station = GroundStation(settings)
+    except TokenFileError as err:
+        raise UsageError(str(err)) from None
+    try:
+        station.start()
+    except (ValueError, OSError) as err:
+        station.close()
+        raise UsageError(str(err)) from None
+    except BaseException:
+        station.close()
+        raise
+    return station.serve(open_browser=not args.no_browser)

@@ -1,0 +1,297 @@
+"""The lab's commands: ``xwing trim``, ``xwing aero``, ``xwing experiment`` and ``xwing experiments`` (nothing
+here flies a vehicle: the plant, its trim and polars, and the controller against the plant in lockstep)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from flight.airframe import DEFAULT_AIRFRAME, available_airframes
+from flight.cli_common import EXIT_NO_RESULT, EXIT_OK, UsageError, airframe_arg, floats, parse_range, table
+from flight.control.params import VARIANTS
+
+COMMANDS = ("trim", "aero", "experiment", "experiments")
+
+
+# ---- xwing trim ---------------------------------------------------------------------------------
+def cmd_trim(args: argparse.Namespace) -> int:
+    from sim.trim import Trimmer
+
+    speeds = parse_range(args.speed, "--speed", 0.0, 40.0)
+    af = airframe_arg(args.airframe)
+    trimmer = Trimmer(af)
+    cmp = Trimmer(airframe_arg(args.compare)) if args.compare else None
+    if args.heading_sweep:
+        headings = parse_range(args.heading_sweep, "--heading-sweep", -360.0, 360.0)
+        if len(speeds) != 1:
+            raise UsageError("--heading-sweep needs a single --speed")
+        jobs = [(speeds[0], h) for h in headings]
+    else:
+        if not (math.isfinite(args.heading) and abs(args.heading) <= 360.0):
+            raise UsageError(f"--heading: {args.heading:g} is outside the limit [-360, 360]")
+        jobs = [(v, args.heading) for v in speeds]
+    results = []
+    progress = len(jobs) > 8 and not args.json and sys.stderr.isatty()
+    for n, (v, h) in enumerate(jobs, start=1):
+        pts = trimmer.equilibria(v, h)
+        feasible = [p for p in pts if p.feasible]
+        best = min(feasible, key=lambda p: p.electrical_power) if feasible else None
+        ref = cmp.best(v, 0.0) if cmp else None
+        results.append((v, h, pts, best, ref))
+        if progress:
+            print(f"\rtrim {n}/{len(jobs)}", end="", file=sys.stderr, flush=True)
+    if progress:
+        print("\r" + " " * 20 + "\r", end="", file=sys.stderr)
+
+    if args.json:
+        out = []
+        for v, h, pts, best, ref in results:
+            entry = {"speed": v, "heading_deg": h, "best": best.as_dict() if best else None}
+            if args.all:
+                entry["equilibria"] = [p.as_dict() for p in pts]
+            if cmp:
+                entry["compare"] = ref.as_dict() if ref else None
+                entry["saving_percent"] = (
+                    100.0 * (1.0 - best.electrical_power / ref.electrical_power) if best and ref else None
+                )
+            out.append(entry)
+        print(json.dumps({"airframe": af.name, "mass": af.mass, "weight": af.weight,
+                          "compare": cmp.af.name if cmp else None, "points": out}, indent=2))
+    else:
+        print(f"{af.name}: mass {af.mass:.3f} kg, weight {af.weight:.2f} N, "
+              f"max thrust {4 * af.max_thrust:.1f} N at {af.params.rotor.v_ref:g} V")
+        headers = ["V m/s", "head deg", "tilt deg", "roll deg", "alpha deg (1..4)", "lift N", "lift %",
+                   "thrust N (1..4)", "P W", "J/m"]
+        if cmp:
+            headers += [f"{cmp.af.name} W", "saving %"]
+        rows = []
+        for v, h, pts, best, ref in results:
+            shown = pts if args.all else ([best] if best else [])
+            if not shown:
+                rows.append([f"{v:.1f}", f"{h:.0f}", "none"] + ["-"] * (len(headers) - 3))
+                continue
+            for p in shown:
+                mark = "*" if (args.all and p is best) else ""
+                row = [f"{v:.1f}", f"{h:.0f}", f"{p.tilt_deg:.1f}{mark}", f"{p.roll_deg:.1f}",
+                       " ".join(f"{a:.1f}" for a in p.wing_alpha_deg) or "-", f"{p.wing_lift:.1f}",
+                       f"{100 * p.lift_share:.0f}", " ".join(f"{t:.2f}" for t in p.motor_thrust),
+                       f"{p.electrical_power:.0f}" + ("" if p.feasible else " (infeasible)"),
+                       "inf" if not math.isfinite(p.energy_per_metre) else f"{p.energy_per_metre:.1f}"]
+                if cmp:
+                    row += [f"{ref.electrical_power:.0f}" if ref else "-",
+                            f"{100 * (1 - p.electrical_power / ref.electrical_power):.0f}" if ref else "-"]
+                rows.append(row)
+        print(table(headers, rows))
+        if any(r[3] is None for r in results):
+            print("none: no feasible steady level flight at that speed and heading")
+        if args.all:
+            print("* minimum-power equilibrium")
+    if len(jobs) == 1 and results[0][3] is None:
+        print(f"no feasible steady level flight at {jobs[0][0]:g} m/s", file=sys.stderr)
+        return EXIT_NO_RESULT
+    return EXIT_OK
+
+
+
+# ---- xwing aero ---------------------------------------------------------------------------------
+def cmd_aero(args: argparse.Namespace) -> int:
+    from sim.polars import PolarError, available_sections, section_polar
+
+    if args.airfoil not in available_sections():
+        raise UsageError(f"--airfoil: unknown '{args.airfoil}'; known: {', '.join(available_sections())}")
+    alphas = parse_range(args.alpha, "--alpha", -180.0, 180.0)
+    if not (math.isfinite(args.re) and 1e3 <= args.re <= 1e7):
+        raise UsageError(f"--re: {args.re:g} is outside the limit [1e3, 1e7]")
+    try:
+        polar = section_polar(args.airfoil, args.re, args.aspect_ratio, args.oswald)
+    except PolarError as err:
+        raise UsageError(str(err)) from None
+    cl, cd, cm = polar.at(alphas)
+    if args.json:
+        print(json.dumps({"airfoil": args.airfoil, "re": args.re, "aspect_ratio": args.aspect_ratio,
+                          "alpha_deg": alphas, "cl": cl.tolist(), "cd": cd.tolist(), "cm": cm.tolist()},
+                         indent=2))
+        return EXIT_OK
+    span = "section (2D)" if args.aspect_ratio is None else f"wing, AR {args.aspect_ratio:g}"
+    print(f"{args.airfoil} at Re {args.re:.3g}, {span}")
+    rows = [[f"{a:.2f}", f"{l:.4f}", f"{d:.4f}", f"{m:.4f}", f"{l / d:.1f}"]
+            for a, l, d, m in zip(alphas, cl, cd, cm, strict=True)]
+    print(table(["alpha deg", "CL", "CD", "CM", "L/D"], rows))
+    return EXIT_OK
+
+
+
+# ---- xwing experiment ---------------------------------------------------------------------------
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from flight.control.params import ControllerParamsError
+    from sim.lab.experiment import ExperimentError, ExperimentSpec, run
+
+    wind = tuple(floats(args.wind, "--wind", 3)) if args.wind else (0.0, 0.0, 0.0)
+    params = {}
+    for item in args.param or []:
+        if "=" not in item:
+            raise UsageError(f"--param: '{item}' must be NAME=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            params[k] = json.loads(v)
+        except json.JSONDecodeError:
+            params[k] = v
+    spec_kw = {"name": args.name, "airframe": args.airframe, "controller": args.controller, "seed": args.seed,
+               "noise": args.noise == "on", "wind": wind, "turbulence": args.turbulence, "params": params,
+               "yaw": args.yaw}
+    for key in ("accel_g", "radius", "laps", "speed", "distance", "size", "gust", "duration"):
+        v = getattr(args, key)
+        if v is not None:
+            spec_kw[key] = v
+    try:
+        airframe_arg(args.airframe)
+        res = run(ExperimentSpec(**spec_kw))
+    except (ExperimentError, ControllerParamsError, ValueError) as err:
+        raise UsageError(str(err)) from None
+    if args.json:
+        print(json.dumps(res.as_dict(), indent=2))
+        return EXIT_OK
+    r = res
+    print(f"{r.name} on {r.airframe}, controller {r.controller}, seed {r.seed}, noise {'on' if r.noise else 'off'}")
+    print(f"measured over {r.window_note}: t = {r.window[0]:.2f}..{r.window[1]:.2f} s of the reference")
+    rows = [
+        ("RMS position error", f"{100 * r.rms_position_error:.2f} cm"),
+        ("max position error", f"{100 * r.max_position_error:.2f} cm"),
+        ("RMS altitude error", f"{100 * r.rms_altitude_error:.2f} cm"),
+        ("max acceleration", f"{r.max_accel_g:.2f} g"),
+        ("motor saturation share", f"{100 * r.saturation_share:.0f} %"),
+        ("mean electrical power", f"{r.mean_power:.0f} W"),
+        ("energy", f"{r.energy:.0f} J"),
+        ("energy per metre", "-" if r.energy_per_metre is None else f"{r.energy_per_metre:.1f} J/m"),
+        ("wing lift share", f"{100 * r.wing_lift_share:.0f} %"),
+        ("INDI residual RMS", f"{r.indi_residual_rms:.3f} N m"),
+        ("sim / wall seconds", f"{r.sim_seconds:.1f} / {r.wall_seconds:.2f} ({r.realtime_factor:.1f}x real time)"),
+    ]
+    if r.name == "gust":
+        rec = r.extra.get("recovered_after")
+        rows.insert(2, ("max deviation after the gust", f"{100 * r.extra['max_deviation']:.1f} cm"))
+        rows.insert(3, ("back within 5 cm after", "never" if rec is None else f"{rec:.2f} s"))
+    w = max(len(a) for a, _ in rows)
+    for a, b in rows:
+        print(f"  {a.ljust(w)}  {b}")
+    return EXIT_OK
+
+
+
+# ---- xwing experiments --------------------------------------------------------------------------
+def cmd_experiments(args: argparse.Namespace) -> int:
+    from sim.lab.studies import STUDIES, StudyError, run_study, write_index
+
+    airframe_arg(args.airframe)
+    names = list(STUDIES) if args.name == "all" else [args.name]
+    speeds = None
+    if args.speeds:
+        speeds = tuple(floats(args.speeds, "--speeds", None))
+        if not all(0.5 <= v <= 20.0 for v in speeds):
+            raise UsageError(f"--speeds: each within 0.5..20 m/s (got {args.speeds})")
+    if any(n not in STUDIES for n in names):
+        raise UsageError(f"unknown experiment '{args.name}' ({', '.join(STUDIES)}, all)")
+    results = {}
+    for n in names:
+        print(f"xwing experiments: {n} ...", file=sys.stderr, flush=True)
+        try:
+            results[n] = run_study(n, args.out, args.seed, args.airframe, args.bench_csv, speeds)
+        except StudyError as err:
+            raise UsageError(str(err)) from None
+        except OSError as err:
+            raise UsageError(f"--out: {err}") from None
+        print(f"xwing experiments: {n}: {args.out}/{n}.html", file=sys.stderr)
+    if args.name == "all":
+        print(f"xwing experiments: index {write_index(args.out, results)}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(results, indent=1))
+    return EXIT_OK
+
+
+# ---- parsers ------------------------------------------------------------------------------------
+def build_parser(command: str) -> argparse.ArgumentParser:
+    """The parser of one of ``COMMANDS``."""
+    names = ", ".join(available_airframes())
+    raw = argparse.RawDescriptionHelpFormatter
+    if command == "trim":
+        t = argparse.ArgumentParser(
+            prog="xwing trim", formatter_class=raw,
+            description="Trim the simulated airframe in steady level flight at an airspeed.",
+            epilog="examples:\n  xwing trim --airframe xwing-naca0015 --speed 12\n"
+                   "  xwing trim --airframe xwing-naca0015 --speed 0:16:1 --compare quad\n"
+                   "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15")
+        t.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({names})")
+        t.add_argument("--speed", default="12", help="airspeed V or START:STOP:STEP [m/s], 0..40 (default 12)")
+        t.add_argument("--heading", type=float, default=0.0,
+                       help="flight direction in the body frame [deg]: 0 between the front arms (default)")
+        t.add_argument("--heading-sweep", metavar="START:STOP:STEP", help="trim against heading at one speed")
+        t.add_argument("--compare", metavar="AIRFRAME",
+                       help="add another airframe's power and the saving (e.g. quad)")
+        t.add_argument("--all", action="store_true", help="show every equilibrium, not only the minimum-power one")
+        t.add_argument("--json", action="store_true", help="machine-readable output")
+        t.set_defaults(func=cmd_trim)
+        return t
+    if command == "aero":
+        a = argparse.ArgumentParser(
+            prog="xwing aero", formatter_class=raw,
+            description="Print a section (or finite-wing) polar from the simulator's tables.",
+            epilog="example:\n  xwing aero --airfoil naca0015 --alpha -180:180:5 --re 2e5")
+        a.add_argument("--airfoil", default="naca0015", help="naca0015, ag25 or rod")
+        a.add_argument("--alpha", default="-20:20:1", help="angle A or START:STOP:STEP [deg], -180..180")
+        a.add_argument("--re", type=float, default=2e5, help="Reynolds number (default 2e5)")
+        a.add_argument("--aspect-ratio", type=float, default=None, help="apply the finite-wing correction")
+        a.add_argument("--oswald", type=float, default=0.85, help="span efficiency with --aspect-ratio")
+        a.add_argument("--json", action="store_true", help="machine-readable output")
+        a.set_defaults(func=cmd_aero)
+        return a
+    if command == "experiment":
+        ex = argparse.ArgumentParser(
+            prog="xwing experiment", formatter_class=raw,
+            description="Lockstep experiment: plant at 1 kHz, estimator and controller at 500 Hz, noise and "
+                        "delays on.",
+            epilog="examples:\n  xwing experiment circle --accel-g 3 --radius 2.5 --laps 3 --controller indi\n"
+                   "  xwing experiment circle --controller ndi --json\n"
+                   "  xwing experiment gust --gust 5\n"
+                   "  xwing experiment cruise --speed 12 --distance 50 --airframe xwing-ag25")
+        ex.add_argument("name", choices=["hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust"])
+        ex.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({names})")
+        ex.add_argument("--controller", default="indi", choices=VARIANTS)
+        ex.add_argument("--wind", metavar="WX,WY,WZ", help="mean wind, world ENU [m/s]")
+        ex.add_argument("--turbulence", type=float, default=0.0, help="turbulence intensity per axis [m/s]")
+        ex.add_argument("--seed", type=int, default=0)
+        ex.add_argument("--noise", choices=["on", "off"], default="on", help="sensor noise, bias and vibration")
+        ex.add_argument("--accel-g", dest="accel_g", type=float, help="circle: centripetal acceleration [g]")
+        ex.add_argument("--radius", type=float, help="circle radius [m]")
+        ex.add_argument("--laps", type=float, help="laps at full speed")
+        ex.add_argument("--speed", type=float, help="cruise, figure8, lemniscate speed [m/s]")
+        ex.add_argument("--distance", type=float, help="cruise distance at constant speed [m]")
+        ex.add_argument("--size", type=float, help="figure8, lemniscate half-width [m]")
+        ex.add_argument("--gust", type=float, help="gust: side gust step [m/s]; hover: a 1-cos side gust")
+        ex.add_argument("--duration", type=float, help="hover, step, gust length [s]")
+        ex.add_argument("--yaw", choices=["follow", "fixed"], default="follow", help="yaw law of curved paths")
+        ex.add_argument("--param", action="append", metavar="NAME=VALUE", help="controller parameter override")
+        ex.add_argument("--json", action="store_true")
+        ex.set_defaults(func=cmd_experiment)
+        return ex
+    if command == "experiments":
+        es = argparse.ArgumentParser(
+            prog="xwing experiments", formatter_class=raw,
+            description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), aero-id, "
+                        "efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html (self-contained) and "
+                        "DIR/NAME.json; 'all' also an index page.",
+            epilog="examples:\n  xwing experiments all --out reports/\n"
+                   "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
+        es.add_argument("name", nargs="?", default="all",
+                        help="thrust-map, agility, aero-id, efficiency, baseline or all (default all)")
+        es.add_argument("--speeds", metavar="V,V,...", help="efficiency: cruise speeds [m/s] (default 2,4,6,8,10)")
+        es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
+        es.add_argument("--seed", type=int, default=0)
+        es.add_argument("--airframe", default=DEFAULT_AIRFRAME)
+        es.add_argument("--bench-csv", metavar="FILE",
+                        help="real bench data to fit too: command, rpm|krpm, thrust [, voltage]")
+        es.add_argument("--json", action="store_true", help="print the numbers")
+        es.set_defaults(func=cmd_experiments)
+        return es
+    raise KeyError(command)

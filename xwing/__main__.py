@@ -1,0 +1,7 @@
+"""``python -m xwing ...`` is ``xwing ...``."""
+
+import sys
+
+from xwing.cli import main
+
+sys.exit(main())
