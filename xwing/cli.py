@@ -15,21 +15,22 @@ from collections.abc import Sequence
 
 from flight.cli_common import EXIT_BAD_INPUT, EXIT_NO_RESULT, UsageError, glue_negative_values
 
-COMMANDS: dict[str, tuple[str, str]] = {
-    # name: (entry module, one line of help)
-    "up": ("gcs.main", "the ground server with simulated vehicles: the console at http://127.0.0.1:8000"),
-    "gcs": ("gcs.main", "only the ground server (real vehicles on the Zenoh network)"),
-    "flight": ("flight.main", "the onboard flight process"),
-    "sim": ("sim.main", "real-time simulator playing the flight controller over MAVLink"),
-    "router": ("gcs.router", "a Zenoh router for places without zenohd"),
-    "plan": ("gcs.tools", "plan a minimum-snap trajectory and check it against an airframe"),
-    "logs": ("gcs.tools", "list the recorded flights (MCAP)"),
-    "analyze": ("gcs.tools", "a flight's numbers from its log; a self-contained HTML report"),
-    "trim": ("sim.lab.cli", "steady level flight: attitude, thrust, power, J/m"),
-    "aero": ("sim.lab.cli", "airfoil polar over the full angle range"),
-    "experiment": ("sim.lab.cli", "fly the controller against the simulator in lockstep and report metrics"),
-    "experiments": ("sim.lab.cli", "the thesis's chapter 8 experiments as reports (HTML + JSON)"),
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    # name: (entry module, the extra it needs, one line of help)
+    "up": ("gcs.main", "gcs", "the ground server with simulated vehicles: the console at http://127.0.0.1:8000"),
+    "gcs": ("gcs.main", "gcs", "only the ground server (real vehicles on the Zenoh network)"),
+    "flight": ("flight.main", "flight", "the onboard flight process"),
+    "sim": ("sim.main", "sim", "real-time simulator playing the flight controller over MAVLink"),
+    "router": ("gcs.router", "flight", "a Zenoh router for places without zenohd"),
+    "plan": ("gcs.tools", "gcs", "plan a minimum-snap trajectory and check it against an airframe"),
+    "logs": ("gcs.tools", "gcs", "list the recorded flights (MCAP)"),
+    "analyze": ("gcs.tools", "gcs", "a flight's numbers from its log; a self-contained HTML report"),
+    "trim": ("sim.lab.cli", "sim", "steady level flight: attitude, thrust, power, J/m"),
+    "aero": ("sim.lab.cli", "sim", "airfoil polar over the full angle range"),
+    "experiment": ("sim.lab.cli", "sim", "fly the controller against the simulator in lockstep and report metrics"),
+    "experiments": ("sim.lab.cli", "sim", "the thesis's chapter 8 experiments as reports (HTML + JSON)"),
 }
+PACKAGES = ("flight", "sim", "gcs", "xwing")
 
 USAGE = "usage: xwing [-h] COMMAND [options]   (xwing COMMAND --help for its options)"
 
@@ -37,7 +38,7 @@ USAGE = "usage: xwing [-h] COMMAND [options]   (xwing COMMAND --help for its opt
 def overview() -> str:
     width = max(map(len, COMMANDS))
     lines = [USAGE, "", "X-wing quadrotor: simulator, flight stack, ground station", "", "commands:"]
-    lines += [f"  {name.ljust(width)}  {text}" for name, (_, text) in COMMANDS.items()]
+    lines += [f"  {name.ljust(width)}  {text}" for name, (_, _, text) in COMMANDS.items()]
     return "\n".join(lines)
 
 
@@ -51,10 +52,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{USAGE}\nxwing: error: unknown command '{command[:40]}' (choose from {', '.join(COMMANDS)})",
               file=sys.stderr)
         return EXIT_BAD_INPUT
-    module = importlib.import_module(COMMANDS[command][0])
-    parser = module.build_parser(command)
-    ns = parser.parse_args(glue_negative_values(rest))
+    entry, extra, _ = COMMANDS[command]
     try:
+        parser = importlib.import_module(entry).build_parser(command)
+        ns = parser.parse_args(glue_negative_values(rest))
         return ns.func(ns)
     except UsageError as err:
         print(f"xwing {command}: error: {err}", file=sys.stderr)
@@ -62,7 +63,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConnectionError as err:  # a router or link not there: not bad input, but no traceback either
         print(f"xwing {command}: error: {err}", file=sys.stderr)
         return EXIT_NO_RESULT
-
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] in PACKAGES:
+            raise
+        # An install with fewer extras (the vehicle's computer has only the flight one).
+        print(f"xwing {command}: error: needs the {extra} extra ({err.name} is not installed): "
+              f"pip install 'xwing[{extra}]'", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 if __name__ == "__main__":
     sys.exit(main())
