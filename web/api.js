@@ -31,7 +31,21 @@ function readConsoleId() {
 export const token = readToken();
 export const consoleId = readConsoleId();
 
+/**
+ * A refusal's ``detail``: a string, an object ({reason, failing, mode, violations, holder, report}) or pydantic's
+ * list of {loc, msg}.
+ * @typedef {string | RefusalDetail | { loc?: (string | number)[]; msg: string }[] | null} Detail
+ * @typedef {{ reason?: string; mode?: string | null; failing?: string[]; holder?: string;
+ *   violations?: import("./types/rest").Violation[]; report?: import("./types/rest").Report }} RefusalDetail
+ */
+
 export class ApiError extends Error {
+  /**
+   * @param {number} status HTTP status (0: no answer)
+   * @param {Detail} detail
+   * @param {string} method
+   * @param {string} path
+   */
   constructor(status, detail, method, path) {
     super(`HTTP ${status}: ${describeDetail(detail)}`);
     this.status = status;
@@ -41,7 +55,10 @@ export class ApiError extends Error {
   }
 }
 
-/** One line (or a few) from a 4xx body's detail: a string, {reason, failing, mode, violations}, or pydantic's list. */
+/**
+ * One line (or a few) from a 4xx body's detail: a string, {reason, failing, mode, violations}, or pydantic's list.
+ * @param {Detail | undefined} detail
+ */
 export function describeDetail(detail) {
   if (detail == null) return "no detail";
   if (typeof detail === "string") return detail;
@@ -57,9 +74,18 @@ export function describeDetail(detail) {
   return parts.join(" — ");
 }
 
+/**
+ * A request to the gcs: the parsed JSON answer, or ApiError with the refusal's detail.
+ * @param {string} method
+ * @param {string} path
+ * @param {unknown} [body] sent as JSON
+ * @returns {Promise<any>} the route's answer (its type is the caller's: see types/wire.d.ts and types/rest.d.ts)
+ */
 export async function api(method, path, body) {
+  /** @type {Record<string, string>} */
   const headers = { "X-Xwing-Console": consoleId };
   if (token) headers.Authorization = `Bearer ${token}`;
+  /** @type {RequestInit} */
   const init = { method, headers };
   if (body !== undefined) {
     headers["Content-Type"] = "application/json";
@@ -87,16 +113,29 @@ export async function api(method, path, body) {
   return data;
 }
 
+/** @param {string} path */
 export const get = (path) => api("GET", path);
+/**
+ * @param {string} path
+ * @param {unknown} [body]
+ */
 export const post = (path, body) => api("POST", path, body);
+/** @param {string} path */
 export const del = (path) => api("DELETE", path);
 
-/** ws:// or wss:// URL of a path on this gcs (no token in it: the token travels as a subprotocol). */
+/**
+ * ws:// or wss:// URL of a path on this gcs (no token in it: the token travels as a subprotocol).
+ * @param {string} path
+ */
 export function wsUrl(path) {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
   return `${scheme}://${window.location.host}${path}`;
 }
 
+/**
+ * @param {string} vid
+ * @param {number} rate state and telemetry frames per second, at most
+ */
 export function streamUrl(vid, rate) {
   return wsUrl(`/api/vehicles/${encodeURIComponent(vid)}/stream?rate=${rate}`);
 }
@@ -105,6 +144,7 @@ export function streamUrl(vid, rate) {
  * A WebSocket to the gcs with this tab's token. A browser cannot set headers on a WebSocket, so the token goes
  * as an offered subprotocol "xwing-token.TOKEN" beside "xwing", the one the gcs accepts (never in the URL,
  * which ends up in logs and histories).
+ * @param {string} url
  */
 export function openSocket(url) {
   return new WebSocket(url, token ? ["xwing", `xwing-token.${token}`] : ["xwing"]);

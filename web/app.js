@@ -3,69 +3,116 @@
 import { ApiError, consoleId, del, describeDetail, get, openSocket, post, streamUrl, token } from "./api.js";
 import { holdToConfirm } from "./hold.js";
 import { refreshLogs } from "./logs.js";
-import { LivePlots } from "./plots.js";
+import { EPM_MIN_DISTANCE, LivePlots } from "./plots.js";
 import { Replay } from "./replay.js";
 import { initSimPanel } from "./sim.js";
 import { TrajectoryPanel } from "./trajectory.js";
+import { $, button, iframe, input, select } from "./dom.js";
 
-const $ = (id) => document.getElementById(id);
+/**
+ * @typedef {import("./types/wire").State} State
+ * @typedef {import("./types/wire").Telemetry} Telemetry
+ * @typedef {import("./types/wire").Status} Status
+ * @typedef {import("./types/wire").Event} VehicleEvent
+ * @typedef {import("./types/wire").CommandReply} CommandReply
+ * @typedef {import("./types/wire").ConsoleLimits} ConsoleLimits
+ * @typedef {import("./types/wire").Band} Band
+ * @typedef {import("./types/wire").SimControl} SimControl
+ * @typedef {import("./types/rest").VehicleSummary} VehicleSummary
+ * @typedef {import("./types/rest").VehicleDetail} VehicleDetail
+ * @typedef {import("./types/rest").Airframe} Airframe
+ * @typedef {State | Telemetry | Status | VehicleEvent} StreamMessage what the vehicle stream sends
+ * @typedef {{ wall?: number; level?: string; topic?: string; text?: string }} LogLine an event log line: a
+ *   vehicle's Event, or the console's own
+ * @typedef {"ok" | "warn" | "bad" | ""} Level
+ */
 
-const CELLS = 6;
-const CELL_EMPTY = 3.5;
-const CELL_FULL = 4.2;
 /** Frames per second asked of the stream: plots sample at 10 Hz, the distance integral wants a few more. */
 const STREAM_RATE = 25;
 const VEHICLES_PERIOD_MS = 1500;
 const LOGS_PERIOD_MS = 5000;
 const EVENTS_PERIOD_MS = 5000;
+/** The limits are asked for again this often [ms]: a script may change the supervisor's parameters. */
+const LIMITS_PERIOD_MS = 10_000;
 const RENDER_PERIOD_MS = 200;
 const STALE_MS = 3000;
 const BACKOFF_MIN_MS = 500;
 const BACKOFF_MAX_MS = 10_000;
 const MAX_EVENTS = 300;
-/** Distance flown before energy per metre is shown [m]: below it the ratio is dominated by hover energy. */
-const EPM_MIN_DISTANCE = 1.0;
+/** This browser's latency to the vehicle [s]: measured here, so the console's own bands. */
+const LATENCY_BAND = { warn: 0.1, bad: 0.5 };
+/** Battery shown amber below this share, red below the other [%] (of the vehicle's cell-voltage span). */
+const BATTERY_WARN_PCT = 40;
+const BATTERY_BAD_PCT = 20;
+
+/** @returns {{ armed: boolean; dist: number; e0: number | null; last: State["position"] | null; epm: number | null }} */
+const newEnergy = () => ({ armed: false, dist: 0, e0: null, last: null, epm: null });
 
 const app = {
+  /** @type {"operator" | "viewer" | null} */
   role: null,
+  /** @type {string | null} */
   vid: null,
+  /** @type {VehicleSummary[]} */
   vehicles: [],
+  /** @type {Status | null} */
   status: null,
+  /** @type {State | null} */
   state: null,
+  /** @type {Telemetry | null} */
   telemetry: null,
+  /** @type {ConsoleLimits | null} the selected vehicle's (GET /api/vehicles/{id}/limits); null: not yet known */
+  limits: null,
+  /** @type {number | null} smoothed [s] */
   latency: null,
   lastFrameMs: 0,
+  /** @type {WebSocket | null} */
   ws: null,
   wsLive: false,
   streamLost: false,  // the last stream closed on its own (not replaced): the next open renews the 3D session
   backoff: BACKOFF_MIN_MS,
-  reconnectTimer: null,
+  /** @type {number | undefined} */
+  reconnectTimer: undefined,
+  /** @type {Set<string>} */
   eventKeys: new Set(),
+  /** @type {number[]} the shown events' wall times, newest first */
   events: [],
-  energy: { armed: false, dist: 0, e0: null, last: null, epm: null },
+  energy: newEnergy(),
   busy: false,
 };
 
 // ---- messages and the event log ----------------------------------------------------------------------
+/**
+ * @param {string} text
+ * @param {string} [level] info, ok or error
+ */
 function report(text, level = "info") {
   const m = $("message");
   m.textContent = text;
   m.className = `message ${level}`;
 }
 
+/**
+ * @param {string} what
+ * @param {Error} err an ApiError carries the server's detail
+ */
 function refused(what, err) {
   const detail = err instanceof ApiError ? err.detail : err.message;
   const status = err instanceof ApiError && err.status ? ` (HTTP ${err.status})` : "";
   let text = `${what} refused${status}: ${describeDetail(detail)}`;
-  if (detail && detail.holder) text += " — press “Take control” to take over";
+  if (detail && typeof detail === "object" && "holder" in detail && detail.holder) {
+    text += " — press “Take control” to take over";
+  }
   report(text, "error");
   logEvent({ wall: Date.now() / 1000, level: "error", topic: "console", text });
 }
 
+/** @param {LogLine} e */
 function eventKey(e) {
   return `${e.wall}|${e.topic}|${e.text}`;
 }
 
+/** @param {LogLine} e */
 function logEvent(e) {
   const key = eventKey(e);
   if (app.eventKeys.has(key)) return;
@@ -88,7 +135,7 @@ function logEvent(e) {
   app.events.splice(i, 0, wall);
   while (app.events.length > MAX_EVENTS) {
     app.events.pop();
-    list.lastElementChild.remove();
+    list.lastElementChild?.remove();
   }
 }
 
@@ -98,8 +145,10 @@ function clearEvents() {
   app.eventKeys.clear();
 }
 
+/** @param {string} vid */
 async function loadEvents(vid) {
   try {
+    /** @type {VehicleEvent[]} */
     const events = await get(`/api/vehicles/${encodeURIComponent(vid)}/events?limit=200`);
     if (vid === app.vid) events.forEach(logEvent);
   } catch (err) {
@@ -110,6 +159,7 @@ async function loadEvents(vid) {
 // ---- role ---------------------------------------------------------------------------------------
 async function loadRole() {
   try {
+    /** @type {import("./types/rest").WhoAmI} */
     const who = await get("/api/whoami");
     app.role = who.role;
   } catch {
@@ -129,18 +179,20 @@ async function loadRole() {
 function applyEnabled() {
   const operator = app.role === "operator";
   const have = Boolean(app.vid);
-  document.querySelectorAll("button.cmd, .op, #btn-takeover, #btn-release, #sim-motor, #panel-sim input")
-    .forEach((el) => { el.disabled = !operator || !have || app.busy; });
+  /** @type {NodeListOf<HTMLButtonElement | HTMLInputElement | HTMLSelectElement>} */
+  const controls = document.querySelectorAll("button.cmd, .op, #btn-takeover, #btn-release, #sim-motor, #panel-sim input");
+  controls.forEach((el) => { el.disabled = !operator || !have || app.busy; });
   const st = app.status;
   const disarmed = st && st.mode === "disarmed" && !st.armed;
-  $("btn-airframe").disabled = !operator || !have || !disarmed || app.busy;
-  $("airframe-select").disabled = !operator || !have || app.busy;
+  button("btn-airframe").disabled = !operator || !have || !disarmed || app.busy;
+  select("airframe-select").disabled = !operator || !have || app.busy;
   $("btn-airframe").title = disarmed ? "the vehicle's processes restart with the chosen airframe"
     : "only when the vehicle is disarmed";
 }
 
 // ---- vehicles -----------------------------------------------------------------------------------
 async function refreshVehicles() {
+  /** @type {VehicleSummary[]} */
   let list;
   try {
     list = await get("/api/vehicles");
@@ -148,7 +200,7 @@ async function refreshVehicles() {
     return;
   }
   app.vehicles = list;
-  const sel = $("vehicle-select");
+  const sel = select("vehicle-select");
   const sig = list.map((v) => `${v.id}:${v.mode}:${v.online}`).join(",");
   if (sel.dataset.sig !== sig) {
     sel.dataset.sig = sig;
@@ -161,7 +213,7 @@ async function refreshVehicles() {
   }
   if (!app.vid && list.length) selectVehicle(list[0].id);
   const v = list.find((x) => x.id === app.vid);
-  if (v) {
+  if (v && app.vid) {
     $("vehicle-summary").textContent = `${v.airframe || "?"} · ${v.controller || "?"}${v.online ? "" : " · offline"}`;
     const ctl = $("st-control");
     ctl.textContent = v.controlled_by == null ? "free" : v.controlled_by === consoleId ? "this console" : v.controlled_by;
@@ -169,6 +221,7 @@ async function refreshVehicles() {
     if (!app.wsLive) {
       // No live stream (no token, or reconnecting): fall back on the REST snapshot.
       try {
+        /** @type {VehicleDetail} */
         const d = await get(`/api/vehicles/${encodeURIComponent(app.vid)}`);
         if (d.status) onStatus(d.status);
         if (d.state) onState(d.state);
@@ -180,22 +233,57 @@ async function refreshVehicles() {
   }
 }
 
+/** @param {string} vid "" for none */
 function selectVehicle(vid) {
   if (vid === app.vid) return;
   app.vid = vid || null;
-  $("vehicle-select").value = vid || "";
+  select("vehicle-select").value = vid || "";
   app.status = app.state = app.telemetry = null;
+  app.limits = null;
   app.latency = null;
-  app.energy = { armed: false, dist: 0, e0: null, last: null, epm: null };
+  app.energy = newEnergy();
   plots.clear();
   replay.refill();
   clearEvents();
   applyEnabled();
   connect();
-  if (vid) loadEvents(vid);
+  if (vid) {
+    loadEvents(vid);
+    loadLimits(vid);
+  }
+}
+
+/**
+ * The numbers the status strip colours the vehicle's readings by, from the gcs (its airframe's cells, its
+ * supervisor's limits); until they come, the strip shows the readings without colours or a percentage.
+ * @param {string} vid
+ * @param {boolean} [quiet] a refresh: a failure keeps the limits the strip has and says nothing
+ */
+async function loadLimits(vid, quiet = false) {
+  try {
+    /** @type {ConsoleLimits} */
+    const lim = await get(`/api/vehicles/${encodeURIComponent(vid)}/limits`);
+    if (vid !== app.vid) return;
+    app.limits = lim;
+    const span = `${lim.cell_empty}-${lim.cell_full} V per cell`;
+    $("st-battery-cell").title = lim.cells
+      ? `% estimated from the pack voltage: ${lim.cells}S, linear between ${span}; it reads low under load`
+      : "no percentage: the gcs does not know this vehicle's airframe (its cell count)";
+    $("st-link-cell").title = `age of the last FC heartbeat seen by the vehicle (status fc_link_age; lost after ${lim.fc_link_age.bad} s)`;
+    $("st-mocap-cell").title = `age of the last mocap pose on the vehicle (estimate lost after ${lim.mocap_age.bad} s)`;
+    $("st-gcs-cell").title = `age of the last gcs heartbeat on the vehicle (hold after ${lim.gcs_age.bad} s)`;
+    $("st-indi-cell").title = "norm of the INDI moment residual (telemetry indi_residual) [N m]; hover ~0.7, "
+      + `3 g circle ~1.6; amber above ${lim.indi_residual.warn}, red above ${lim.indi_residual.bad}`;
+  } catch (err) {
+    if (!quiet && !(err instanceof ApiError && err.status === 404)) refused("limits", err);
+  }
 }
 
 // ---- the live stream ----------------------------------------------------------------------------
+/**
+ * @param {string} text
+ * @param {Level} [level]
+ */
 function setConn(text, level) {
   const c = $("conn-state");
   c.textContent = text;
@@ -236,6 +324,7 @@ function connect() {
       app.backoff = BACKOFF_MIN_MS;  // only a stream that delivers counts as recovered
     }
     app.lastFrameMs = Date.now();
+    /** @type {StreamMessage} */
     let msg;
     try {
       msg = JSON.parse(e.data);
@@ -259,19 +348,21 @@ function connect() {
   };
 }
 
+/** @param {StreamMessage} msg */
 function dispatch(msg) {
   switch (msg.kind) {
     case "state": onState(msg); break;
     case "telemetry": onTelemetry(msg); break;
     case "status": onStatus(msg); break;
-    case "event":
-    case "events": logEvent(msg); break;
+    case "event": logEvent(msg); break;
     default: break;
   }
 }
 
+/** @param {readonly number[]} v */
 const norm = (v) => Math.hypot(v[0], v[1], v[2]);
 
+/** @param {State} st */
 function onState(st) {
   if (app.state && st.seq === app.state.seq && st.t === app.state.t) return;
   app.state = st;
@@ -289,6 +380,7 @@ function onState(st) {
   plots.add("speed", x, [norm(st.velocity), norm(st.ref_velocity)]);
 }
 
+/** @param {Telemetry} tel */
 function onTelemetry(tel) {
   if (app.telemetry && tel.seq === app.telemetry.seq && tel.t === app.telemetry.t) return;
   app.telemetry = tel;
@@ -305,6 +397,7 @@ function onTelemetry(tel) {
   plots.add("indi", x, [norm(tel.indi_residual)]);
 }
 
+/** @param {Status} st */
 function onStatus(st) {
   const prev = app.status;
   app.status = st;
@@ -319,52 +412,83 @@ function onStatus(st) {
   if (!prev || prev.mode !== st.mode || prev.armed !== st.armed) applyEnabled();
   if (!prev || prev.airframe !== st.airframe) {
     // Show the airframe the vehicle flies, unless the operator is choosing another one.
-    const sel = $("airframe-select");
+    const sel = select("airframe-select");
     if (document.activeElement !== sel && [...sel.options].some((o) => o.value === st.airframe)) {
       sel.value = st.airframe;
       sel.dispatchEvent(new Event("change"));
     }
+    // Another airframe (another battery), or the first status: ask for its limits again.
+    if (prev && app.vid) loadLimits(app.vid);
   }
 }
 
 // ---- the status strip (redrawn with the plots, not per frame) ---------------------------------------------
+/**
+ * @param {string} id
+ * @param {string} text
+ * @param {Level} level
+ */
 function setCell(id, text, level) {
   const el = $(id);
   el.textContent = text;
   el.className = `v ${level ? `${level}-text` : ""}`;
 }
 
-function ageCell(id, age, warn, bad) {
+/**
+ * Red above the band's ``bad``, amber above its ``warn``; no colour without a band (the limits not yet known).
+ * @param {number} x
+ * @param {Band | null | undefined} band
+ * @returns {Level}
+ */
+function bandLevel(x, band) {
+  if (!band) return "";
+  return x > band.bad ? "bad" : x > band.warn ? "warn" : "ok";
+}
+
+/**
+ * @param {string} id
+ * @param {number | null} age [s]; null: never received
+ * @param {Band | null | undefined} band
+ */
+function ageCell(id, age, band) {
   if (age == null) return setCell(id, "–", "warn");
   const text = age < 1 ? `${Math.round(age * 1000)} ms` : `${age.toFixed(1)} s`;
-  setCell(id, text, age > bad ? "bad" : age > warn ? "warn" : "ok");
+  setCell(id, text, bandLevel(age, band));
 }
 
 function renderStatus() {
   const st = app.status;
   const tel = app.telemetry;
+  const lim = app.limits;
   if (app.wsLive && Date.now() - app.lastFrameMs > STALE_MS) setConn("stream open, no data for 3 s", "warn");
   else if (app.wsLive) setConn("live", "ok");
   if (st) {
     const failsafe = st.mode.startsWith("failsafe") || st.mode === "killed";
     setCell("st-mode", st.mode, failsafe ? "bad" : st.mode === "disarmed" ? "" : "ok");
     setCell("st-armed", st.armed ? "ARMED" : "disarmed", st.armed ? "warn" : "");
-    ageCell("st-link", st.fc_link_age, 1.2, 1.5);
-    ageCell("st-mocap", st.mocap_age, 0.1, 0.25);
-    ageCell("st-gcs", st.gcs_age, 0.3, 0.5);
+    ageCell("st-link", st.fc_link_age, lim && lim.fc_link_age);
+    ageCell("st-mocap", st.mocap_age, lim && lim.mocap_age);
+    ageCell("st-gcs", st.gcs_age, lim && lim.gcs_age);
     setCell("st-traj", st.trajectory || "none", "");
     renderReadiness(st);
   }
   if (tel) {
     const v = tel.battery_voltage;
-    const pct = Math.max(0, Math.min(1, (v / CELLS - CELL_EMPTY) / (CELL_FULL - CELL_EMPTY))) * 100;
-    setCell("st-battery", `${v.toFixed(2)} V · ~${pct.toFixed(0)} %`, pct < 20 ? "bad" : pct < 40 ? "warn" : "ok");
+    if (lim && lim.cells) {
+      const share = (v / lim.cells - lim.cell_empty) / (lim.cell_full - lim.cell_empty);
+      const pct = Math.max(0, Math.min(1, share)) * 100;
+      setCell("st-battery", `${v.toFixed(2)} V · ~${pct.toFixed(0)} %`,
+        pct < BATTERY_BAD_PCT ? "bad" : pct < BATTERY_WARN_PCT ? "warn" : "ok");
+    } else {
+      setCell("st-battery", `${v.toFixed(2)} V`, "");
+    }
     const r = norm(tel.indi_residual);
-    setCell("st-indi", `${r.toFixed(2)} N m`, r > 4 ? "bad" : r > 2 ? "warn" : "ok");
+    setCell("st-indi", `${r.toFixed(2)} N m`, bandLevel(r, lim && lim.indi_residual));
   }
-  if (app.latency != null) ageCell("st-latency", app.latency, 0.1, 0.5);
+  if (app.latency != null) ageCell("st-latency", app.latency, LATENCY_BAND);
 }
 
+/** @param {Status} st */
 function renderReadiness(st) {
   const badge = $("readiness");
   const list = $("arming-failures");
@@ -403,10 +527,12 @@ function renderReadiness(st) {
 }
 
 // ---- commands -----------------------------------------------------------------------------------
+/** @param {string} verb */
 async function command(verb) {
   const vid = app.vid;
   if (!vid) return;
   try {
+    /** @type {CommandReply} */
     const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/${verb}`);
     report(`${verb}: ${r.reason || "accepted"} (mode ${r.mode})`, "ok");
   } catch (err) {
@@ -415,8 +541,10 @@ async function command(verb) {
 }
 
 function initCommands() {
-  for (const btn of document.querySelectorAll("button.cmd")) {
-    const verb = btn.dataset.verb;
+  /** @type {NodeListOf<HTMLButtonElement>} */
+  const buttons = document.querySelectorAll("button.cmd");
+  for (const btn of buttons) {
+    const verb = btn.dataset.verb || "";
     if (btn.classList.contains("hold")) {
       holdToConfirm(btn, () => command(verb),
         (ms) => report(`${verb}: not sent — hold the button for 1 s to confirm (held ${(ms / 1000).toFixed(1)} s)`,
@@ -426,15 +554,20 @@ function initCommands() {
     }
   }
   $("btn-takeover").addEventListener("click", async () => {
+    if (!app.vid) return;
     try {
-      const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/control`, { takeover: true });
+      /** @type {import("./types/rest").ControlReply} */
+      const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/control`,
+        /** @type {import("./types/wire").ControlRequest} */ ({ takeover: true }));
       report(`control of ${r.vehicle}: this console (${r.controlled_by})`, "ok");
     } catch (err) {
       refused("take control", err);
     }
   });
   $("btn-release").addEventListener("click", async () => {
+    if (!app.vid) return;
     try {
+      /** @type {import("./types/rest").ReleaseReply} */
       const r = await del(`/api/vehicles/${encodeURIComponent(app.vid)}/control`);
       report(r.released ? `released control of ${r.vehicle}` : `this console did not hold ${r.vehicle}`, "info");
     } catch (err) {
@@ -443,12 +576,15 @@ function initCommands() {
   });
 }
 
+/** @type {import("./sim.js").SimSend} */
 async function simSend(body, what, error, quiet) {
-  if (error) {
-    report(`sim ${what}: ${error}`, "error");
+  if (error || !body) {
+    report(`sim ${what}: ${error || "nothing to send"}`, "error");
     return false;
   }
+  if (!app.vid) return false;
   try {
+    /** @type {CommandReply} */
     const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/sim`, body);
     // The simulator answers 200 with accepted false when it refuses (e.g. a bad motor number).
     if (r && r.accepted === false) {
@@ -464,13 +600,14 @@ async function simSend(body, what, error, quiet) {
 }
 
 async function initAirframes() {
+  /** @type {Airframe[]} */
   let list = [];
   try {
     list = await get("/api/airframes");
   } catch (err) {
     refused("airframes", err);
   }
-  const sel = $("airframe-select");
+  const sel = select("airframe-select");
   sel.replaceChildren(...list.map((a) => new Option(a.name, a.name)));
   if (app.status) sel.value = app.status.airframe;
   const describe = () => {
@@ -481,12 +618,15 @@ async function initAirframes() {
   describe();
   $("btn-airframe").addEventListener("click", async () => {
     const vid = app.vid;
-    const airframe = sel.value;
+    if (!vid) return;
+    const airframe = /** @type {import("./types/wire").SourceRequest["airframe"]} */ (sel.value);
     app.busy = true;
     applyEnabled();
     report(`switching ${vid} to ${airframe}: its processes restart…`, "info");
     try {
-      const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/source`, { airframe });
+      /** @type {import("./types/rest").SourceReply} */
+      const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/source`,
+        /** @type {import("./types/wire").SourceRequest} */ ({ airframe }));
       report(`${vid} now flies ${r.airframe} (${r.controller})`, "ok");
       logEvent({ wall: Date.now() / 1000, level: "info", topic: "console", text: `airframe switched to ${r.airframe}` });
     } catch (err) {
@@ -506,6 +646,7 @@ const VIEW3D_SESSION_MS = 3600 * 1000;
  * The 3D view's session cookie (POST /api/viser/session with this tab's token; the /viser proxy refuses
  * anything without one): "ok", or the note to show instead of the view.
  */
+/** @type {Promise<string> | null} */
 let view3dSession = null;  // the promise of the first session cookie, asked for once the view is first shown
 
 async function openView3dSession() {
@@ -525,11 +666,12 @@ function renewView3dSession() {
 }
 
 function initView3d() {
-  const frame = $("view3d");
-  const toggle = $("view3d-toggle");
+  const frame = iframe("view3d");
+  const toggle = input("view3d-toggle");
   const note = $("view3d-off");
-  const src = frame.dataset.src;
+  const src = frame.dataset.src || "";
   // Software WebGL (no GPU) can take a whole core: the operator may pause the view; the choice is kept.
+  /** @param {boolean} on */
   const show = async (on) => {
     toggle.checked = on;
     localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
@@ -538,7 +680,7 @@ function initView3d() {
       view3dSession = openView3dSession();
       setInterval(renewView3dSession, VIEW3D_SESSION_MS);
     }
-    const state = on ? await view3dSession : "ok";
+    const state = on && view3dSession ? await view3dSession : "ok";
     if (toggle.checked !== on) return;  // toggled again while the session was asked for
     const ready = state === "ok";
     note.textContent = ready ? note.textContent : state;
@@ -554,8 +696,8 @@ function initView3d() {
     // Same origin: a JSON 404 body in the frame means the gcs runs without the 3D view.
     let off = false;
     try {
-      const body = frame.contentDocument && frame.contentDocument.body;
-      off = Boolean(body) && /"detail"\s*:/.test(body.textContent || "") && !frame.contentDocument.querySelector("script");
+      const doc = frame.contentDocument;
+      off = Boolean(doc && doc.body) && /"detail"\s*:/.test(doc?.body.textContent || "") && !doc?.querySelector("script");
     } catch {
       off = false;
     }
@@ -579,7 +721,11 @@ let refreshLogList = () => {};
 const trajectory = new TrajectoryPanel({
   post,
   vehicle: () => app.vid,
-  position: () => (app.state ? app.state.position.map((x) => Math.round(x * 1e4) / 1e4) : null),
+  position: () => {
+    if (!app.state) return null;
+    const [x, y, z] = app.state.position.map((c) => Math.round(c * 1e4) / 1e4);
+    return [x, y, z];
+  },
   airframe: () => (app.status ? app.status.airframe : null),
   report,
   refused,
@@ -589,7 +735,8 @@ async function main() {
   initView3d();
   initCommands();
   initSimPanel({ send: simSend });
-  $("vehicle-select").addEventListener("change", (e) => selectVehicle(e.target.value));
+  const vehicleSelect = select("vehicle-select");
+  vehicleSelect.addEventListener("change", () => selectVehicle(vehicleSelect.value));
   applyEnabled();
   await loadRole();
   get("/api/builtins").then((c) => trajectory.setCatalog(c)).catch((err) => refused("built-ins", err));
@@ -598,6 +745,7 @@ async function main() {
   setInterval(refreshVehicles, VEHICLES_PERIOD_MS);
   // Process events (restarts, exits) reach only the gcs's history, not the stream: poll it too.
   setInterval(() => app.vid && loadEvents(app.vid), EVENTS_PERIOD_MS);
+  setInterval(() => app.vid && loadLimits(app.vid, true), LIMITS_PERIOD_MS);
   setInterval(() => {
     if (!document.hidden) renderStatus();
   }, RENDER_PERIOD_MS);

@@ -6,12 +6,18 @@ export const HOLD_MS = 1000;
 /**
  * Make ``button`` fire ``onConfirm`` only after it has been held for ``ms``; a shorter press calls
  * ``onTooShort``. The progress fill is CSS (.holding grows .fill over --hold-ms).
+ * @param {HTMLButtonElement} button
+ * @param {() => void} onConfirm
+ * @param {((heldMs: number) => void) | null} onTooShort
+ * @param {number} [ms]
  */
 export function holdToConfirm(button, onConfirm, onTooShort, ms = HOLD_MS) {
   button.style.setProperty("--hold-ms", `${ms}ms`);
+  /** @type {number | null} */
   let timer = null;
   let started = 0;
 
+  /** @param {number} at when the press began (an event's timeStamp) [ms] */
   const start = (at) => {
     if (button.disabled || timer !== null) return;
     started = at;
@@ -22,7 +28,7 @@ export function holdToConfirm(button, onConfirm, onTooShort, ms = HOLD_MS) {
       onConfirm();
     }, ms);
   };
-  /** ``at``: when the press ended (an event's timeStamp, same clock as performance.now()). */
+  /** @param {number} at when the press ended (an event's timeStamp, same clock as performance.now()) [ms] */
   const release = (at) => {
     if (timer === null) return;
     clearTimeout(timer);

@@ -4,13 +4,19 @@ import { get } from "./api.js";
 
 const FLIGHT = /\.(mcap|xwlog)$/;
 
+/** @param {number} bytes */
 function size(bytes) {
   return bytes >= 1e6 ? `${(bytes / 1e6).toFixed(1)} MB` : `${Math.max(1, Math.round(bytes / 1e3))} kB`;
 }
 
-/** replay: {start(name), canReplay() -> bool, current() -> name or null}. The list is rebuilt only when it
- *  changed, so a button is not swapped away under the pointer. */
+/**
+ * The list is rebuilt only when it changed, so a button is not swapped away under the pointer.
+ * @param {HTMLElement} list
+ * @param {(err: Error) => void} onError
+ * @param {{ start(name: string): void; canReplay(): boolean; current(): string | null }} replay
+ */
 export async function refreshLogs(list, onError, replay) {
+  /** @type {import("./types/rest").LogEntry[]} */
   let logs;
   try {
     logs = await get("/api/logs");

@@ -12,6 +12,8 @@ export const MIN_PERIOD_MS = 200;
 export const REDRAW_BUDGET = 0.3;
 /** Plotted sample spacing per plot [ms]: 10 Hz keeps ~300 points a trace. */
 export const SAMPLE_MS = 100;
+/** Distance flown before energy per metre is shown [m]: below it the ratio is dominated by hover energy. */
+export const EPM_MIN_DISTANCE = 1.0;
 
 const COLORS = ["#58a6ff", "#f0883e", "#3fb950", "#d2a8ff"];
 const COLUMNS = 3;
@@ -30,6 +32,17 @@ export const THEME = {
 
 export const PLOT_CONFIG = { displayModeBar: false, responsive: true };
 
+/**
+ * @typedef {"poserr" | "altitude" | "speed" | "thrust" | "battery" | "power" | "epm" | "lift" | "indi"} PlotId
+ * @typedef {{ name: string; dash?: string; y2?: boolean }} TraceSpec
+ * @typedef {{ id: PlotId; title: string; traces: TraceSpec[];
+ *   cell?: { x0: number; x1: number; topPx: number }; y2?: string }} PlotSpec
+ * @typedef {{ type: "scatter"; mode: "lines"; name: string; uid: string; x: number[]; y: (number | null)[];
+ *   xaxis: string; yaxis: string; line: Record<string, unknown>; hoverinfo: string }} Trace
+ * @typedef {Record<string, any>} Layout a plotly layout (its axes are keyed xaxis, xaxis2, ...)
+ */
+
+/** @type {PlotSpec[]} */
 export const SPECS = [
   { id: "poserr", title: "position error [m]", traces: [{ name: "|p - p_ref|" }] },
   { id: "altitude", title: "altitude [m]", traces: [{ name: "z" }, { name: "z ref", dash: "dot" }] },
@@ -37,18 +50,25 @@ export const SPECS = [
   { id: "thrust", title: "motor thrust [N]", traces: [{ name: "1" }, { name: "2" }, { name: "3" }, { name: "4" }] },
   { id: "battery", title: "battery [V | A]", traces: [{ name: "V" }, { name: "A", y2: true }] },
   { id: "power", title: "electrical power [W]", traces: [{ name: "P" }] },
-  { id: "epm", title: "energy per metre since arming [J/m] (from 1 m flown)", traces: [{ name: "J/m" }] },
+  { id: "epm", title: `energy per metre since arming [J/m] (from ${EPM_MIN_DISTANCE} m flown)`, traces: [{ name: "J/m" }] },
   { id: "lift", title: "wing lift share [%] (none: not estimated)", traces: [{ name: "lift" }] },
   { id: "indi", title: "INDI residual |r| [N m]", traces: [{ name: "|r|" }] },
 ];
 
+/** @param {"x" | "y"} letter @param {number} n */
 const axisName = (letter, n) => (n === 1 ? `${letter}axis` : `${letter}axis${n}`);
+/** @param {"x" | "y"} letter @param {number} n */
 const axisRef = (letter, n) => (n === 1 ? letter : `${letter}${n}`);
 const MARGIN = { l: 44, r: 36, t: 4, b: 4 };
 
-/** The figure's layout; each spec gets ``cell`` (its place, for the HTML title above it). */
+/**
+ * The figure's layout; each spec gets ``cell`` (its place, for the HTML title above it).
+ * @param {number} height [px]
+ * @returns {Layout}
+ */
 function buildLayout(height) {
   const rows = Math.ceil(SPECS.length / COLUMNS);
+  /** @type {Layout} */
   const layout = {
     height,
     margin: MARGIN,
@@ -86,11 +106,12 @@ function buildLayout(height) {
   return layout;
 }
 
+/** @param {PlotSpec} spec (with its cell: buildLayout ran) */
 function header(spec) {
   const h = document.createElement("div");
   h.className = "plot-head";
   h.dataset.testid = `plot-${spec.id}`;
-  const { x0, x1, topPx } = spec.cell;
+  const { x0, x1, topPx } = spec.cell || { x0: 0, x1: 1, topPx: 0 };
   const plotWidth = `(100% - ${MARGIN.l + MARGIN.r}px)`;
   h.style.left = `calc(${MARGIN.l}px + ${x0} * ${plotWidth})`;
   h.style.width = `calc(${x1 - x0} * ${plotWidth})`;
@@ -116,20 +137,27 @@ function header(spec) {
 }
 
 export class LivePlots {
-  /** One figure in ``parent``; traces carry uid ``<plot id>-<trace index>`` (e.g. ``poserr-0``). */
+  /**
+   * One figure in ``parent``; traces carry uid ``<plot id>-<trace index>`` (e.g. ``poserr-0``).
+   * @param {HTMLElement} parent
+   */
   constructor(parent) {
     const rows = Math.ceil(SPECS.length / COLUMNS);
     this.layout = buildLayout(rows * ROW_PX);
     this.div = document.createElement("div");
     this.div.id = "live-figure";
     parent.append(this.div, ...SPECS.map(header));
+    /** @type {Trace[]} */
     this.data = [];
-    this.plots = {};
+    this.plots = /** @type {Record<PlotId, { traces: Trace[]; lastX: number }>} */ ({});
+    /** @type {number | undefined} smoothed redraw period [ms] */
+    this.period = undefined;
     SPECS.forEach((spec, k) => {
       const n = k + 1;
+      /** @type {Trace[]} */
       const traces = spec.traces.map((t, i) => ({
         type: "scatter", mode: "lines", name: t.name, uid: `${spec.id}-${i}`, x: [], y: [],
-        xaxis: axisRef("x", n), yaxis: t.y2 ? spec.y2 : axisRef("y", n),
+        xaxis: axisRef("x", n), yaxis: t.y2 && spec.y2 ? spec.y2 : axisRef("y", n),
         line: { width: 1.5, color: COLORS[i % COLORS.length], dash: t.dash || "solid" },
         hoverinfo: "x+y+name",
       }));
@@ -141,7 +169,12 @@ export class LivePlots {
     Plotly.newPlot(this.div, this.data, this.layout, PLOT_CONFIG);
   }
 
-  /** One sample per trace of plot ``id`` at UNIX time ``tMs`` [ms]; null leaves a gap. At most every SAMPLE_MS. */
+  /**
+   * One sample per trace of plot ``id`` at UNIX time ``tMs`` [ms]; null leaves a gap. At most every SAMPLE_MS.
+   * @param {PlotId} id
+   * @param {number} tMs
+   * @param {readonly (number | null)[]} values one per trace
+   */
   add(id, tMs, values) {
     const p = this.plots[id];
     if (tMs - p.lastX < SAMPLE_MS && tMs >= p.lastX) return;
@@ -162,7 +195,10 @@ export class LivePlots {
     this.dirty = true;
   }
 
-  /** Redraw whenever there is news, every MIN_PERIOD_MS or slower if a redraw costs more than the budget. */
+  /**
+   * Redraw whenever there is news, every MIN_PERIOD_MS or slower if a redraw costs more than the budget.
+   * @param {(hz: number) => void} [onRate] the redraw rate, after each redraw
+   */
   start(onRate) {
     const loop = () => {
       let cost = 0;

@@ -2,25 +2,38 @@
 // (WS /api/replay) and moves its ghost through the shared 3D view; this page gets the clock 15 times a second
 // and feeds the live plots from the log (GET /api/logs/{name}/replay), stamped with the recorded times.
 import { consoleId, describeDetail, get, openSocket, token, wsUrl } from "./api.js";
+import { $, button, input, select } from "./dom.js";
+import { EPM_MIN_DISTANCE, WINDOW_MS } from "./plots.js";
 
-const $ = (id) => document.getElementById(id);
+/**
+ * @typedef {import("./types/rest").ReplayData & { epm: (number | null)[] }} LoadedReplay the log, with energy
+ *   per metre at each telemetry sample
+ * @typedef {import("./types/rest").ReplayClock & { receivedMs?: number }} Clock the clock, and when it came [ms]
+ * @typedef {Pick<Clock, "t" | "duration" | "playing" | "speed" | "position" | "mode" | "receivedMs" | "sent_ms">} Shown
+ * @typedef {import("./types/wire").ReplayControl} ReplayControl
+ * @typedef {{ plots: import("./plots.js").LivePlots; report(text: string, level?: string): void;
+ *   onChange(active: boolean): void }} ReplayContext
+ */
 
 export const SPEEDS = [0.25, 0.5, 1, 2, 4, 8];
 /** States and telemetry per second asked of the log: the plots sample at 10 Hz, the distance wants a few more. */
 const RATE = 50;
-/** The plots' window [s] (plots.js WINDOW_MS). */
-const WINDOW_S = 30;
+/** The plots' window [s]. */
+const WINDOW_S = WINDOW_MS / 1000;
 /** A clock step backwards, or forwards by more than this [s], redraws the plots' window from the log. */
 const JUMP_S = 5;
 /** Seeks sent while the slider is dragged, at most one per this [ms]. */
 const SEEK_THROTTLE_MS = 100;
 const RECONNECT_MS = 1000;
-/** Distance flown before energy per metre is shown [m] (as live). */
-const EPM_MIN_DISTANCE = 1.0;
 
+/** @param {readonly number[]} v */
 const norm = (v) => Math.hypot(v[0], v[1], v[2]);
 
-/** Index of the first item of ``list`` (sorted by t) with t >= ``t``. */
+/**
+ * Index of the first item of ``list`` (sorted by t) with t >= ``t``.
+ * @param {readonly { t: number }[]} list
+ * @param {number} t
+ */
 function lowerBound(list, t) {
   let lo = 0;
   let hi = list.length;
@@ -36,8 +49,13 @@ function replayUrl() {
   return wsUrl(`/api/replay?console=${encodeURIComponent(consoleId)}`);
 }
 
-/** Energy per metre at each telemetry sample, from the energy since the first sample over the distance flown. */
+/**
+ * Energy per metre at each telemetry sample, from the energy since the first sample over the distance flown.
+ * @param {import("./types/rest").ReplayState[]} states
+ * @param {import("./types/rest").ReplayTelemetry[]} telemetry
+ */
 function energyPerMetre(states, telemetry) {
+  /** @type {(number | null)[]} */
   const out = [];
   let i = 0;
   let dist = 0;
@@ -55,19 +73,24 @@ function energyPerMetre(states, telemetry) {
 }
 
 export class Replay {
-  /** ctx: {plots (LivePlots), report(text, level), onChange(active)} */
+  /** @param {ReplayContext} ctx */
   constructor(ctx) {
     this.ctx = ctx;
+    /** @type {string | null} the log replayed */
     this.name = null;
+    /** @type {LoadedReplay | null} */
     this.data = null;
+    /** @type {WebSocket | null} */
     this.ws = null;
+    /** @type {Clock | null} */
     this.clock = null;
     this.fedT = -Infinity;
     this.iS = 0;
     this.iT = 0;
     this.lastSeekMs = 0;
     this.dragging = false;
-    this.reconnectTimer = null;
+    /** @type {number | undefined} */
+    this.reconnectTimer = undefined;
     this.initControls();
   }
 
@@ -76,7 +99,7 @@ export class Replay {
   }
 
   initControls() {
-    const speed = $("replay-speed");
+    const speed = select("replay-speed");
     speed.replaceChildren(...SPEEDS.map((s) => new Option(`${s}x`, String(s))));
     speed.value = "1";
     speed.addEventListener("change", () => this.send({ speed: Number(speed.value) }));
@@ -84,7 +107,7 @@ export class Replay {
       this.send({ playing: !(this.clock && this.clock.playing) });
     });
     $("btn-replay-live").addEventListener("click", () => this.stop());
-    const seek = $("replay-seek");
+    const seek = input("replay-seek");
     seek.addEventListener("pointerdown", () => { this.dragging = true; });
     seek.addEventListener("pointerup", () => { this.dragging = false; });
     seek.addEventListener("input", () => {
@@ -99,12 +122,16 @@ export class Replay {
     });
   }
 
-  /** Replay the flight log ``name``: load its data, open (or reuse) the session, show the replay bar paused at 0. */
+  /**
+   * Replay the flight log ``name``: load its data, open (or reuse) the session, show the replay bar paused at 0.
+   * @param {string} name
+   */
   async start(name) {
     if (!token) {
       this.ctx.report("replay needs the viewer or operator token, like the live stream", "error");
       return;
     }
+    /** @type {LoadedReplay} */
     let data;
     try {
       data = await get(`/api/logs/${encodeURIComponent(name)}/replay?rate=${RATE}`);
@@ -117,7 +144,7 @@ export class Replay {
     this.name = name;
     this.clock = null;
     this.fedT = -Infinity;
-    const seek = $("replay-seek");
+    const seek = input("replay-seek");
     seek.max = String(data.duration);
     seek.value = "0";
     $("replay-name").textContent = name;
@@ -130,10 +157,10 @@ export class Replay {
     $("plots-title").textContent = "Replay";
     this.ctx.onChange(true);
     this.ctx.plots.clear();
-    this.render({ t: 0, duration: data.duration, playing: false, speed: Number($("replay-speed").value),
+    this.render({ t: 0, duration: data.duration, playing: false, speed: Number(select("replay-speed").value),
       position: data.states.length ? data.states[0].p : [0, 0, 0], mode: data.states.length ? data.states[0].mode : "" });
     if (this.ws && this.ws.readyState === WebSocket.OPEN) this.send({ log: name });
-    else this.connect({ log: name, speed: Number($("replay-speed").value) });
+    else this.connect({ log: name, speed: Number(select("replay-speed").value) });
   }
 
   /** Back to live: the session ends (the gcs removes the ghost), the plots follow the stream again. */
@@ -153,6 +180,7 @@ export class Replay {
     this.ctx.onChange(false);
   }
 
+  /** @param {ReplayControl} first what the new session starts with */
   connect(first) {
     const ws = openSocket(replayUrl());
     this.ws = ws;
@@ -164,6 +192,7 @@ export class Replay {
     };
     ws.onmessage = (e) => {
       if (this.ws !== ws) return;
+      /** @type {Clock | import("./types/rest").ReplayError} */
       let msg;
       try {
         msg = JSON.parse(e.data);
@@ -183,7 +212,8 @@ export class Replay {
       $("replay-link").textContent = `replay link closed${why}; reconnecting`;
       // The session ended with the socket: a new one resumes where this one was.
       const c = this.clock;
-      const resume = { log: this.name, speed: Number($("replay-speed").value) };
+      /** @type {ReplayControl} */
+      const resume = { log: this.name, speed: Number(select("replay-speed").value) };
       if (c) Object.assign(resume, { t: c.t, playing: c.playing });
       this.reconnectTimer = setTimeout(() => {
         if (this.active && !this.ws) this.connect(resume);
@@ -191,6 +221,7 @@ export class Replay {
     };
   }
 
+  /** @param {ReplayControl} msg */
   send(msg) {
     if (!this.active) return;
     if (!this.ws || this.ws.readyState !== WebSocket.OPEN) {
@@ -200,6 +231,7 @@ export class Replay {
     this.ws.send(JSON.stringify(msg));
   }
 
+  /** @param {Clock} msg */
   onClock(msg) {
     msg.receivedMs = Date.now();
     this.clock = msg;
@@ -207,6 +239,7 @@ export class Replay {
     this.feed(msg.t);
   }
 
+  /** @param {Shown} c */
   render(c) {
     const time = $("replay-time");
     time.textContent = `${c.t.toFixed(1)} / ${c.duration.toFixed(1)} s`;
@@ -215,11 +248,11 @@ export class Replay {
     time.dataset.playing = String(Boolean(c.playing));
     if (c.receivedMs) time.dataset.receivedMs = String(c.receivedMs);  // when this page got the clock
     if (c.sent_ms) time.dataset.sentMs = String(c.sent_ms);  // when the gcs sent it
-    if (!this.dragging) $("replay-seek").value = String(c.t);  // not under the operator's finger
-    const play = $("btn-replay-play");
+    if (!this.dragging) input("replay-seek").value = String(c.t);  // not under the operator's finger
+    const play = button("btn-replay-play");
     play.textContent = c.playing ? "Pause" : "Play";
     play.classList.toggle("playing", Boolean(c.playing));
-    if (c.speed != null && document.activeElement !== $("replay-speed")) $("replay-speed").value = String(c.speed);
+    if (c.speed != null && document.activeElement !== $("replay-speed")) select("replay-speed").value = String(c.speed);
     const pose = $("replay-pose");
     const [x, y, z] = c.position;
     pose.textContent = `${x.toFixed(2)}, ${y.toFixed(2)}, ${z.toFixed(2)} m`;
@@ -232,7 +265,10 @@ export class Replay {
     $("replay-event").textContent = k >= 0 ? `${ev[k].t.toFixed(1)} s ${ev[k].level}: ${ev[k].text}` : "–";
   }
 
-  /** The plots' samples up to replay time ``t``; a jump redraws the last 30 s before it. */
+  /**
+   * The plots' samples up to replay time ``t``; a jump redraws the last 30 s before it.
+   * @param {number} t [s]
+   */
   feed(t) {
     const d = this.data;
     if (!d) return;
@@ -242,6 +278,7 @@ export class Replay {
       this.iT = lowerBound(d.telemetry, t - WINDOW_S);
     }
     const plots = this.ctx.plots;
+    /** @param {number} s replay time [s] */
     const ms = (s) => (d.t0 + s) * 1000;
     for (; this.iS < d.states.length && d.states[this.iS].t <= t; this.iS++) {
       const s = d.states[this.iS];

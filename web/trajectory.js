@@ -2,24 +2,42 @@
 // previewed, uploaded to the vehicle and started.
 /* global Plotly */
 
+import { $, input, select } from "./dom.js";
 import { PLOT_CONFIG, THEME } from "./plots.js";
 
-const $ = (id) => document.getElementById(id);
+/**
+ * @typedef {import("./types/wire").PlanRequest} PlanRequest
+ * @typedef {import("./types/rest").BuiltinCatalog} BuiltinCatalog
+ * @typedef {import("./types/rest").PlanResponse} PlanResponse
+ * @typedef {import("./types/rest").Preview} Preview
+ * @typedef {import("./types/rest").Report} Report
+ * @typedef {import("./types/rest").UploadReply} UploadReply
+ * @typedef {import("./types/wire").CommandReply} CommandReply
+ * @typedef {{ post(path: string, body?: unknown): Promise<any>; vehicle(): string | null;
+ *   position(): [number, number, number] | null; airframe(): string | null;
+ *   report(text: string, level?: string): void; refused(what: string, err: Error): void }} TrajectoryContext
+ */
+
+/** @type {Record<string, "yaml" | "json" | "csv">} */
 const FORMATS = { yaml: "yaml", yml: "yaml", json: "json", csv: "csv" };
 const YAW_MODES = ["follow", "fixed"];
 
 export class TrajectoryPanel {
-  /**
-   * ctx: {post(path, body) -> Promise, vehicle() -> id, position() -> [x, y, z] | null,
-   *       airframe() -> name | null, report(text, level), refused(what, err)}
-   */
+  /** @param {TrajectoryContext} ctx */
   constructor(ctx) {
     this.ctx = ctx;
+    /** @type {BuiltinCatalog} */
     this.catalog = {};
+    /** @type {{ name: string; text: string; format: "yaml" | "json" | "csv" } | null} */
     this.file = null;
+    /** @type {PlanResponse | null} */
     this.lastPlan = null;
+    /** @type {Record<string, unknown>} */
+    this.xyLayout = {};
+    /** @type {Record<string, unknown>} */
+    this.speedLayout = {};
     $("builtin-select").addEventListener("change", () => {
-      $("traj-source-builtin").checked = true;
+      input("traj-source-builtin").checked = true;
       this.renderParams();
     });
     $("traj-file").addEventListener("change", () => this.readFile());
@@ -29,16 +47,17 @@ export class TrajectoryPanel {
     this.initPreview();
   }
 
+  /** @param {BuiltinCatalog} catalog */
   setCatalog(catalog) {
     this.catalog = catalog;
-    const sel = $("builtin-select");
+    const sel = select("builtin-select");
     sel.replaceChildren(...Object.keys(catalog).map((name) => new Option(name, name)));
     if ("circle" in catalog) sel.value = "circle";
     this.renderParams();
   }
 
   renderParams() {
-    const name = $("builtin-select").value;
+    const name = select("builtin-select").value;
     const entry = this.catalog[name];
     const box = $("builtin-params");
     box.replaceChildren();
@@ -73,10 +92,16 @@ export class TrajectoryPanel {
     }
   }
 
-  /** The built-in's parameters from the form; a malformed field throws with its name. */
+  /**
+   * The built-in's parameters from the form; a malformed field throws with its name.
+   * @returns {NonNullable<PlanRequest["params"]>}
+   */
   params() {
+    /** @type {NonNullable<PlanRequest["params"]>} */
     const out = {};
-    for (const input of $("builtin-params").querySelectorAll("input, select")) {
+    /** @type {NodeListOf<HTMLInputElement | HTMLSelectElement>} */
+    const fields = $("builtin-params").querySelectorAll("input, select");
+    for (const input of fields) {
       const key = input.id.slice("param-".length);
       const kind = input.dataset.kind;
       if (kind === "number") {
@@ -96,36 +121,41 @@ export class TrajectoryPanel {
   }
 
   async readFile() {
-    const f = $("traj-file").files[0];
+    const f = (input("traj-file").files || [])[0];
     this.file = null;
     if (!f) return;
-    const ext = f.name.split(".").pop().toLowerCase();
+    const ext = (f.name.split(".").pop() || "").toLowerCase();
     const format = FORMATS[ext];
     if (!format) {
       $("traj-file-info").textContent = `${f.name}: expected .yaml, .yml, .json or .csv`;
       return;
     }
     this.file = { name: f.name, text: await f.text(), format };
-    $("traj-source-file").checked = true;
+    input("traj-source-file").checked = true;
     $("traj-file-info").textContent = `${f.name}: ${format}, ${this.file.text.length} characters`;
   }
 
-  /** The POST body of /api/plan and of the upload; throws with a readable message on bad form input. */
+  /**
+   * The POST body of /api/plan and of the upload; throws with a readable message on bad form input.
+   * @returns {PlanRequest}
+   */
   request() {
-    const margin = Number($("thrust-margin").value);
-    if ($("thrust-margin").value.trim() === "" || !Number.isFinite(margin)) throw new Error("thrust margin: not a number");
+    const margin = Number(input("thrust-margin").value);
+    if (input("thrust-margin").value.trim() === "" || !Number.isFinite(margin)) throw new Error("thrust margin: not a number");
+    /** @type {PlanRequest} */
     const body = { limits: { thrust_margin: margin } };
-    if ($("traj-source-file").checked) {
+    if (input("traj-source-file").checked) {
       if (!this.file) throw new Error("pick a waypoint file first");
       body.text = this.file.text;
       body.format = this.file.format;
     } else {
-      body.builtin = $("builtin-select").value;
+      body.builtin = select("builtin-select").value;
       body.params = this.params();
     }
     const airframe = this.ctx.airframe();
-    if (airframe) body.airframe = airframe;
-    if ($("start-here").checked) {
+    // The vehicle's own airframe, by the name it reports (the gcs refuses one it does not know).
+    if (airframe) body.airframe = /** @type {PlanRequest["airframe"]} */ (airframe);
+    if (input("start-here").checked) {
       const p = this.ctx.position();
       if (!p) throw new Error("start where the vehicle is: no position from the vehicle yet");
       body.start_at = p;
@@ -133,7 +163,10 @@ export class TrajectoryPanel {
     return body;
   }
 
-  /** The request body, or null after reporting why it cannot be built. */
+  /**
+   * The request body, or null after reporting why it cannot be built.
+   * @returns {PlanRequest | null}
+   */
   body() {
     try {
       return this.request();
@@ -147,6 +180,7 @@ export class TrajectoryPanel {
     const body = this.body();
     if (!body) return;
     try {
+      /** @type {PlanResponse} */
       const plan = await this.ctx.post("/api/plan", body);
       this.lastPlan = plan;
       this.showReport(plan.report, plan);
@@ -165,6 +199,7 @@ export class TrajectoryPanel {
     const body = this.body();
     if (!body) return;
     try {
+      /** @type {UploadReply} */
       const up = await this.ctx.post(`/api/vehicles/${vid}/trajectory`, body);
       this.showReport(up.report, up);
       this.showPreview(up.preview);
@@ -179,6 +214,7 @@ export class TrajectoryPanel {
   async start() {
     const vid = this.ctx.vehicle();
     try {
+      /** @type {CommandReply} */
       const r = await this.ctx.post(`/api/vehicles/${vid}/start`);
       this.ctx.report(`start: ${r.reason || "accepted"} (mode ${r.mode})`, "ok");
     } catch (err) {
@@ -186,6 +222,10 @@ export class TrajectoryPanel {
     }
   }
 
+  /**
+   * @param {Report | null} report
+   * @param {{ name: string | null; airframe?: string | null }} [plan] the plan (an upload's reply names no airframe)
+   */
   showReport(report, plan) {
     const box = $("plan-report");
     box.replaceChildren();
@@ -197,7 +237,8 @@ export class TrajectoryPanel {
     badge.textContent = report.feasible ? "feasible" : "infeasible";
     box.append(badge);
     if (plan && plan.name) box.append(` ${plan.name} on ${plan.airframe || "the vehicle's airframe"}`);
-    const rows = [
+    /** @type {[string, number | null | undefined, string, number][]} */
+    const all = [
       ["duration", report.duration, "s", 2],
       ["peak speed", report.peak_speed, "m/s", 2],
       ["peak acceleration", report.peak_accel_g, "g", 2],
@@ -206,7 +247,8 @@ export class TrajectoryPanel {
       ["peak body rate", report.peak_body_rate, "rad/s", 2],
       ["lowest altitude", report.min_altitude, "m", 2],
       ["geofence margin", report.min_fence_margin, "m", 2],
-    ].filter((r) => r[1] !== undefined);
+    ];
+    const rows = all.filter((r) => r[1] !== undefined);
     if (rows.length) {
       const table = document.createElement("table");
       for (const [k, v, unit, digits] of rows) {
@@ -250,10 +292,12 @@ export class TrajectoryPanel {
     Plotly.newPlot("preview-speed", [], this.speedLayout, PLOT_CONFIG);
   }
 
+  /** @param {Preview | undefined} preview */
   showPreview(preview) {
     if (!preview) return;
     const xs = preview.position.map((p) => p[0]);
     const ys = preview.position.map((p) => p[1]);
+    /** @type {Record<string, unknown>[]} */
     const traces = [
       { type: "scatter", mode: "lines", x: xs, y: ys, name: "path", line: { color: "#58a6ff", width: 2 } },
       { type: "scatter", mode: "markers", x: [xs[0]], y: [ys[0]], name: "start", marker: { color: "#3fb950", size: 9 } },
