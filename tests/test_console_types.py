@@ -144,6 +144,7 @@ def rig(tmp_path_factory):
         r.close()
 
 
+@pytest.mark.sitl
 def test_limits_route_serves_the_vehicles_limits(rig):
     c = rig.http(rig.operator, "limits")
     lim = c.get("/api/vehicles/x1/limits").json()
