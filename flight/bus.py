@@ -107,7 +107,7 @@ class Bus:
         Nothing is published with Zenoh's BLOCK congestion control: a blocked message stalls the whole
         pipeline it shares, for as long as Zenoh waits on a dead peer (seconds, until the link is closed).
         With BLOCK status messages, a gcs killed mid-flight stalled the router's forwarding and the flight
-        processes lost their mocap (tests/test_fleet.py).
+        processes lost their mocap (tests/system/test_fleet.py).
         """
         pub = self._pubs.get(key)
         if pub is None:

@@ -4,7 +4,7 @@ Why not pymavlink's parser and packer: on the vehicle's class of computer they c
 message and ~190 us to parse an IMU + ESC datagram (bench/bench_mavlink.py), a third of the flight process's
 CPU at 500 Hz. This module does only what the contract needs, with the message definitions (ids, CRC extras,
 field layouts) taken from pymavlink's dialect, and it is tested byte for byte against pymavlink in both
-directions (tests/test_mavlink.py). Pure: bytes in, bytes or frames out; time is an argument.
+directions (tests/flight/test_mavlink.py). Pure: bytes in, bytes or frames out; time is an argument.
 
 Wire format (MAVLink 2): STX 0xFD, len, incompat flags (0x01 = signed), compat flags, seq, sysid, compid,
 msgid (3 bytes LE), payload (trailing zeros trimmed), CRC-16/MCRF4XX over everything after STX plus the

@@ -11,7 +11,7 @@ so the vehicle's own traffic (mocap into flight) never passes through the gcs, a
 vehicle flying on its heartbeat failsafe. With a router (``router=[endpoint]``, the gcs in client mode) the
 router takes the gcs's place as the hub; the vehicle's processes stay peers of each other, so a new session
 joining the router (a restarted gcs) never delays the mocap into flight (it did, through the router, for long
-enough to lose the estimate: tests/test_fleet.py). A process that dies
+enough to lose the estimate: tests/system/test_fleet.py). A process that dies
 unexpectedly is reported and restarted (``max_restarts`` times, with a back-off); a vehicle can be switched to
 another airframe or, for a real airframe, to a flight process on a real link.
 """

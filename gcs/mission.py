@@ -46,7 +46,7 @@ UPLOAD_SEGMENTS_MAX = 20_000
 MAX_PREVIEW = 2000
 CLOSED_CURVE_SEGMENTS_PER_LAP = {"circle": 16, "figure8": 32, "lemniscate": 32}
 """Segments per lap of the closed-curve built-ins (flight/traj/builtins.py; racetrack's depends on its size,
-:func:`builtin_segments`). tests/test_gcs_http.py checks these against what the built-ins plan."""
+:func:`builtin_segments`). tests/system/test_gcs_http.py checks these against what the built-ins plan."""
 
 Coord = Annotated[float, Field(ge=-COORD_MAX, le=COORD_MAX)]
 Vec3 = tuple[Coord, Coord, Coord]

@@ -1,5 +1,5 @@
 """schemathesis over a running gcs's OpenAPI, with hostile numbers and strings mixed in (the shared part of
-tests/test_gcs_schemathesis.py and bench/fuzz_api.py).
+tests/system/test_gcs_schemathesis.py and bench/fuzz_api.py).
 
 schemathesis generates each operation's inputs from the schema (positive: what it documents; negative: what
 it does not); on top of that, any number in a body may become NaN, +-Infinity, +-1e308, a denormal or 2**64,

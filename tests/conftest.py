@@ -2,6 +2,7 @@ import atexit
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -31,6 +32,20 @@ def pytest_report_header(config):
 
 
 _HOG = pytest.StashKey[subprocess.Popen]()
+
+TIERS = ("sitl", "browser", "docker", "slow")
+"""The markers that keep a test out of the fast loop (pyproject.toml; docs/architecture.md)."""
+SYSTEM = Path(__file__).resolve().parent / "system"
+
+
+def pytest_collection_modifyitems(config, items):
+    """A test under tests/system/ (real processes, browsers, docker) without a tier marker would run in the fast
+    loop: refused at collection, naming it."""
+    untiered = [i.nodeid for i in items if SYSTEM in Path(str(i.path)).resolve().parents
+                and not any(i.get_closest_marker(m) for m in TIERS)]
+    if untiered:
+        raise pytest.UsageError(f"tests/system/ tests need one of the markers {', '.join(TIERS)}: "
+                                + ", ".join(untiered[:5]))
 
 
 @pytest.fixture(scope="session")

@@ -60,7 +60,8 @@ class Graph:
         return {t for t in targets if t in self.mods}
 
     def reach(self, start: str) -> tuple[set[str], dict[str, str]]:
-        """(third-party top-level names reached from ``start``, and for each the project module importing it)."""
+        """(third-party top-level names reached from ``start``, and for each the project modules importing it:
+        the first three by name)."""
         seen, stack, libs = {start}, [start], {}
         while stack:
             m = stack.pop()
@@ -70,8 +71,9 @@ class Graph:
                         seen.add(t)
                         stack.append(t)
                 elif t.split(".")[0] not in PACKAGES:
-                    libs.setdefault(t.split(".")[0], m)
-        return set(libs), libs
+                    libs.setdefault(t.split(".")[0], set()).add(m)
+        named = {lib: ", ".join(sorted(ms)[:3]) + (", ..." if len(ms) > 3 else "") for lib, ms in libs.items()}
+        return set(libs), named
 
 
 def violations(root: Path) -> list[str]:
@@ -113,6 +115,6 @@ def test_the_rules_catch_a_forbidden_import(tmp_path):
     print("\n".join(found))
     assert any(f.startswith("flight/control/controller.py: flight/ imports gcs.server") for f in found), found
     assert any(f.startswith("sim/trim.py: pure module reaches zenoh") for f in found), found
-    assert any("`xwing flight` reaches plotly (imported by flight.control.params)" in f for f in found), found
+    assert any("`xwing flight` reaches plotly (imported by flight.control.params," in f for f in found), found
     # The controller now reaches the gcs, and through it fastapi: named for the controller too.
     assert any(f.startswith("flight/control/controller.py: pure module reaches fastapi") for f in found), found

@@ -1,6 +1,6 @@
 """Crash detection in lockstep: the onboard CrashDetector, fed what the flight process feeds it, trips on a
-vehicle held upside down within 0.5 s and never in the documented experiments (tests/test_supervisor.py has
-its thresholds against a fake clock; tests/test_sitl.py has it in the running system)."""
+vehicle held upside down within 0.5 s and never in the documented experiments (tests/flight/test_supervisor.py has
+its thresholds against a fake clock; tests/system/test_sitl.py has it in the running system)."""
 
 import pytest
 
@@ -43,6 +43,7 @@ def test_no_false_positive_in_the_documented_experiments(spec, seed):
     assert r.rms_position_error < 0.10  # and it flew the experiment as documented
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize("speed", [8.0, 10.0])
 def test_no_false_positive_on_the_hall_racetrack(speed, seed):

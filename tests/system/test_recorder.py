@@ -25,6 +25,8 @@ from mcap.stream_reader import StreamReader
 
 from flight.onboard_log import FIELDS, RECORD, OnboardLog, read_onboard
 
+pytestmark = pytest.mark.sitl
+
 
 def _records(data: bytes):
     """Every complete record of a (possibly truncated) MCAP file."""

@@ -18,7 +18,9 @@ import pytest
 from gcs_rig import GcsRig
 from playwright.sync_api import Page, expect, sync_playwright
 
-ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+pytestmark = [pytest.mark.sitl, pytest.mark.browser]
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
 # Software WebGL (SwiftShader through ANGLE): the viser view renders without a GPU or a sandboxed display.
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

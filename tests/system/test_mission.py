@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from gcs_rig import GcsRig
 
 from gcs.client import Client
+
+pytestmark = pytest.mark.sitl
 
 
 def test_arm_takeoff_hover_a_minute_circle_land_with_no_failsafe(tmp_path, record_property):

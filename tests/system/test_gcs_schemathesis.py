@@ -4,7 +4,7 @@ response may be a server error or missing, and every response is one the route d
 
 Before the HTTP limits of issue 14, 149 of ~3600 such requests in 60 s gave 500: the default 422 handler
 echoed a NaN input it could not serialise, a 1e308 start point or geofence planned to infinity, a 300-character
-airframe name failed to open as a file. tests/test_gcs_fuzz.py runs the schemathesis CLI against a real vehicle.
+airframe name failed to open as a file. tests/system/test_gcs_fuzz.py runs the schemathesis CLI against a real vehicle.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ import time
 import pytest
 from api_fuzz import fuzz
 from gcs_rig import GcsRig
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 FUZZ_SECONDS = 55.0
 """The fuzzing itself; with the gcs's start and stop the test takes about 70 s on the 2-core machine."""

@@ -21,7 +21,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-REPO = Path(__file__).resolve().parent.parent
+pytestmark = [pytest.mark.docker, pytest.mark.sitl]
+
+REPO = Path(__file__).resolve().parents[2]
 DOCKER = REPO / "docker"
 ROUTER_SECRETS = "/etc/zenoh/secrets/"
 """Where docker/compose.yaml mounts the router's secrets: the shipped configs point there."""

@@ -15,6 +15,8 @@ from gcs_rig import GcsRig, ws_auth, ws_refused
 from gcs.client import Client, GcsError
 from gcs.up import DEFAULT_FENCE
 
+pytestmark = pytest.mark.sitl
+
 READ_ONLY_POSTS = ("/api/plan", "/api/viser/session")
 """POST routes that change nothing: planning (anyone), the 3D view's session cookie (viewers too)."""
 CIRCLE = {"builtin": "circle", "params": {"accel_g": 1.0, "radius": 1.5, "laps": 1.0, "altitude": 1.2}}
@@ -230,7 +232,7 @@ def test_the_documented_mission_script_flies(rig):
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parent.parent / "docs" / "examples" / "mission.py"
+    script = Path(__file__).resolve().parents[2] / "docs" / "examples" / "mission.py"
     run = subprocess.run([sys.executable, str(script), "--url", rig.url, "--size", "1.2", "--speed", "1.2"],
                          capture_output=True, text=True, timeout=120, env={**os.environ, "XWING_TOKEN": rig.operator})
     events = [e.get("text") for e in httpx.get(f"{rig.url}/api/vehicles/x1/events?limit=12").json()]

@@ -15,12 +15,14 @@ import time
 
 import pytest
 import zenoh
+from gcs_rig import GcsRig, free_port
 
 from flight import schemas as S
 from flight.bus import Bus
 from flight.busauth import WINDOW_S, BusAuth, BusKeyError, ensure_key, load_key
 from gcs.fleet import Fleet
-from tests.gcs_rig import GcsRig, free_port
+
+pytestmark = pytest.mark.sitl
 
 
 # ---- the authenticator ----------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 GROUND = {"fastapi", "uvicorn", "viser", "plotly", "starlette", "websockets", "httpx", "mcap", "numba"}
 
 pytestmark = pytest.mark.slow

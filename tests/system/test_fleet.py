@@ -23,6 +23,8 @@ from gcs_rig import GcsRig, free_port
 
 from flight.bus import Bus
 
+pytestmark = pytest.mark.sitl
+
 VEHICLES = ("x1", "x2")
 # A different trajectory per vehicle: the status names the one each vehicle loaded.
 MISSIONS = {

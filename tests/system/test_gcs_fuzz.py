@@ -7,7 +7,10 @@ import subprocess
 import sys
 
 import httpx
+import pytest
 from gcs_rig import GcsRig
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 FUZZ_SECONDS = 60
 

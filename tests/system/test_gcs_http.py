@@ -29,6 +29,8 @@ from gcs.auth import Tokens
 from gcs.guards import TokenBucket, allowed_hosts, host_name
 from gcs.server import BODY_MAX, Gcs, create_app, validation_error
 
+pytestmark = pytest.mark.sitl
+
 EXTRA_HOST = "gcs.example"
 ORIGIN = "http://console.example:9000"
 

@@ -16,12 +16,14 @@ import time
 from pathlib import Path
 
 import pytest
+from gcs_rig import socket_inodes
 
 from flight import schemas as S
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key, load_key
 from flight.traj import builtins
-from tests.gcs_rig import socket_inodes
+
+pytestmark = pytest.mark.sitl
 
 
 def _free_port(kind=socket.SOCK_STREAM) -> int:

@@ -34,7 +34,7 @@ from flight.rotation import quat_from_euler, quat_multiply, rotate
 from gcs.scene import PROP_MAX_STEP, THRUST_SCALE, TRAIL_SECONDS, Scene, wing_mesh
 from gcs.viser_proxy import COOKIE, NO_SESSION_TEXT, ViserSessions, mount_viser
 
-ARTIFACTS = Path(__file__).with_name("artifacts")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
 # --disable-gpu alone still renders (Chromium falls back to SwiftShader WebGL by itself), but it logs that the
 # automatic fallback is deprecated; --enable-unsafe-swiftshader asks for it explicitly so it keeps working.
@@ -479,6 +479,7 @@ def near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 25) -> int:
     return int((np.abs(img - np.array(rgb)).max(axis=2) <= tol).sum())
 
 
+@pytest.mark.browser
 def test_chromium_renders_the_scene_through_the_proxy(stack, tmp_path):
     _, port, _ = stack
     ARTIFACTS.mkdir(exist_ok=True)

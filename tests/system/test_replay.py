@@ -36,6 +36,8 @@ from gcs.replay import (
     replay_json,
 )
 
+pytestmark = pytest.mark.sitl
+
 FLIGHT_S = 12.0
 """The synthetic flight: on the ground at (1, 0, 0) for 2 s, climb to 1 m in 2 s, a counter-clockwise circle of
 radius 1 m about (0, 0, 1) at 1 rad/s for 6 s, hold 2 s. States at 100 Hz, telemetry at 50 Hz, status at 5 Hz."""

@@ -27,7 +27,9 @@ import pytest
 import yaml
 import zenoh
 
-REPO = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.docker
+
+REPO = Path(__file__).resolve().parents[2]
 DOCKER = REPO / "docker"
 COMPOSE = DOCKER / "compose.yaml"
 ROLES = ("gcs", "sim", "flight")

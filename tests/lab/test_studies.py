@@ -61,6 +61,8 @@ def test_bench_csv_is_fitted_and_bad_files_refused(tmp_path):
     assert r.returncode == 2 and "line 2" in r.stderr
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_reports_render_in_chromium_without_errors(tmp_path):
     from playwright.sync_api import sync_playwright
 
@@ -108,6 +110,7 @@ def test_reports_render_in_chromium_without_errors(tmp_path):
     assert not errors, errors
 
 
+@pytest.mark.slow
 def test_aero_id_recovers_the_lift_slope_from_noisy_flight_data():
     from sim.lab.aero_id import aero_id_study
 
