@@ -12,15 +12,33 @@ from __future__ import annotations
 import json
 import math
 import re
+from enum import StrEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 VEHICLE_ID = r"^[a-z0-9][a-z0-9_-]{0,31}$"
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 Motors = tuple[float, float, float, float]
 COMMAND_VERBS = ("arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "load", "start", "params")
+"""Every command a vehicle answers under ``xwing/<vehicle>/cmd/<verb>``: the one list (gcs routes, flight
+queryables, the wire's ``Verb``)."""
+Verb = Literal[COMMAND_VERBS]  # type: ignore[valid-type]
+
+
+class Mode(StrEnum):
+    """The supervisor's modes (flight/supervisor.py has the transitions); on the wire as their values."""
+
+    DISARMED = "disarmed"
+    ARMED = "armed"
+    TAKEOFF = "takeoff"
+    HOLD = "hold"
+    TRACKING = "tracking"
+    LANDING = "landing"
+    FAILSAFE_HOLD = "failsafe-hold"
+    FAILSAFE_LAND = "failsafe-land"
+    KILLED = "killed"
 
 
 class SchemaError(ValueError):
@@ -48,7 +66,7 @@ class State(_Msg):
     ref_velocity: Vec3
     ref_yaw: float
     position_error: float = Field(..., ge=0.0)
-    mode: str
+    mode: Mode
     traj_time: float | None = None
 
 
@@ -77,7 +95,7 @@ class Status(_Msg):
     """Mode, arming readiness, failsafes, link ages: 5 Hz and on every change."""
 
     kind: Literal["status"] = "status"
-    mode: str
+    mode: Mode
     armed: bool
     arming_failures: list[str]
     latched: list[str]
@@ -141,10 +159,35 @@ class Heartbeat(_Msg):
     operator: str = Field("", max_length=64)
 
 
+class LoadArgs(BaseModel):
+    """``load``: the trajectory (the JSON of flight/traj/trajectory.py, validated by the vehicle as it parses it)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    trajectory: dict
+
+
+class ParamsArgs(BaseModel):
+    """``params``: controller and/or supervisor parameters by name (validated with their models, together)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    controller: dict = Field(default_factory=dict)
+    supervisor: dict = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _some(self):
+        if not self.controller and not self.supervisor:
+            raise ValueError("args must hold 'controller' and/or 'supervisor'")
+        return self
+
+
+COMMAND_ARGS: dict[str, type[BaseModel]] = {"load": LoadArgs, "params": ParamsArgs}
+"""The arguments of the verbs that take some; every other verb takes none."""
+
+
 class CommandRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
-    verb: Literal["arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "load", "start", "params"]
+    verb: Verb
     args: dict = Field(default_factory=dict)
     operator: str = Field("", max_length=64)
 
@@ -164,6 +207,27 @@ class CommandRequest(BaseModel):
         walk(v, "args")
         return v
 
+    @model_validator(mode="after")
+    def _args_of_the_verb(self):
+        model = COMMAND_ARGS.get(self.verb)
+        if model is None:
+            if self.args:
+                raise ValueError(f"'{self.verb}' takes no args (got {', '.join(sorted(self.args)[:5])})")
+            return self
+        try:
+            model.model_validate(self.args)
+        except ValidationError as err:
+            e = err.errors()[0]
+            where = ".".join(str(x) for x in e["loc"])
+            raise ValueError(f"args{'.' + where if where else ''}: {str(e['msg']).removeprefix('Value error, ')}") \
+                from None
+        return self
+
+    def typed_args(self):
+        """The args as the verb's model (LoadArgs, ParamsArgs), or None for a verb without args."""
+        model = COMMAND_ARGS.get(self.verb)
+        return model.model_validate(self.args) if model else None
+
 
 class CommandReply(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
@@ -171,7 +235,8 @@ class CommandReply(BaseModel):
     verb: str
     accepted: bool
     reason: str
-    mode: str
+    mode: Mode | Literal["sim", "unknown"]
+    """The vehicle's mode after the command; ``sim`` from the simulator's control queryable."""
     failing: list[str] = Field(default_factory=list)
 
 

@@ -33,18 +33,7 @@ from typing import NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
-
-class Mode(StrEnum):
-    DISARMED = "disarmed"
-    ARMED = "armed"
-    TAKEOFF = "takeoff"
-    HOLD = "hold"
-    TRACKING = "tracking"
-    LANDING = "landing"
-    FAILSAFE_HOLD = "failsafe-hold"
-    FAILSAFE_LAND = "failsafe-land"
-    KILLED = "killed"
-
+from flight.schemas import Mode
 
 FLYING = {Mode.TAKEOFF, Mode.HOLD, Mode.TRACKING, Mode.LANDING, Mode.FAILSAFE_HOLD, Mode.FAILSAFE_LAND}
 # A landing already does what a hold would lead to: the gcs link lost or a fence touched while landing, it

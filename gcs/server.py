@@ -51,7 +51,8 @@ def _web_dir() -> Path:
 
 
 WEB_DIR = _web_dir()
-VERBS = ("arm", "disarm", "takeoff", "land", "hold", "kill", "reset", "start")
+VERBS = tuple(v for v in S.COMMAND_VERBS if v not in S.COMMAND_ARGS)
+"""The verbs without arguments: one POST route each (load and params have their own routes)."""
 STREAM_KINDS = ("state", "telemetry", "status", "events")
 BODY_MAX = 2 * 2**20
 """Largest request body [bytes]: a plan request with the largest waypoint file (mission.MAX_TEXT characters, up

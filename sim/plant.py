@@ -142,6 +142,16 @@ class Plant:
         self.disturbance_torque = (0.0, 0.0, 0.0)
         """Fault/test hook: an external torque on the body, body frame [N m]."""
 
+    @property
+    def imu_every(self) -> int:
+        """Plant steps per IMU sample (1 at the 1 kHz IMU)."""
+        return self._imu_every
+
+    @property
+    def rotation(self) -> tuple[float, ...]:
+        """Body-to-world rotation matrix, row-major (r00, r01, r02, r10, ..., r22)."""
+        return tuple(self._R)
+
     # ---- set-up helpers -------------------------------------------------------------------------
     def set_state(self, position=None, velocity=None, q_wxyz=None, omega_body=None) -> None:
         """Place the vehicle (world ENU, body FLU); unspecified parts are kept."""

@@ -198,7 +198,7 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
     reference = traj.reference
     update = ctrl.update
     is_gust = spec.name == "gust"
-    imu_every = plant._imu_every
+    imu_every = plant.imu_every
     # The onboard crash detector, fed what the flight process feeds it: a documented experiment must never trip it.
     crash, sup_params = CrashDetector(), SupervisorParams()
     fault, flip_at, flipped = spec.motor_loss, spec.flip_at, None
@@ -305,7 +305,7 @@ def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: E
             last_p = (pt[0], pt[1], pt[2])
             # Wing lift: world z of the wing force.
             wf = plant.wing_force
-            R = plant._R
+            R = plant.rotation
             lift += (R[6] * wf[0] + R[7] * wf[1] + R[8] * wf[2]) / mass_g
         final_e2 = e2
     wall = time.perf_counter() - wall0

@@ -145,7 +145,8 @@ def test_takeoff_hover_circle_land_disarm(rig, record_property):
     r = rig.cmd("load", trajectory=circle.to_dict())
     assert r["accepted"], r
     t_start = time.monotonic()
-    assert rig.cmd("start")["accepted"]
+    r = rig.cmd("start")
+    assert r["accepted"], (r, [e["text"] for _, e in rig.log["events"]])
     assert rig.wait(lambda: rig.mode() == "tracking", 2.0)
     assert rig.wait(lambda: rig.mode() == "hold", circle.duration + 10.0), [e["text"] for _, e in rig.log["events"]]
     flown = time.monotonic() - t_start  # before the lockstep reference run below, which takes its own time
