@@ -72,6 +72,33 @@ class ControlOutput(NamedTuple):
     """Moment of the filtered rotor thrusts G f_f [N m]."""
 
 
+class Gains(NamedTuple):
+    """What every tick reads of ``ControllerParams``, as plain floats (params are frozen; reading a pydantic field
+    costs several times a tuple's unpacking). Named: the tick unpacks them by position, the rest reads by name."""
+
+    kp_xy: float
+    kv_xy: float
+    kp_z: float
+    kv_z: float
+    katt_xy: float
+    katt_z: float
+    krate_xy: float
+    krate_z: float
+    rate_feedforward: bool
+    indi_yaw: bool
+    indi_min_height: float
+    aero_min_height: float
+    heading_speed: float
+    heading_from_velocity: bool
+    aero_accel_limit: float
+    aero_lateral_speed: float
+    aero_turn_accel: float
+
+    @classmethod
+    def of(cls, p: ControllerParams) -> Gains:
+        return cls(**{name: getattr(p, name) for name in cls._fields})
+
+
 def lpf_alpha(cutoff_hz: float, dt: float) -> float:
     """Gain of the first-order low-pass y += alpha (x - y) at ``cutoff_hz`` for a step ``dt`` (every filter here)."""
     return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
@@ -126,11 +153,7 @@ class Controller:
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
-        # Plain-float copies of what every tick reads (params are frozen; reading a pydantic field costs
-        # several times a tuple's unpacking).
-        self._gains = (p.kp_xy, p.kv_xy, p.kp_z, p.kv_z, p.katt_xy, p.katt_z, p.krate_xy, p.krate_z,
-                       p.rate_feedforward, p.indi_yaw, p.indi_min_height, p.aero_min_height, p.heading_speed,
-                       p.heading_from_velocity, p.aero_accel_limit, p.aero_lateral_speed, p.aero_turn_accel)
+        self._gains = Gains.of(p)
         self._J_flat = tuple(x for row in self.J for x in row)
         self._axes_flat = tuple(x for axis in self.axes for x in axis)
         self._G_moments = tuple(x for row in self.G[1:] for x in row)
@@ -173,7 +196,7 @@ class Controller:
         lx, ly = -vdy / vh, vdx / vh  # across the path (left); along it: (ly, -lx)
         d = aex * lx + aey * ly
         e = aex * ly - aey * lx
-        s = vh / self._gains[15] * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
+        s = vh / self._gains.aero_lateral_speed * 2.0 - 1.0  # 0 at half the speed, 1 at the full speed
         prev = self._path_f
         if s <= 0.0 or prev is None:
             self._path_f = (d, e, aez)
@@ -187,7 +210,8 @@ class Controller:
         else:
             fe, fz = e, aez
         self._path_f = (fd, fe, fz)
-        turn = (abs(adx * lx + ady * ly) - self._gains[16]) / GRAVITY + 1.0  # 0 one g below the threshold, 1 at it
+        # 0 one g below the turn threshold, 1 at it
+        turn = (abs(adx * lx + ady * ly) - self._gains.aero_turn_accel) / GRAVITY + 1.0
         w = (1.0 if s > 1.0 else s) * (1.0 - (0.0 if turn < 0.0 else (1.0 if turn > 1.0 else turn)))
         if w <= 0.0:
             return aex, aey, aez

@@ -23,7 +23,7 @@ export interface State {
   ref_yaw: number;
   /** x >= 0.0 */
   position_error: number;
-  mode: string;
+  mode: Mode;
   traj_time: number | null;
 }
 
@@ -70,7 +70,7 @@ export interface Status {
   /** UNIX time [s] */
   wall: number;
   kind: "status";
-  mode: string;
+  mode: Mode;
   armed: boolean;
   arming_failures: string[];
   latched: string[];
@@ -116,7 +116,7 @@ export interface CommandReply {
   verb: string;
   accepted: boolean;
   reason: string;
-  mode: string;
+  mode: Mode | "sim" | "unknown";
   failing: string[];
 }
 
@@ -238,3 +238,6 @@ export interface LimitsModel {
   /** thrust held back for unmodelled aero [-]; 0.0 <= x <= 2.0; default 0.2 */
   thrust_margin?: number;
 }
+
+/** The supervisor's modes (flight/supervisor.py has the transitions); on the wire as their values. */
+export type Mode = "disarmed" | "armed" | "takeoff" | "hold" | "tracking" | "landing" | "failsafe-hold" | "failsafe-land" | "killed";
