@@ -2,7 +2,7 @@
 
 The Python classes are the source (as viser does it): ``python -m gcs.webtypes`` writes ``web/types/wire.d.ts``
 from the models below, and ``tsc -p web`` checks the console's JSDoc against it. ``--check`` exits 1 when the
-committed file differs from what the models give now (CI, tests/test_console_types.py).
+committed file differs from what the models give now (CI, tests/gcs/test_console_types.py).
 
 Two kinds of model, two JSON Schema modes:
 - RECEIVED: what the console reads (the stream's messages, REST answers with a response model). The sender

@@ -18,7 +18,7 @@ from flight.supervisor import SupervisorParams
 from gcs import server, webtypes
 from sim.battery import OCV_POINTS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 WEB = ROOT / "web"
 TSC = ROOT / "node_modules" / ".bin" / "tsc"
 
