@@ -1,7 +1,7 @@
 """The failsafes in lockstep: the autopilot the flight process runs (flight/autopilot.py) against the plant, with
-arming, takeoff, the modes and the supervisor in the loop (sim/lab/mission.py), the same faults and the same
-thresholds as the real-time SITL tests of tests/system/test_sitl.py, on the plant's clock: each flight here takes
-a fraction of the wall time of its real-time twin (the figures: docs/sitl.md)."""
+arming, takeoff, the modes and the supervisor in the loop (sim/lab/mission.py), the same faults, thresholds and
+extent as the real-time SITL tests of tests/system/test_sitl.py, on the plant's clock: each takes a fraction of
+its real-time twin's wall time (the landing after a failsafe is the mocap-loss test's and the first test's)."""
 
 from __future__ import annotations
 
@@ -50,7 +50,6 @@ def test_gcs_heartbeat_loss_holds_within_half_a_second_then_lands_after_5_s(miss
     assert m.first(Mode.FAILSAFE_HOLD) - last_beat <= 0.5 + 0.005  # the 0.5 s timeout, one tick
     assert m.until(lambda: m.mode == Mode.FAILSAFE_LAND, 7.0)
     assert m.first(Mode.FAILSAFE_LAND) - last_beat == pytest.approx(5.5, abs=0.01)
-    assert m.until(lambda: m.mode == Mode.DISARMED, 20.0) and m.on_ground()
 
 
 def test_gcs_back_before_the_landing_stays_in_hold(mission):
@@ -86,7 +85,6 @@ def test_battery_low_and_critical_in_flight_land(drain, latch, below):
     (text,) = texts(m, f"battery {word} (")[:1]
     cell = float(text.split(f"battery {word} (")[1].split(" V/cell")[0])
     assert cell < below  # below its threshold, after the 1 s filter
-    assert m.until(lambda: m.mode == Mode.DISARMED, 20.0) and m.on_ground()
 
 
 def test_geofence_breach_holds_then_lands_after_2_s():
@@ -99,7 +97,6 @@ def test_geofence_breach_holds_then_lands_after_2_s():
     assert m.ap.est.p[0] > 1.0  # outside: the breach, not something else
     assert m.until(lambda: m.mode == Mode.FAILSAFE_LAND, 5.0)
     assert m.first(Mode.FAILSAFE_LAND) - m.first(Mode.FAILSAFE_HOLD) == pytest.approx(2.0, abs=0.005)
-    assert m.until(lambda: m.mode == Mode.DISARMED, 20.0) and m.on_ground()
 
 
 def test_fc_link_loss_lands_and_the_motors_stop(mission):
