@@ -24,6 +24,7 @@ def test_trim_json_hover_and_cruise():
     assert cruise["best"]["energy_per_metre"] == pytest.approx(cruise["best"]["electrical_power"] / 12.0)
 
 
+@pytest.mark.slow
 def test_trim_table_sweep_shows_every_speed():
     r = run("trim", "--airframe", "xwing-ag25", "--speed", "0:16:4", "--compare", "quad")
     assert r.returncode == 0, r.stderr

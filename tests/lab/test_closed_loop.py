@@ -121,6 +121,7 @@ def test_estimator_tracks_the_truth_in_flight():
     assert builtins is not None
 
 
+@pytest.mark.slow
 def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_property):
     # 12 m/s straight: with 6.3 as written (both slow filters at 0 Hz) the feedforward cancels the wings' side-force
     # damping one filter lag late and the vehicle departs sideways; slowed across the path it cruises.
@@ -141,6 +142,7 @@ def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_propert
     assert not lap["departed"] and lap["rms_position_error"] < 0.05  # measured 2.3 cm (57 cm, departed, before)
 
 
+@pytest.mark.slow
 def test_ag25_cruise_holds_with_the_longitudinal_feedforward_slowed(record_property):
     # The AG25 at 8 m/s: with 6.3 along the path and vertically (aero_longitudinal_hz 0), cancelling the
     # wings' drag and lift changes the angle of attack the thrust axis sets, a loop with a gain above one: the
