@@ -19,8 +19,75 @@ BUILTIN_OPTIONS = {
 
 
 # ---- xwing plan ---------------------------------------------------------------------------------
+def _plan_fence(args: argparse.Namespace):
+    """The --geofence box or --geofence-polygon prism, or None."""
+    from flight.traj import feasibility
+
+    if args.geofence and args.geofence_polygon:
+        raise UsageError("--geofence and --geofence-polygon: give one")
+    if args.geofence:
+        x0, y0, z0, x1, y1, z1 = floats(args.geofence, "--geofence", 6)
+        return feasibility.Geofence.box(x0, y0, z0, x1, y1, z1)
+    if args.geofence_polygon:
+        v = floats(args.geofence_polygon, "--geofence-polygon")
+        if len(v) % 2 or len(v) < 6:
+            raise UsageError("--geofence-polygon: give at least three x,y corners")
+        zlo, zhi = floats(args.fence_z, "--fence-z", 2)
+        return feasibility.Geofence(z_min=zlo, z_max=zhi, polygon=tuple(zip(v[0::2], v[1::2], strict=True)))
+    return None
+
+
+def _plan_trajectory(args: argparse.Namespace, fence):
+    """The built-in or the waypoint file's minimum-snap trajectory."""
+    from flight.traj import builtins, planner, waypoints
+
+    if args.builtin:
+        if args.waypoints:
+            raise UsageError("give a WAYPOINTS file or --builtin, not both")
+        params = {k: getattr(args, k) for k in BUILTIN_OPTIONS if getattr(args, k) is not None}
+        if args.builtin not in ("hover", "takeoff", "land"):
+            params["yaw"] = args.yaw or "follow"
+        if args.builtin == "line":
+            params.pop("speed", None)
+            if args.vmax is not None:
+                params["v_max"] = args.vmax
+            if args.amax is not None:
+                params["a_max"] = args.amax
+        return builtins.build(args.builtin, **params)
+    if not args.waypoints:
+        raise UsageError("give a WAYPOINTS file (.yaml, .json, .csv) or --builtin NAME")
+    wps = waypoints.load(args.waypoints)
+    from gcs.mission import first_outside
+
+    outside = first_outside(fence, wps)
+    if outside:
+        raise UsageError(outside)
+    opts = planner.PlanOptions(v_max=args.vmax or wps.v_max or 2.0, a_max=args.amax or wps.a_max or 4.0,
+                               yaw=args.yaw or wps.yaw or "follow", yaw_deg=args.yaw_deg)
+    return planner.plan(wps, opts)
+
+
+def _print_report(traj, af, limits, report, output: str | None) -> None:
+    r = report
+    print(f"{traj.metadata.get('name')}: {traj.position.segments} segments, duration {r.duration:.2f} s, "
+          f"yaw {traj.yaw_mode}, airframe {af.name}")
+    print(f"peaks: speed {r.peak_speed:.2f} m/s, acceleration {r.peak_accel_g:.2f} g, "
+          f"thrust per motor {100 * r.peak_thrust_share:.0f} % of max (with {100 * limits.thrust_margin:.0f} % "
+          f"margin), tilt {r.peak_tilt_deg:.1f} deg, body rate {r.peak_body_rate:.2f} rad/s, "
+          f"lowest {r.min_altitude:.2f} m" + (f", fence margin {r.min_fence_margin:.2f} m"
+                                              if r.min_fence_margin is not None else ""))
+    if r.feasible:
+        print("feasible")
+    else:
+        print(f"INFEASIBLE: {len(r.violations)} violation(s)")
+        for v in r.violations:
+            print(f"  - {v.message()}")
+    if output:
+        print(f"wrote {output}")
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
-    from flight.traj import builtins, feasibility, planner, waypoints
+    from flight.traj import feasibility, waypoints
     from flight.traj.minsnap import PlanError
     from flight.traj.trajectory import trajectory_schema
 
@@ -28,19 +95,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(json.dumps(trajectory_schema(), indent=2))
         return EXIT_OK
     af = airframe_arg(args.airframe)
-    fence = None
     try:
-        if args.geofence and args.geofence_polygon:
-            raise UsageError("--geofence and --geofence-polygon: give one")
-        if args.geofence:
-            x0, y0, z0, x1, y1, z1 = floats(args.geofence, "--geofence", 6)
-            fence = feasibility.Geofence.box(x0, y0, z0, x1, y1, z1)
-        elif args.geofence_polygon:
-            v = floats(args.geofence_polygon, "--geofence-polygon")
-            if len(v) % 2 or len(v) < 6:
-                raise UsageError("--geofence-polygon: give at least three x,y corners")
-            zlo, zhi = floats(args.fence_z, "--fence-z", 2)
-            fence = feasibility.Geofence(z_min=zlo, z_max=zhi, polygon=tuple(zip(v[0::2], v[1::2], strict=True)))
+        fence = _plan_fence(args)
         lim_kw = {"tilt_max_deg": args.tilt_max, "body_rate_max": args.rate_max, "z_min": args.zmin,
                   "duration_max": args.duration_max, "thrust_margin": args.thrust_margin, "geofence": fence}
         if args.vmax is not None:
@@ -48,33 +104,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if args.amax is not None:
             lim_kw["a_max"] = args.amax
         limits = feasibility.Limits(**lim_kw)
-        if args.builtin:
-            if args.waypoints:
-                raise UsageError("give a WAYPOINTS file or --builtin, not both")
-            params = {k: getattr(args, k) for k in BUILTIN_OPTIONS if getattr(args, k) is not None}
-            if args.builtin not in ("hover", "takeoff", "land"):
-                params["yaw"] = args.yaw or "follow"
-            if args.builtin == "line":
-                params.pop("speed", None)
-                if args.vmax is not None:
-                    params["v_max"] = args.vmax
-                if args.amax is not None:
-                    params["a_max"] = args.amax
-            traj = builtins.build(args.builtin, **params)
-        elif args.waypoints:
-            wps = waypoints.load(args.waypoints)
-            from gcs.mission import first_outside
-
-            outside = first_outside(fence, wps)
-            if outside:
-                raise UsageError(outside)
-            opts = planner.PlanOptions(
-                v_max=args.vmax or wps.v_max or 2.0, a_max=args.amax or wps.a_max or 4.0,
-                yaw=args.yaw or wps.yaw or "follow", yaw_deg=args.yaw_deg,
-            )
-            traj = planner.plan(wps, opts)
-        else:
-            raise UsageError("give a WAYPOINTS file (.yaml, .json, .csv) or --builtin NAME")
+        traj = _plan_trajectory(args, fence)
     except (PlanError, waypoints.WaypointError) as err:
         raise UsageError(str(err)) from None
     report = feasibility.check(traj, af, limits)
@@ -91,24 +121,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
                           "yaw": traj.yaw_mode, "airframe": af.name, "report": report.as_dict(),
                           "output": args.output}, indent=2))
     else:
-        r = report
-        print(f"{traj.metadata.get('name')}: {traj.position.segments} segments, duration {r.duration:.2f} s, "
-              f"yaw {traj.yaw_mode}, airframe {af.name}")
-        print(f"peaks: speed {r.peak_speed:.2f} m/s, acceleration {r.peak_accel_g:.2f} g, "
-              f"thrust per motor {100 * r.peak_thrust_share:.0f} % of max (with {100 * limits.thrust_margin:.0f} % "
-              f"margin), tilt {r.peak_tilt_deg:.1f} deg, body rate {r.peak_body_rate:.2f} rad/s, "
-              f"lowest {r.min_altitude:.2f} m" + (f", fence margin {r.min_fence_margin:.2f} m"
-                                                  if r.min_fence_margin is not None else ""))
-        if r.feasible:
-            print("feasible")
-        else:
-            print(f"INFEASIBLE: {len(r.violations)} violation(s)")
-            for v in r.violations:
-                print(f"  - {v.message()}")
-        if args.output:
-            print(f"wrote {args.output}")
+        _print_report(traj, af, limits, report, args.output)
     return EXIT_OK if report.feasible else EXIT_NO_RESULT
-
 
 
 # ---- xwing logs, xwing analyze ------------------------------------------------------------------

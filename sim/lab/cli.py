@@ -211,87 +211,104 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
 
 # ---- parsers ------------------------------------------------------------------------------------
+RAW = argparse.RawDescriptionHelpFormatter
+
+
+def _airframes() -> str:
+    return ", ".join(available_airframes())
+
+
+def _trim_parser() -> argparse.ArgumentParser:
+    t = argparse.ArgumentParser(
+        prog="xwing trim", formatter_class=RAW,
+        description="Trim the simulated airframe in steady level flight at an airspeed.",
+        epilog="examples:\n  xwing trim --airframe xwing-naca0015 --speed 12\n"
+               "  xwing trim --airframe xwing-naca0015 --speed 0:16:1 --compare quad\n"
+               "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15")
+    t.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({_airframes()})")
+    t.add_argument("--speed", default="12", help="airspeed V or START:STOP:STEP [m/s], 0..40 (default 12)")
+    t.add_argument("--heading", type=float, default=0.0,
+                   help="flight direction in the body frame [deg]: 0 between the front arms (default)")
+    t.add_argument("--heading-sweep", metavar="START:STOP:STEP", help="trim against heading at one speed")
+    t.add_argument("--compare", metavar="AIRFRAME",
+                   help="add another airframe's power and the saving (e.g. quad)")
+    t.add_argument("--all", action="store_true", help="show every equilibrium, not only the minimum-power one")
+    t.add_argument("--json", action="store_true", help="machine-readable output")
+    t.set_defaults(func=cmd_trim)
+    return t
+
+
+def _aero_parser() -> argparse.ArgumentParser:
+    a = argparse.ArgumentParser(
+        prog="xwing aero", formatter_class=RAW,
+        description="Print a section (or finite-wing) polar from the simulator's tables.",
+        epilog="example:\n  xwing aero --airfoil naca0015 --alpha -180:180:5 --re 2e5")
+    a.add_argument("--airfoil", default="naca0015", help="naca0015, ag25 or rod")
+    a.add_argument("--alpha", default="-20:20:1", help="angle A or START:STOP:STEP [deg], -180..180")
+    a.add_argument("--re", type=float, default=2e5, help="Reynolds number (default 2e5)")
+    a.add_argument("--aspect-ratio", type=float, default=None, help="apply the finite-wing correction")
+    a.add_argument("--oswald", type=float, default=0.85, help="span efficiency with --aspect-ratio")
+    a.add_argument("--json", action="store_true", help="machine-readable output")
+    a.set_defaults(func=cmd_aero)
+    return a
+
+
+def _experiment_parser() -> argparse.ArgumentParser:
+    ex = argparse.ArgumentParser(
+        prog="xwing experiment", formatter_class=RAW,
+        description="Lockstep experiment: plant at 1 kHz, estimator and controller at 500 Hz, noise and "
+                    "delays on.",
+        epilog="examples:\n  xwing experiment circle --accel-g 3 --radius 2.5 --laps 3 --controller indi\n"
+               "  xwing experiment circle --controller ndi --json\n"
+               "  xwing experiment gust --gust 5\n"
+               "  xwing experiment cruise --speed 12 --distance 50 --airframe xwing-ag25")
+    ex.add_argument("name", choices=["hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust"])
+    ex.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({_airframes()})")
+    ex.add_argument("--controller", default="indi", choices=VARIANTS)
+    ex.add_argument("--wind", metavar="WX,WY,WZ", help="mean wind, world ENU [m/s]")
+    ex.add_argument("--turbulence", type=float, default=0.0, help="turbulence intensity per axis [m/s]")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--noise", choices=["on", "off"], default="on", help="sensor noise, bias and vibration")
+    ex.add_argument("--accel-g", dest="accel_g", type=float, help="circle: centripetal acceleration [g]")
+    ex.add_argument("--radius", type=float, help="circle radius [m]")
+    ex.add_argument("--laps", type=float, help="laps at full speed")
+    ex.add_argument("--speed", type=float, help="cruise, figure8, lemniscate speed [m/s]")
+    ex.add_argument("--distance", type=float, help="cruise distance at constant speed [m]")
+    ex.add_argument("--size", type=float, help="figure8, lemniscate half-width [m]")
+    ex.add_argument("--gust", type=float, help="gust: side gust step [m/s]; hover: a 1-cos side gust")
+    ex.add_argument("--duration", type=float, help="hover, step, gust length [s]")
+    ex.add_argument("--yaw", choices=["follow", "fixed"], default="follow", help="yaw law of curved paths")
+    ex.add_argument("--param", action="append", metavar="NAME=VALUE", help="controller parameter override")
+    ex.add_argument("--json", action="store_true")
+    ex.set_defaults(func=cmd_experiment)
+    return ex
+
+
+def _experiments_parser() -> argparse.ArgumentParser:
+    es = argparse.ArgumentParser(
+        prog="xwing experiments", formatter_class=RAW,
+        description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), aero-id, "
+                    "efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html (self-contained) and "
+                    "DIR/NAME.json; 'all' also an index page.",
+        epilog="examples:\n  xwing experiments all --out reports/\n"
+               "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
+    es.add_argument("name", nargs="?", default="all",
+                    help="thrust-map, agility, aero-id, efficiency, baseline or all (default all)")
+    es.add_argument("--speeds", metavar="V,V,...", help="efficiency: cruise speeds [m/s] (default 2,4,6,8,10)")
+    es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
+    es.add_argument("--seed", type=int, default=0)
+    es.add_argument("--airframe", default=DEFAULT_AIRFRAME)
+    es.add_argument("--bench-csv", metavar="FILE",
+                    help="real bench data to fit too: command, rpm|krpm, thrust [, voltage]")
+    es.add_argument("--json", action="store_true", help="print the numbers")
+    es.set_defaults(func=cmd_experiments)
+    return es
+
+
+PARSERS = {"trim": _trim_parser, "aero": _aero_parser, "experiment": _experiment_parser,
+           "experiments": _experiments_parser}
+
+
 def build_parser(command: str) -> argparse.ArgumentParser:
     """The parser of one of ``COMMANDS``."""
-    names = ", ".join(available_airframes())
-    raw = argparse.RawDescriptionHelpFormatter
-    if command == "trim":
-        t = argparse.ArgumentParser(
-            prog="xwing trim", formatter_class=raw,
-            description="Trim the simulated airframe in steady level flight at an airspeed.",
-            epilog="examples:\n  xwing trim --airframe xwing-naca0015 --speed 12\n"
-                   "  xwing trim --airframe xwing-naca0015 --speed 0:16:1 --compare quad\n"
-                   "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15")
-        t.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({names})")
-        t.add_argument("--speed", default="12", help="airspeed V or START:STOP:STEP [m/s], 0..40 (default 12)")
-        t.add_argument("--heading", type=float, default=0.0,
-                       help="flight direction in the body frame [deg]: 0 between the front arms (default)")
-        t.add_argument("--heading-sweep", metavar="START:STOP:STEP", help="trim against heading at one speed")
-        t.add_argument("--compare", metavar="AIRFRAME",
-                       help="add another airframe's power and the saving (e.g. quad)")
-        t.add_argument("--all", action="store_true", help="show every equilibrium, not only the minimum-power one")
-        t.add_argument("--json", action="store_true", help="machine-readable output")
-        t.set_defaults(func=cmd_trim)
-        return t
-    if command == "aero":
-        a = argparse.ArgumentParser(
-            prog="xwing aero", formatter_class=raw,
-            description="Print a section (or finite-wing) polar from the simulator's tables.",
-            epilog="example:\n  xwing aero --airfoil naca0015 --alpha -180:180:5 --re 2e5")
-        a.add_argument("--airfoil", default="naca0015", help="naca0015, ag25 or rod")
-        a.add_argument("--alpha", default="-20:20:1", help="angle A or START:STOP:STEP [deg], -180..180")
-        a.add_argument("--re", type=float, default=2e5, help="Reynolds number (default 2e5)")
-        a.add_argument("--aspect-ratio", type=float, default=None, help="apply the finite-wing correction")
-        a.add_argument("--oswald", type=float, default=0.85, help="span efficiency with --aspect-ratio")
-        a.add_argument("--json", action="store_true", help="machine-readable output")
-        a.set_defaults(func=cmd_aero)
-        return a
-    if command == "experiment":
-        ex = argparse.ArgumentParser(
-            prog="xwing experiment", formatter_class=raw,
-            description="Lockstep experiment: plant at 1 kHz, estimator and controller at 500 Hz, noise and "
-                        "delays on.",
-            epilog="examples:\n  xwing experiment circle --accel-g 3 --radius 2.5 --laps 3 --controller indi\n"
-                   "  xwing experiment circle --controller ndi --json\n"
-                   "  xwing experiment gust --gust 5\n"
-                   "  xwing experiment cruise --speed 12 --distance 50 --airframe xwing-ag25")
-        ex.add_argument("name", choices=["hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust"])
-        ex.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({names})")
-        ex.add_argument("--controller", default="indi", choices=VARIANTS)
-        ex.add_argument("--wind", metavar="WX,WY,WZ", help="mean wind, world ENU [m/s]")
-        ex.add_argument("--turbulence", type=float, default=0.0, help="turbulence intensity per axis [m/s]")
-        ex.add_argument("--seed", type=int, default=0)
-        ex.add_argument("--noise", choices=["on", "off"], default="on", help="sensor noise, bias and vibration")
-        ex.add_argument("--accel-g", dest="accel_g", type=float, help="circle: centripetal acceleration [g]")
-        ex.add_argument("--radius", type=float, help="circle radius [m]")
-        ex.add_argument("--laps", type=float, help="laps at full speed")
-        ex.add_argument("--speed", type=float, help="cruise, figure8, lemniscate speed [m/s]")
-        ex.add_argument("--distance", type=float, help="cruise distance at constant speed [m]")
-        ex.add_argument("--size", type=float, help="figure8, lemniscate half-width [m]")
-        ex.add_argument("--gust", type=float, help="gust: side gust step [m/s]; hover: a 1-cos side gust")
-        ex.add_argument("--duration", type=float, help="hover, step, gust length [s]")
-        ex.add_argument("--yaw", choices=["follow", "fixed"], default="follow", help="yaw law of curved paths")
-        ex.add_argument("--param", action="append", metavar="NAME=VALUE", help="controller parameter override")
-        ex.add_argument("--json", action="store_true")
-        ex.set_defaults(func=cmd_experiment)
-        return ex
-    if command == "experiments":
-        es = argparse.ArgumentParser(
-            prog="xwing experiments", formatter_class=raw,
-            description="Lockstep studies, deterministic for a seed: thrust-map (8.1), agility (8.2), aero-id, "
-                        "efficiency (8.4), baseline (8.5). Each writes DIR/NAME.html (self-contained) and "
-                        "DIR/NAME.json; 'all' also an index page.",
-            epilog="examples:\n  xwing experiments all --out reports/\n"
-                   "  xwing experiments thrust-map --out reports/ --bench-csv my-bench.csv")
-        es.add_argument("name", nargs="?", default="all",
-                        help="thrust-map, agility, aero-id, efficiency, baseline or all (default all)")
-        es.add_argument("--speeds", metavar="V,V,...", help="efficiency: cruise speeds [m/s] (default 2,4,6,8,10)")
-        es.add_argument("--out", required=True, metavar="DIR", help="where the reports go")
-        es.add_argument("--seed", type=int, default=0)
-        es.add_argument("--airframe", default=DEFAULT_AIRFRAME)
-        es.add_argument("--bench-csv", metavar="FILE",
-                        help="real bench data to fit too: command, rpm|krpm, thrust [, voltage]")
-        es.add_argument("--json", action="store_true", help="print the numbers")
-        es.set_defaults(func=cmd_experiments)
-        return es
-    raise KeyError(command)
+    return PARSERS[command]()
