@@ -36,6 +36,7 @@ from gcs.auth import OPERATOR, VIEWER, WS_PROTOCOL, WS_TOKEN_PREFIX, ControlLeas
 from gcs.fleet import CommandTimeout, Fleet
 from gcs.launcher import Launcher, VehicleSpec
 from gcs.plan_workers import PlanCrashed, PlanRefused, PlanWorkers
+from gcs.recorder import repair_cut_logs
 from gcs.streams import StreamHub
 from gcs.viser_proxy import COOKIE as VISER_COOKIE
 from gcs.viser_proxy import ViserSessions
@@ -621,6 +622,10 @@ def create_app(gcs: Gcs) -> FastAPI:
 
     @app.get("/api/logs", tags=["logs"])
     def logs():
+        """Every log. A flight log cut short by a crash (a SIGKILLed gcs) is repaired on this first listing into a
+        valid indexed MCAP, the original kept as NAME.mcap.cut (a file still being recorded is left alone)."""
+        if gcs.recorder is not None:
+            repair_cut_logs(gcs.recorder.log_dir, busy=gcs.recorder.recording())
         return [{"name": n, "size": p.stat().st_size, "modified": p.stat().st_mtime}
                 for n, p in log_files().items()]
 

@@ -175,12 +175,24 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
 
     # The first listing repairs it: the standard reader's default call then reads every message the crash left,
     # and the original is kept beside it. (Aged first: a file modified in the last 10 s may still be recorded.)
+    # A copy goes through the CLI's listing, the file itself through the restarted gcs's GET /api/logs.
     old = time.time() - 60
     os.utime(logs[0], (old, old))
-    out = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(rig.home)], capture_output=True,
+    cli_home = tmp_path / "cli-home"
+    (cli_home / "logs").mkdir(parents=True)
+    copy = cli_home / "logs" / logs[0].name
+    copy.write_bytes(data)
+    os.utime(copy, (old, old))
+    out = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(cli_home)], capture_output=True,
                          text=True, timeout=120)
     print(out.stderr.strip())
     assert out.returncode == 0 and f"repaired {logs[0].name}" in out.stderr, (out.stdout, out.stderr)
+    again = GcsRig(rig.home, vehicles=0, command="gcs")
+    try:
+        listed = again.http(again.viewer, "rec").get("/api/logs").json()
+    finally:
+        again.close()
+    assert logs[0].name in [e["name"] for e in listed] and not any(e["name"].endswith(".cut") for e in listed)
     from mcap.reader import make_reader
 
     with open(logs[0], "rb") as fh:
@@ -188,9 +200,11 @@ def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
     assert len(read) == len(msgs), (len(read), len(msgs))
     assert (t_kill - max(m.log_time for _, _, m in read) / 1e9) <= 1.0
     assert logs[0].with_name(logs[0].name + ".cut").read_bytes() == data
-    again = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(rig.home)], capture_output=True,
+    with open(copy, "rb") as fh:
+        assert len(list(make_reader(fh).iter_messages())) == len(msgs)
+    twice = subprocess.run([sys.executable, "-m", "xwing", "logs", "--home", str(cli_home)], capture_output=True,
                            text=True, timeout=120)
-    assert "repaired" not in again.stderr  # once
+    assert "repaired" not in twice.stderr  # once
 
 
 def test_onboard_log_survives_a_cut(tmp_path):

@@ -11,14 +11,12 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import pytest
 from gcs_rig import socket_inodes
 
-from flight import schemas as S
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key, load_key
 from flight.traj import builtins
@@ -30,6 +28,22 @@ def _free_port(kind=socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+BEAT = """
+import sys, time
+from flight import schemas as S
+from flight.bus import Bus
+from flight.busauth import BusAuth, load_key
+bus = Bus(connect=[sys.argv[2]], auth=BusAuth(load_key(sys.argv[1]), "gcs"))
+seq = 0
+while True:
+    seq += 1
+    bus.publish("xwing/x1/heartbeat/gcs", S.encode(S.Heartbeat(vehicle="x1", seq=seq, t=time.monotonic(),
+                                                             wall=time.time(), operator="test")))
+    time.sleep(0.1)
+"""
+"""The test ground station's heartbeat at 10 Hz, sealed with the bus key: ``python -c BEAT KEY_FILE ENDPOINT``."""
 
 
 class Rig:
@@ -56,19 +70,21 @@ class Rig:
         for k in self.log:
             self.bus.subscribe(f"xwing/x1/{k}",
                                lambda _k, p, k=k: self.log[k].append((time.monotonic(), json.loads(p))))
-        self.heartbeat = True
-        self._stop = False
-        self._hb = threading.Thread(target=self._beat, daemon=True)
-        self._hb.start()
+        # The gcs heartbeat comes from a process of its own, as a gcs's would: a thread of this one competes for
+        # the GIL with the callbacks that record 300 messages a second, and on a starved host (--slow-host) it
+        # was once late by more than the vehicle's 0.5 s timeout.
+        self._hb = subprocess.Popen([sys.executable, "-c", BEAT, str(key_file), f"tcp/127.0.0.1:{self.p_fl}"])
+        self._beating = True
 
-    def _beat(self):
-        seq = 0
-        while not self._stop:
-            if self.heartbeat:
-                seq += 1
-                self.bus.publish("xwing/x1/heartbeat/gcs", S.encode(S.Heartbeat(
-                    vehicle="x1", seq=seq, t=time.monotonic(), wall=time.time(), operator="test")))
-            time.sleep(0.1)
+    @property
+    def heartbeat(self) -> bool:
+        return self._beating
+
+    @heartbeat.setter
+    def heartbeat(self, on: bool) -> None:
+        """Off: the heartbeat process is stopped (SIGSTOP) at once; on: it goes on."""
+        self._hb.send_signal(signal.SIGCONT if on else signal.SIGSTOP)
+        self._beating = on
 
     def cmd(self, verb, payload=None, **args):
         body = payload if payload is not None else json.dumps({"verb": verb, "args": args}).encode()
@@ -115,7 +131,9 @@ class Rig:
         assert self.wait(lambda: self.mode() == "hold", 15.0), f"no hold: {self.last('status')}"
 
     def close(self):
-        self._stop = True
+        self._hb.send_signal(signal.SIGCONT)
+        self._hb.terminate()
+        self._hb.wait(5)
         for p in (self.fl, self.sim):
             if p.poll() is None:
                 p.terminate()
