@@ -88,7 +88,8 @@ class SupervisorParams(BaseModel):
     crash_impact_window: float = Field(1.0, ge=0.1, le=10.0,
                                        description="... then still on the ground within this: crash [s]")
     land_ground_timeout: float = Field(3.0, ge=0.5, le=60.0,
-                                       description="landing on the ground this long without settling: disarm [s]")
+                                       description="landing on the ground this long without settling, its "
+                                                   "descent reference ended: disarm [s]")
     land_progress_timeout: float = Field(10.0, ge=1.0, le=120.0,
                                          description="landing with no 5 cm of descent for this long: disarm [s]")
 
@@ -365,7 +366,11 @@ class Supervisor:
 
     def _landing_stuck(self, t: float, inp: SupervisorInputs) -> str | None:
         p = self.params
-        if self._held("land_ground", self.on_ground(inp), t, p.land_ground_timeout):
+        # Timed from the end of the descent reference (or in a blind descent, which has none): the reference runs
+        # on the FC's clock, which a starved host slows, while this timer runs on the process's; a vehicle that
+        # touched down early waits for its reference to end before it can settle as "landed".
+        done = inp.reference_done or self.action() == Action.BLIND_DESCENT
+        if self._held("land_ground", self.on_ground(inp) and done, t, p.land_ground_timeout):
             return f"landing: on the ground {p.land_ground_timeout:g} s without settling"
         z = inp.position[2]
         low = self._land_low

@@ -265,12 +265,21 @@ def test_impact_then_still_on_the_ground_is_a_crash_but_a_touchdown_while_landin
 
 
 def test_a_landing_that_makes_no_progress_disarms():
-    # On the ground but never settling (motors up, rocking): 3 s.
+    # On the ground but never settling (motors up, rocking): 3 s once its descent reference has ended.
     sup = Supervisor()
     t = airborne(sup)
     assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted
-    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 0.2), omega=(1.0, 0, 0)), 10.0, dt=0.01)
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 0.2), omega=(1.0, 0, 0), reference_done=True),
+                     10.0, dt=0.01)
     assert took == pytest.approx(3.0, abs=0.02) and sup.mode == Mode.DISARMED
+    # Down early while the reference still runs (its FC clock slowed by a starved host): no timeout meanwhile;
+    # then 3 s after the reference's end.
+    sup = Supervisor()
+    t = airborne(sup)
+    assert sup.command(t, "land", inputs(t, position=(0, 0, 1.5))).accepted
+    took = run_until(sup, t, lambda s: inputs(s, position=(0, 0, 0.2), omega=(1.0, 0, 0),
+                                              reference_done=s >= t + 5.0), 20.0, dt=0.01)
+    assert took == pytest.approx(8.0, abs=0.02) and sup.mode == Mode.DISARMED
     # In the air, no 5 cm of descent: 10 s.
     sup = Supervisor()
     t = airborne(sup)

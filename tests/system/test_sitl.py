@@ -196,7 +196,10 @@ def test_takeoff_hover_circle_land_disarm(rig, record_property):
 def test_arming_refused_with_every_reason_when_mocap_missing_and_battery_low():
     r = Rig(sim_args=("--battery-soc", "0.04"))
     try:
-        r.wait(lambda: r.last("status") is not None, 20.0)
+        # The test gcs's heartbeat is heard first (its process starts beside the vehicle's, slowly on a starved
+        # host): only the two reasons of the test remain.
+        assert r.wait(lambda: (s := r.last("status")) is not None and s["gcs_age"] is not None
+                      and s["gcs_age"] < 0.3, 30.0), r.last("status")
         assert r.sim_control(mocap_lost=True)["accepted"]
         time.sleep(1.0)
         reply = r.cmd("arm")
