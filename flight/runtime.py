@@ -106,7 +106,7 @@ class FlightProcess:
 
     def _on_gcs(self, _key, payload):
         S.decode(S.Heartbeat, payload, "heartbeat")
-        self.ap.gcs_t = self.now()  # one float stored: the supervisor reads it at its next tick
+        self.ap.gcs_heartbeat(self.now())  # one float stored: the supervisor reads it at its next tick
 
     def _reply(self, verb: str, accepted: bool, reason: str, failing=()) -> bytes:
         return S.CommandReply(verb=verb, accepted=accepted, reason=reason, mode=self.ap.mode.value,

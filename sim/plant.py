@@ -150,7 +150,7 @@ class Plant:
     @property
     def rotation(self) -> tuple[float, ...]:
         """Body-to-world rotation matrix, row-major (r00, r01, r02, r10, ..., r22)."""
-        return tuple(self._R)
+        return self._R
 
     # ---- set-up helpers -------------------------------------------------------------------------
     def set_state(self, position=None, velocity=None, q_wxyz=None, omega_body=None) -> None:

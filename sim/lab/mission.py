@@ -16,7 +16,6 @@ Faults are switches: ``mocap_lost``, ``gcs_lost``, ``fc_link_lost``, ``battery_d
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 from flight.airframe import DEFAULT_AIRFRAME, get_airframe
@@ -57,7 +56,6 @@ class LockstepMission:
         # What happened: (t, kind, text) events and (t, before, after) mode changes.
         self.events: list[tuple[float, str, str]] = []
         self.modes: list[tuple[float, Mode, Mode]] = []
-        self.ticks = 0
 
     # ---- the world ------------------------------------------------------------------------------------------
     @property
@@ -159,7 +157,6 @@ class LockstepMission:
             if tick.commands is not None:
                 self.fc_commands = tick.commands
         self._effects()
-        self.ticks += 1
 
     def _effects(self) -> None:
         ap, t = self.ap, self.t
@@ -176,6 +173,3 @@ class LockstepMission:
 
     def on_ground(self) -> bool:
         return self.plant.truth().on_ground
-
-    def speed(self) -> float:
-        return math.hypot(*self.plant.v)
