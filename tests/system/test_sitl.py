@@ -266,9 +266,19 @@ def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig
     t_before = rig.log["truth"][-1][1]["t"]
     os.kill(rig.fl.pid, signal.SIGKILL)
     assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
-    # On the plant's clock: the FC emulator's 100 ms timeout plus one truth period.
-    record_property("kill9_to_zero_s", _sim_time_of_zero_motors(rig, i0) - t_before)
-    assert _sim_time_of_zero_motors(rig, i0) - t_before <= 0.100 + 0.010 + 0.005
+    t_zero = _sim_time_of_zero_motors(rig, i0)
+    record_property("kill9_to_zero_s", t_zero - t_before)
+    # The contract's timeout runs from the last motor command the FC received, which is not the moment of the
+    # kill: datagrams already sent are still read, and on a starved host the truth the test saw last may be
+    # tens of ms old. The FC holds each command until the next one, so the last truth whose motor command
+    # changed is within one truth period before the last command received.
+    truth = [m for _, m in rig.log["truth"] if m["t"] < t_zero]
+    t_last = next(truth[i]["t"] for i in range(len(truth) - 1, 0, -1)
+                  if truth[i]["motor_command"] != truth[i - 1]["motor_command"])
+    record_property("last_command_to_zero_s", t_zero - t_last)
+    # On the plant's clock: the FC emulator's 100 ms timeout plus one truth period on either side.
+    assert t_zero - t_last <= 0.100 + 0.010 + 0.005, [(m["t"], m["motor_command"]) for m in truth[-15:]]
+    assert t_zero - t_last >= 0.100 - 0.010  # the motors ran on until the timeout, not stopped by something else
 
 
 def test_malformed_commands_are_rejected_with_a_reason(rig):
