@@ -142,7 +142,8 @@ def brake(position, velocity, decel: float = 3.0, yaw_deg: float = 0.0, accelera
                        name="brake", extra_meta={"builtin": "brake", "speed": speed})
 
 
-def _vertical(name: str, start: np.ndarray, end: np.ndarray, speed: float, yaw_deg: float) -> Trajectory:
+def _straight(name: str, start: np.ndarray, end: np.ndarray, speed: float, yaw_deg: float) -> Trajectory:
+    """Rest to rest along a straight segment at a fixed heading (up for takeoff, down for land, any way for goto)."""
     d = float(np.linalg.norm(end - start))
     T = REST_TO_REST_PEAK * d / speed
     opts = PlanOptions(v_max=speed, a_max=10.0, yaw="fixed", yaw_deg=yaw_deg)
@@ -155,7 +156,18 @@ def takeoff(height: float = 1.0, speed: float = 0.5, position=(0.0, 0.0, 0.0), y
     p = _vec("position", position)
     _check("height", height, 0.05, 100.0)
     _check("speed", speed, 0.05, 5.0)
-    return _vertical("takeoff", p, p + [0.0, 0.0, height], speed, yaw_deg)
+    return _straight("takeoff", p, p + [0.0, 0.0, height], speed, yaw_deg)
+
+
+def goto(start, end, speed: float = 1.0, yaw_deg: float = 0.0) -> Trajectory:
+    """Straight from ``start`` to ``end``, rest to rest, at a peak speed of ``speed`` and the fixed heading
+    ``yaw_deg``: the leg that brings a hovering vehicle to where a trajectory starts, already facing its way.
+    Not in BUILTINS: an operator's trajectory starts where it is flown from (a line is the operator's leg)."""
+    a, b = _vec("start", start), _vec("end", end)
+    if np.linalg.norm(b - a) < 0.01:
+        raise PlanError("goto: start and end are within 1 cm")
+    _check("speed", speed, 0.05, 5.0)
+    return _straight("goto", a, b, speed, yaw_deg)
 
 
 def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_deg: float = 0.0,
@@ -172,7 +184,7 @@ def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_
     v = _vec("velocity", velocity)
     moving = float(np.linalg.norm(v))
     if moving < 0.2:
-        return _vertical("land", p, np.array([p[0], p[1], ground]), speed, yaw_deg)
+        return _straight("land", p, np.array([p[0], p[1], ground]), speed, yaw_deg)
     # Brake to a stop no lower than 0.1 m above the ground (or where it is, if lower), then descend from there:
     # the descent starts exactly where the brake ends, so the reference never steps.
     b = brake(p, v, decel, yaw_deg, acceleration, min_height=min(ground + 0.1, p[2]))
@@ -180,7 +192,7 @@ def land(position=(0.0, 0.0, 1.0), ground: float = 0.0, speed: float = 0.4, yaw_
     meta = {"name": "land", "builtin": "land", "braked_from": moving}
     if stop[2] - ground < 0.02:
         return Chain((b,), meta)
-    return Chain((b, _vertical("land", stop, np.array([stop[0], stop[1], ground]), speed, yaw_deg)), meta)
+    return Chain((b, _straight("land", stop, np.array([stop[0], stop[1], ground]), speed, yaw_deg)), meta)
 
 
 def line(start=(0.0, 0.0, 1.0), end=(5.0, 0.0, 1.0), v_max: float = 2.0, a_max: float = 3.0,

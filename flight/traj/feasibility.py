@@ -156,6 +156,30 @@ def sample_times(traj: Trajectory, per_segment: int = 32, max_samples: int = 200
     return np.concatenate([t, [traj.duration]])
 
 
+CONTINUITY = (("position", 0.005, "m"), ("velocity", 0.02, "m/s"), ("acceleration", 0.2, "m/s^2"))
+"""Largest jump of the position and its first two derivatives at a segment joint. A trajectory is flown through
+its acceleration (the thrust direction): a jump in any of them asks for an instant change of attitude that no
+vehicle makes, and the crash detector rightly sees a thrust axis far from the commanded one (a 1 m position step
+tripped it in lockstep: 80 deg for 0.25 s). Minimum-snap plans are continuous to the snap; these bounds leave
+room for the rounding of a trajectory file."""
+
+
+def _jumps(traj: Trajectory) -> list[Violation]:
+    """The continuity checks: the largest jump of each derivative, where it is."""
+    p = traj.position
+    if p.segments < 2:
+        return []
+    jumps = p.boundary_jumps(len(CONTINUITY) - 1)
+    out = []
+    for d, (name, limit, unit) in enumerate(CONTINUITY):
+        size = np.linalg.norm(jumps[:, d, :], axis=1)
+        i = int(np.argmax(size))
+        if not size[i] <= limit:  # NaN counts as a jump
+            at = float(p.starts[i + 1])
+            out.append(Violation(f"{name} jump at a segment joint", limit, float(size[i]), at, unit))
+    return out
+
+
 def check(traj: Trajectory, airframe: Airframe, limits: Limits | None = None, per_segment: int = 32) -> Report:
     lim = limits or Limits()
     t = sample_times(traj, per_segment)
@@ -197,6 +221,7 @@ def check(traj: Trajectory, airframe: Airframe, limits: Limits | None = None, pe
         fence_margin = float(m[i])
         if m[i] < 0.0:
             vio.append(Violation("geofence incl. stopping distance v^2/(2 a_max)", 0.0, float(m[i]), float(t[i]), "m"))
+    vio.extend(_jumps(traj))
     if traj.duration > lim.duration_max:
         vio.append(Violation("duration", lim.duration_max, traj.duration, traj.duration, "s"))
     return Report(

@@ -204,9 +204,6 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
         raise ValueError(f"h_force must be 'airframe' or 'fit' (got {h_force!r})")
     from flight.control.params import controller_params
     from sim.lab.experiment import ExperimentSpec, fly
-    from sim.plant import Plant, PlantConfig
-    from sim.sensors import SensorParams
-    from sim.wind import WindParams
 
     af = get_airframe(airframe)
     if af.params.wing is None:
@@ -218,10 +215,8 @@ def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool
     for seed in seeds:
         for noisy in ((True, False) if noise else (False,)):
             rec: list = []
-            plant = Plant(af, PlantConfig(seed=seed, wind=WindParams(), ground=False,
-                                          sensors=SensorParams() if noisy else SensorParams(noise=False)))
-            r = fly(plant, traj, params, (0.0, traj.duration), "the whole manoeuvre",
-                    ExperimentSpec(name="aero-id", airframe=airframe, seed=seed, noise=noisy), record=rec)
+            spec = ExperimentSpec(name="aero-id", airframe=airframe, controller=controller, seed=seed, noise=noisy)
+            r = fly(spec, traj, (0.0, traj.duration), "the whole manoeuvre", record=rec)
             data = np.asarray(rec, float)
             d = design(af, data, params.accel_cutoff_hz, 1.0 / params.rate_hz)
             joint = solve(d)

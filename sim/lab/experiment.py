@@ -1,33 +1,45 @@
-"""Lockstep experiments: the flight controller against the plant, in one process, faster than real time.
+"""Lockstep experiments: the onboard autopilot against the plant, in one process, faster than real time.
 
-The plant steps at 1 kHz; the controller and estimator tick at 500 Hz on the mean of the last two IMU
-samples (what the FC emulator sends), the latest ESC telemetry (delayed in the plant) and every mocap
-sample as it arrives (200 Hz, delayed). The code is the onboard code (``flight.control``); only the wiring
-differs. Metrics are taken on the ground truth against the reference, over a stated window.
+Each experiment is a mission (sim/lab/mission.py: the same ``flight.autopilot.Autopilot`` the flight process
+runs, supervisor and failsafes included, the FC's contract played in-process): on the floor under the
+trajectory's start and facing its way, arm, take off, fly a straight leg to the start, hold ``PRE_ROLL``, then
+load and start the experiment's trajectory. The plant steps at 1 kHz; the autopilot ticks at 500 Hz on the mean
+of the last two IMU samples (what the FC emulator sends), the latest ESC telemetry (delayed in the plant) and
+every mocap sample as it arrives (200 Hz, delayed). Metrics are taken on the ground truth against the
+autopilot's reference, over a stated window of the experiment's reference time; faults and gusts are timed on
+that clock too. A failsafe or a crash ends the experiment where it happens (``extra['left_tracking']``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass, field
 
 from flight.airframe import GRAVITY, get_airframe
-from flight.control.controller import Controller
-from flight.control.estimator import Estimator
-from flight.control.params import VARIANTS, ControllerParams, controller_params
-from flight.supervisor import CrashDetector, SupervisorParams, attitude_signals, settled
+from flight.control.params import VARIANTS, controller_params
+from flight.schemas import Mode
+from flight.supervisor import SupervisorParams
 from flight.traj import builtins
 from flight.traj.minsnap import PlanError
-from sim.plant import Plant, PlantConfig
-from sim.sensors import SensorParams
+from sim.lab.mission import LockstepMission, MissionError
 from sim.wind import Gust, WindParams
 
+GUST_T = 1.0
+"""Reference time of the gusts of 'gust' (a step) and 'hover' (a 1-cos) [s]: the gust experiment's recovery
+counts from it."""
 FLIP_HOLD = 1.0
 """How long ``flip_at`` holds the vehicle upside down [s]."""
 EXPERIMENTS = ("hover", "step", "circle", "figure8", "lemniscate", "cruise", "gust")
 PRE_ROLL = 0.5
-"""Seconds of hover at the start point before the reference starts (the estimator settles)."""
+"""Seconds of hold at the start point before the experiment's reference starts."""
+TRANSIT_SPEED = 0.5
+"""Peak speed of the leg from the takeoff hold to the experiment's start [m/s], the takeoff's climb rate. (A 0.3 m
+climb at 1 m/s, 0.64 s, flies away, quad included: braking at its top, the collective falls to ~2 N, the yaw takes
+two diagonal motors to 0.9 and the vehicle climbs on; a limit of the allocator at low collective, issue 16's notes.)"""
+AFTERMATH = 1.0
+"""After a failsafe or a crash ended an experiment, the plant is watched this much longer [s] (did it flip?)."""
 
 
 class ExperimentError(ValueError):
@@ -123,6 +135,21 @@ def _trajectory(spec: ExperimentSpec):
 
 def run(spec: ExperimentSpec) -> ExperimentResult:
     """Fly one experiment in lockstep and return its metrics."""
+    _validate(spec)
+    try:
+        traj, window, note = _trajectory(spec)
+    except PlanError as err:
+        raise ExperimentError(str(err)) from None
+    gusts = ()
+    if spec.name == "gust" and spec.gust > 0:
+        gusts = (Gust(GUST_T, 3600.0, (0.0, spec.gust, 0.0), shape="step"),)
+    elif spec.name == "hover" and spec.gust > 0:
+        gusts = (Gust(GUST_T, 2.0, (0.0, spec.gust, 0.0)),)
+    wind = WindParams(constant=spec.wind, turbulence=spec.turbulence, turbulence_time=0.5)
+    return fly(spec, traj, window, note, wind=wind, gusts=gusts)
+
+
+def _validate(spec: ExperimentSpec) -> None:
     if spec.controller not in VARIANTS:
         raise ExperimentError(f"--controller: unknown '{spec.controller}' ({', '.join(VARIANTS)})")
     if not all(math.isfinite(w) and abs(w) <= 20.0 for w in spec.wind):
@@ -133,201 +160,185 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
         raise ExperimentError(f"--gust must be in [0, 20] m/s (got {spec.gust})")
     if not (math.isfinite(spec.duration) and 1.0 <= spec.duration <= 600.0):
         raise ExperimentError(f"--duration must be in [1, 600] s (got {spec.duration})")
-    af = get_airframe(spec.airframe)
-    try:
-        traj, window, note = _trajectory(spec)
-    except PlanError as err:
-        raise ExperimentError(str(err)) from None
-    params = controller_params(**{"variant": spec.controller, **spec.params})
-    gusts = ()
-    if spec.name == "gust" and spec.gust > 0:
-        gusts = (Gust(PRE_ROLL + 1.0, 3600.0, (0.0, spec.gust, 0.0), shape="step"),)
-    elif spec.name == "hover" and spec.gust > 0:
-        gusts = (Gust(PRE_ROLL + 1.0, 2.0, (0.0, spec.gust, 0.0)),)
-    wind = WindParams(constant=spec.wind, turbulence=spec.turbulence, turbulence_time=0.5, gusts=gusts)
-    sensors = SensorParams() if spec.noise else SensorParams(noise=False)
-    # 1 kHz IMU, averaged over each 2 ms controller tick as the FC emulator does (an anti-alias filter for
-    # the motor vibration: sampling at 500 Hz instead raised the 3 g circle's error from 2.8 to 4.4 cm).
-    plant = Plant(af, PlantConfig(seed=spec.seed, wind=wind, sensors=sensors, ground=False))
-    return fly(plant, traj, params, window, note, spec)
+    get_airframe(spec.airframe)  # KeyError naming the known ones
+    controller_params(**{"variant": spec.controller, **spec.params})  # a bad override: its error, before flying
 
 
-def fly(plant: Plant, traj, params: ControllerParams, window, note: str, spec: ExperimentSpec,
+def fly(spec: ExperimentSpec, traj, window, note: str, wind: WindParams | None = None, gusts=(),
         record: list | None = None) -> ExperimentResult:
-    """Fly ``traj`` in lockstep and measure it over ``window``; ``record``: a list that gets, per controller
-    tick, what the flight process logs (t, estimated v, q, filtered gyro, aero acceleration estimate, kRPM)."""
-    af = plant.af
-    ctrl = Controller(af, params)
-    est = Estimator()
-    start = traj.reference(0.0)
-    plant.set_state(position=start.position, q_wxyz=(math.cos(start.yaw / 2), 0, 0, math.sin(start.yaw / 2)))
-    k_hover = af.thrust_map.krpm_for_thrust(af.hover_thrust)
-    plant.spin_up(k_hover)
-    u_hover = af.thrust_map.command_for_krpm(k_hover, plant.battery.voltage)
-    commands = (u_hover,) * 4
-    ratio = int(round(1.0 / (plant.dt * params.rate_hz)))
-    t_end = PRE_ROLL + traj.duration
-    n_steps = int(round(t_end / plant.dt))
-    sens = plant.sensors
-    # Metrics.
-    w0, w1 = window
-    n = 0
-    se = se_z = 0.0
-    e_max = 0.0
-    a_max = 0.0
-    sat = 0
-    e0 = None
-    e_last = 0.0
-    dist = 0.0
-    lift = 0.0
-    coll = need = 0.0
-    sqrt_ = math.sqrt
-    res2 = 0.0
-    last_p = None
-    t_window_start = None
-    t_window_end = None
-    final_e2 = 0.0
-    extra: dict = {"max_deviation": 0.0, "recovered_after": None}
-    gust_t = 1.0  # reference time of the gust (gust experiment)
-    recovered = None
+    """Fly ``traj`` as an experiment (airframe, controller and its overrides, seed, noise and faults from
+    ``spec``) and measure it over ``window`` (reference time [s]). ``gusts``: timed on the reference's clock.
+    ``record``: a list that gets, per controller tick, what the flight process logs (t, estimated v, q, gyro,
+    aero acceleration estimate, kRPM). ExperimentError when the autopilot refuses or never gets there."""
     wall0 = time.perf_counter()
-    mass_g = af.mass * GRAVITY
-    ax_s = ay_s = az_s = gx_s = gy_s = gz_s = 0.0
-    n_imu = 0
-    step = plant.step
-    reference = traj.reference
-    update = ctrl.update
-    is_gust = spec.name == "gust"
-    imu_every = plant.imu_every
-    # The onboard crash detector, fed what the flight process feeds it: a documented experiment must never trip it.
-    crash, sup_params = CrashDetector(), SupervisorParams()
-    fault, flip_at, flipped = spec.motor_loss, spec.flip_at, None
-    for _ in range(n_steps):
-        step(commands)
-        n_imu += 1
-        if imu_every > 1:
-            if sens.mocap_new:
-                est.correct(*sens.mocap)  # (capture time, position, attitude)
-            if n_imu < ratio:
-                continue
-            imu = sens.imu
-            accel, gyro = imu.accel, imu.gyro
-        else:  # 1 kHz IMU: average the samples of one controller tick, as the FC emulator does
-            _, (ax, ay, az), (gx, gy, gz) = sens.imu
-            ax_s += ax
-            ay_s += ay
-            az_s += az
-            gx_s += gx
-            gy_s += gy
-            gz_s += gz
-            if sens.mocap_new:
-                est.correct(*sens.mocap)  # (capture time, position, attitude)
-            if n_imu < ratio:
-                continue
-            inv = 1.0 / n_imu
-            accel = (ax_s * inv, ay_s * inv, az_s * inv)
-            gyro = (gx_s * inv, gy_s * inv, gz_s * inv)
-            ax_s = ay_s = az_s = gx_s = gy_s = gz_s = 0.0
-        n_imu = 0
-        t = plant.t
-        est.predict(t, gyro, accel)
-        tr = t - PRE_ROLL
-        if flip_at is not None and tr >= flip_at:
-            if flipped is None:
-                qw, qx, qy, qz = plant.q  # q (x) (0, 1, 0, 0): half a turn about body x
-                flipped = (-qx, qw, qz, -qy)
-            plant.set_state(q_wxyz=flipped, omega_body=(0.0, 0.0, 0.0))  # held there, as if caught
-            if tr >= flip_at + FLIP_HOLD:
-                flip_at = None
-        if fault is not None and tr >= fault[2]:
-            plant.rotors.thrust_loss[fault[0] - 1] = fault[1]
-            fault = None
-        if not est.initialised:
+    m = _to_start(spec, traj, wind)
+    t0 = m.t
+    for g in gusts:
+        m.plant.wind.add_gust(dataclasses.replace(g, start=t0 + g.start))
+    meter = _Meter(m, window, spec.name == "gust")
+    faults = _Faults(spec)
+    try:
+        m.order("load", traj)
+        m.order("start")
+    except MissionError as err:
+        raise ExperimentError(f"{spec.name}: {err}") from None
+    ap = m.ap
+    t_start = ap.ref_t0  # the reference's clock: FC time, which is the plant's here
+    while True:
+        tick = m.tick()
+        tr = ap.fc_now - t_start
+        if m.mode != Mode.TRACKING:  # done (hold) or a failsafe: this tick flew the next mode's reference
+            break
+        faults.apply(m.plant, tr)
+        if tick is None or tick.out is None:
             continue
-        ref = reference(tr)
-        esc = sens.esc
-        if esc is not None:
-            _, (n0, n1, n2, n3), volt, _ = esc
-            krpm = (n0 * 1e-3, n1 * 1e-3, n2 * 1e-3, n3 * 1e-3)
-        else:
-            krpm = tuple(plant.rotors.krpm)
-            volt = plant.battery.voltage
-        out = update(est.p, est.v, est.q, gyro, accel, krpm, volt, ref)
-        commands = out.commands
-        tilt, tilt_err, force = attitude_signals(est.q, out.q_cmd if out.valid else None, accel)
-        why = crash.update(t, sup_params, tilt_err, tilt, force, False, settled(sup_params, est.p, est.v, est.w),
-                           math.hypot(*est.v))
-        if why and "crash" not in extra:
-            extra["crash"], extra["crash_t"] = why, tr
-        if "flipped_t" not in extra:
-            _, qx, qy, _ = plant.q
-            if qx * qx + qy * qy > 0.5:  # the true body z axis more than 90 deg from up: the vehicle flipped
-                extra["flipped_t"] = tr
+        meter.flipped(tr)
         if record is not None:
-            record.append((tr, *est.v, *est.q, *gyro, *out.aero_accel, *krpm))
-        # Metrics on the truth.
-        pt = plant.p
+            est = ap.est
+            record.append((tr, *est.v, *est.q, *m.gyro, *tick.out.aero_accel, *ap.krpm))
+        meter.add(tr, tick.ref, tick.out)
+    if m.mode != Mode.HOLD or tr < traj.duration - 1e-6:
+        _aftermath(m, meter, t_start)
+    return meter.result(spec, ap.ctrl.p.variant, note, time.perf_counter() - wall0)
+
+
+def _to_start(spec: ExperimentSpec, traj, wind: WindParams | None) -> LockstepMission:
+    """On the floor under the trajectory's start, facing its way: arm, take off, fly to the start, hold."""
+    ref0 = traj.reference(0.0)
+    yaw_deg = math.degrees(ref0.yaw)
+    # The step is a discontinuous reference on purpose (the planner refuses it for flight: feasibility.CONTINUITY);
+    # the thrust axis cannot follow its jump, which the crash detector takes for a crash (80 deg for 0.25 s).
+    sup = SupervisorParams(crash_detection=False) if spec.name == "step" else None
+    m = LockstepMission(spec.airframe, spec.controller, seed=spec.seed, noise=spec.noise, wind=wind,
+                        params=spec.params, start=ref0.position[:2], yaw_deg=yaw_deg, supervisor=sup)
+    try:
+        m.airborne()
+        here = tuple(m.ap.est.p)
+        if math.dist(here, ref0.position) >= 0.01:
+            m.order("load", builtins.goto(here, ref0.position, TRANSIT_SPEED, yaw_deg))
+            m.order("start")
+            m.reach(Mode.HOLD, 30.0)
+        m.run_for(PRE_ROLL)
+    except MissionError as err:
+        raise ExperimentError(f"{spec.name}: before the experiment: {err}") from None
+    return m
+
+
+def _aftermath(m: LockstepMission, meter: _Meter, t_start: float) -> None:
+    """The experiment left tracking early: say how, and watch the plant a little longer for a flip."""
+    crash = next((e for e in m.events if e[2].startswith("crash")), None)
+    if crash is not None:
+        meter.extra["crash"], meter.extra["crash_t"] = crash[2], crash[0] - t_start
+    meter.extra["left_tracking"] = {"mode": m.mode.value, "t": m.t - t_start,
+                                    "events": [e[2] for e in m.events[-3:]]}
+    end = m.t + AFTERMATH
+    while m.t < end - 1e-9:
+        m.tick()
+        meter.flipped(m.t - t_start)
+
+
+class _Faults:
+    """The spec's faults on the reference's clock: a motor's thrust lost, the vehicle held upside down."""
+
+    def __init__(self, spec: ExperimentSpec):
+        self.motor_loss, self.flip_at, self._flipped = spec.motor_loss, spec.flip_at, None
+
+    def apply(self, plant, tr: float) -> None:
+        if self.flip_at is not None and tr >= self.flip_at:
+            if self._flipped is None:
+                qw, qx, qy, qz = plant.q  # q (x) (0, 1, 0, 0): half a turn about body x
+                self._flipped = (-qx, qw, qz, -qy)
+            plant.set_state(q_wxyz=self._flipped, omega_body=(0.0, 0.0, 0.0))  # held there, as if caught
+            if tr >= self.flip_at + FLIP_HOLD:
+                self.flip_at = None
+        if self.motor_loss is not None and tr >= self.motor_loss[2]:
+            plant.rotors.thrust_loss[self.motor_loss[0] - 1] = self.motor_loss[1]
+            self.motor_loss = None
+
+
+class _Meter:
+    """The metrics, on the truth against the reference, over the window (reference time)."""
+
+    def __init__(self, m: LockstepMission, window, gust: bool):
+        self.m, self.plant, self.window, self.gust = m, m.plant, window, gust
+        self.mass_g = m.plant.af.mass * GRAVITY
+        self.n = self.sat = 0
+        self.se = self.se_z = self.e_max = self.a_max = self.final_e2 = 0.0
+        self.dist = self.lift = self.coll = self.need = self.res2 = 0.0
+        self.e0 = self.e_last = 0.0
+        self.span: tuple[float, float] | None = None
+        self.last_p = None
+        self.recovered: float | None = None
+        self.extra: dict = {"max_deviation": 0.0, "recovered_after": None}
+
+    def flipped(self, tr: float) -> None:
+        if "flipped_t" not in self.extra:
+            _, qx, qy, _ = self.plant.q
+            if qx * qx + qy * qy > 0.5:  # the true body z axis more than 90 deg from up: the vehicle flipped
+                self.extra["flipped_t"] = tr
+
+    def add(self, tr: float, ref, out) -> None:
+        pt = self.plant.p
         rp = ref.position
         ex, ey, ez = pt[0] - rp[0], pt[1] - rp[1], pt[2] - rp[2]
         e2 = ex * ex + ey * ey + ez * ez
-        if is_gust and tr >= gust_t:
-            e = math.sqrt(e2)
-            extra["max_deviation"] = max(extra["max_deviation"], e)
-            if e > 0.05:
-                recovered = None
-            elif recovered is None:
-                recovered = tr
-        if w0 <= tr <= w1:
-            if t_window_start is None:
-                t_window_start = tr
-                e0 = plant.energy
-            t_window_end = tr
-            e_last = plant.energy
-            n += 1
-            se += e2
-            se_z += ez * ez
-            if e2 > e_max:
-                e_max = e2
-            a = plant.a
-            a2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
-            if a2 > a_max:
-                a_max = a2
-            if True in out.saturated:
-                sat += 1
-            coll += out.collective
-            rax, ray, raz = ref.acceleration
-            need += sqrt_(rax * rax + ray * ray + (raz + GRAVITY) * (raz + GRAVITY))
-            rx, ry, rz = out.residual
-            res2 += rx * rx + ry * ry + rz * rz
-            if last_p is not None:
-                dx, dy, dz = pt[0] - last_p[0], pt[1] - last_p[1], pt[2] - last_p[2]
-                dist += sqrt_(dx * dx + dy * dy + dz * dz)
-            last_p = (pt[0], pt[1], pt[2])
-            # Wing lift: world z of the wing force.
-            wf = plant.wing_force
-            R = plant.rotation
-            lift += (R[6] * wf[0] + R[7] * wf[1] + R[8] * wf[2]) / mass_g
-        final_e2 = e2
-    wall = time.perf_counter() - wall0
-    if spec.name == "gust":
-        extra["recovered_after"] = None if recovered is None else recovered - gust_t
-    sim_s = n_steps * plant.dt
-    span = (t_window_end - t_window_start) if t_window_start is not None else 0.0
-    energy = (e_last - e0) if e0 is not None else 0.0
-    if n:
-        # Thesis 8.4.3: the collective thrust the controller commanded against what a wingless quad of the same
-        # mass needs to fly the reference (m |a_ref + g|, from flatness).
-        extra["mean_collective"] = coll / n
-        extra["mean_wingless_thrust"] = af.mass * need / n
-    return ExperimentResult(
-        name=spec.name, airframe=af.name, controller=params.variant, seed=spec.seed, noise=spec.noise,
-        window=(w0, w1), window_note=note,
-        rms_position_error=math.sqrt(se / n) if n else float("nan"),
-        max_position_error=math.sqrt(e_max), rms_altitude_error=math.sqrt(se_z / n) if n else float("nan"),
-        max_accel_g=math.sqrt(a_max) / GRAVITY, saturation_share=sat / n if n else 0.0,
-        mean_power=energy / span if span > 0 else 0.0, energy=energy,
-        energy_per_metre=energy / dist if dist > 0.5 else None, wing_lift_share=lift / n if n else 0.0,
-        indi_residual_rms=math.sqrt(res2 / n) if n else 0.0, final_position_error=math.sqrt(final_e2),
-        sim_seconds=sim_s, wall_seconds=wall, realtime_factor=sim_s / wall if wall > 0 else float("inf"),
-        extra=extra,
-    )
+        self.final_e2 = e2
+        if self.gust and tr >= GUST_T:
+            self._recovery(tr, math.sqrt(e2))
+        w0, w1 = self.window
+        if not (w0 <= tr <= w1):
+            return
+        plant = self.plant
+        if self.span is None:
+            self.span, self.e0 = (tr, tr), plant.energy
+        self.span = (self.span[0], tr)
+        self.e_last = plant.energy
+        self.n += 1
+        self.se += e2
+        self.se_z += ez * ez
+        self.e_max = max(self.e_max, e2)
+        a = plant.a
+        self.a_max = max(self.a_max, a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+        self.sat += True in out.saturated
+        self.coll += out.collective
+        rax, ray, raz = ref.acceleration
+        self.need += math.sqrt(rax * rax + ray * ray + (raz + GRAVITY) * (raz + GRAVITY))
+        rx, ry, rz = out.residual
+        self.res2 += rx * rx + ry * ry + rz * rz
+        if self.last_p is not None:
+            self.dist += math.dist(pt, self.last_p)
+        self.last_p = (pt[0], pt[1], pt[2])
+        wf, R = plant.wing_force, plant.rotation
+        self.lift += (R[6] * wf[0] + R[7] * wf[1] + R[8] * wf[2]) / self.mass_g  # world z of the wing force
+
+    def _recovery(self, tr: float, e: float) -> None:
+        self.extra["max_deviation"] = max(self.extra["max_deviation"], e)
+        if e > 0.05:
+            self.recovered = None
+        elif self.recovered is None:
+            self.recovered = tr
+
+    def result(self, spec: ExperimentSpec, variant: str, note: str, wall: float) -> ExperimentResult:
+        n, extra = self.n, self.extra
+        if self.gust:
+            extra["recovered_after"] = None if self.recovered is None else self.recovered - GUST_T
+        span = self.span[1] - self.span[0] if self.span is not None else 0.0
+        energy = self.e_last - self.e0
+        if n:
+            # Thesis 8.4.3: the collective thrust the controller commanded against what a wingless quad of the
+            # same mass needs to fly the reference (m |a_ref + g|, from flatness).
+            extra["mean_collective"] = self.coll / n
+            extra["mean_wingless_thrust"] = self.plant.af.mass * self.need / n
+        sim_s = self.m.t
+        nan = float("nan")
+        return ExperimentResult(
+            name=spec.name, airframe=self.plant.af.name, controller=variant, seed=spec.seed, noise=spec.noise,
+            window=tuple(self.window), window_note=note,
+            rms_position_error=math.sqrt(self.se / n) if n else nan, max_position_error=math.sqrt(self.e_max),
+            rms_altitude_error=math.sqrt(self.se_z / n) if n else nan,
+            max_accel_g=math.sqrt(self.a_max) / GRAVITY, saturation_share=self.sat / n if n else 0.0,
+            mean_power=energy / span if span > 0 else 0.0, energy=energy,
+            energy_per_metre=energy / self.dist if self.dist > 0.5 else None,
+            wing_lift_share=self.lift / n if n else 0.0, indi_residual_rms=math.sqrt(self.res2 / n) if n else 0.0,
+            final_position_error=math.sqrt(self.final_e2), sim_seconds=sim_s, wall_seconds=wall,
+            realtime_factor=sim_s / wall if wall > 0 else float("inf"), extra=extra)

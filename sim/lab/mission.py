@@ -16,10 +16,11 @@ Faults are switches: ``mocap_lost``, ``gcs_lost``, ``fc_link_lost``, ``battery_d
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from flight.airframe import DEFAULT_AIRFRAME, get_airframe
-from flight.autopilot import Autopilot, Reply
+from flight.autopilot import Autopilot, Reply, Tick
 from flight.control.params import controller_params
 from flight.supervisor import Mode, Supervisor, SupervisorParams
 from sim.plant import Plant, PlantConfig
@@ -33,22 +34,32 @@ BATTERY_PERIOD = 0.1
 HEARTBEAT_PERIOD = 1.0
 
 
+class MissionError(RuntimeError):
+    """The autopilot did not do what the mission asked (a refused command, a mode never reached); the message
+    says what and why."""
+
+
 class LockstepMission:
     def __init__(self, airframe: str = DEFAULT_AIRFRAME, controller: str = "indi", seed: int = 0,
                  noise: bool = True, geofence=None, battery_soc: float = 1.0, start=(0.0, 0.0),
                  wind: WindParams | None = None, supervisor: SupervisorParams | None = None,
-                 params: dict | None = None):
+                 params: dict | None = None, yaw_deg: float = 0.0):
+        """On the floor at ``start`` (x, y) [m], heading ``yaw_deg``, disarmed."""
         af = get_airframe(airframe)
         cfg = PlantConfig(seed=seed, sensors=SensorParams() if noise else SensorParams(noise=False),
                           battery_soc=battery_soc, wind=wind or WindParams())
         self.plant = Plant(af, cfg)
-        self.plant.set_state(position=(start[0], start[1], self.plant.rest_height))
-        self.ap = Autopilot(af, controller_params(variant=controller, **(params or {})), geofence=geofence,
+        half = math.radians(yaw_deg) / 2.0
+        self.plant.set_state(position=(start[0], start[1], self.plant.rest_height),
+                             q_wxyz=(math.cos(half), 0.0, 0.0, math.sin(half)))
+        self.ap = Autopilot(af, controller_params(**{"variant": controller, **(params or {})}), geofence=geofence,
                             supervisor=Supervisor(supervisor or SupervisorParams()))
         self.steps_per_tick = int(round(PERIOD / self.plant.dt))
         # The FC, played here.
         self.fc_armed = False
         self.fc_commands = (0.0, 0.0, 0.0, 0.0)
+        self.gyro = self.accel = (0.0, 0.0, 0.0)
+        """The last IMU sample the FC sent (the mean over its period)."""
         self._next = {"gcs": 0.0, "bat": 0.0, "hb": 0.0}
         # Faults.
         self.gcs_lost = False
@@ -93,12 +104,24 @@ class LockstepMission:
         return reply
 
     def airborne(self, timeout: float = 20.0) -> None:
-        """Wait for the arming checks, arm, take off and wait for the hold; AssertionError naming what failed."""
-        assert self.until(lambda: not self.ap.arming_failures(self.t), 5.0), self.ap.arming_failures(self.t)
+        """Wait for the arming checks, arm, take off and wait for the hold; MissionError naming what failed."""
+        if not self.until(lambda: not self.ap.arming_failures(self.t), 5.0):
+            raise MissionError(f"arming checks still failing after 5 s: {self.ap.arming_failures(self.t)}")
         for verb in ("arm", "takeoff"):
-            r = self.command(verb)
-            assert r.accepted, f"{verb} refused: {r.reason} {r.failing}"
-        assert self.until(lambda: self.mode == Mode.HOLD, timeout), f"no hold: {self.mode.value} {self.events[-3:]}"
+            self.order(verb)
+        self.reach(Mode.HOLD, timeout)
+
+    def order(self, verb: str, trajectory=None) -> Reply:
+        """``command``, or MissionError with the autopilot's reason when it refuses."""
+        r = self.command(verb, trajectory)
+        if not r.accepted:
+            raise MissionError(f"{verb} refused: {r.reason} {list(r.failing)}")
+        return r
+
+    def reach(self, mode: Mode, timeout: float) -> None:
+        """Run until the autopilot is in ``mode``; MissionError with the mode and the last events otherwise."""
+        if not self.until(lambda: self.mode == mode, timeout):
+            raise MissionError(f"no {mode.value} within {timeout:g} s: {self.mode.value}, {self.events[-3:]}")
 
     def first(self, mode: Mode) -> float | None:
         """When the autopilot first entered ``mode`` [s of plant time]."""
@@ -117,8 +140,9 @@ class LockstepMission:
     def run_for(self, seconds: float) -> None:
         self.until(lambda: False, seconds)
 
-    def tick(self) -> None:
-        """One FC period: the plant steps under the FC's output, then the FC's streams reach the autopilot."""
+    def tick(self) -> Tick | None:
+        """One FC period: the plant steps under the FC's output, then the FC's streams reach the autopilot.
+        The autopilot's tick (None while the FC link is down)."""
         p, ap = self.plant, self.ap
         sens = p.sensors
         ax = ay = az = gx = gy = gz = 0.0
@@ -140,6 +164,7 @@ class LockstepMission:
         if not self.gcs_lost and t + 1e-9 >= nx["gcs"]:
             nx["gcs"] = t + GCS_PERIOD
             ap.gcs_heartbeat(t)
+        tick = None
         if self.fc_link_lost:
             ap.idle(t)
         else:
@@ -153,10 +178,12 @@ class LockstepMission:
                 nx["bat"] = t + BATTERY_PERIOD
                 ap.battery(p.battery.voltage)
             k = 1.0 / self.steps_per_tick
-            tick = ap.imu(t, t, (gx * k, gy * k, gz * k), (ax * k, ay * k, az * k))
+            self.gyro, self.accel = (gx * k, gy * k, gz * k), (ax * k, ay * k, az * k)
+            tick = ap.imu(t, t, self.gyro, self.accel)
             if tick.commands is not None:
                 self.fc_commands = tick.commands
         self._effects()
+        return tick
 
     def _effects(self) -> None:
         ap, t = self.ap, self.t

@@ -301,12 +301,9 @@ DEPARTED = 1.0
 def efficiency_study(seed: int = 0, speeds=EFFICIENCY_SPEEDS, airframes=EFFICIENCY_AIRFRAMES,
                      controller: str = "indi") -> dict:
     """Power and J/m against speed on a hall racetrack, closed loop, beside the trim sweep's steady level flight."""
-    from flight.control.params import controller_params
     from flight.traj import builtins
     from sim.lab.experiment import ExperimentSpec, fly
-    from sim.plant import Plant, PlantConfig
     from sim.trim import trim
-    from sim.wind import WindParams
 
     rows = []
     for name in airframes:
@@ -315,9 +312,8 @@ def efficiency_study(seed: int = 0, speeds=EFFICIENCY_SPEEDS, airframes=EFFICIEN
             tr = builtins.racetrack(speed=v, **TRACK)
             m = tr.metadata
             t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
-            plant = Plant(af, PlantConfig(seed=seed, wind=WindParams(), ground=False))
-            r = fly(plant, tr, controller_params(variant=controller), (t_ramp, tr.duration - t_ramp),
-                    "the constant-speed lap", ExperimentSpec(name="racetrack", airframe=name, controller=controller))
+            r = fly(ExperimentSpec(name="racetrack", airframe=name, controller=controller, seed=seed), tr,
+                    (t_ramp, tr.duration - t_ramp), "the constant-speed lap")
             tp = trim(af, v)
             departed = r.max_position_error > DEPARTED
             rows.append({

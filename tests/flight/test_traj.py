@@ -224,6 +224,23 @@ def test_feasibility_reports_every_violation_with_limit_worst_and_time(naca):
     assert "limit 60" in tilt.message()
 
 
+def test_feasibility_refuses_a_jump_in_position_velocity_or_acceleration(naca):
+    """A reference with a jump asks for an instant change of thrust direction: the 1 m step is refused where it
+    jumps, a planned line is not, and a trajectory file whose second segment starts 0.3 m/s faster is refused on
+    the velocity."""
+    step = feasibility.check(builtins.step(offset=(1.0, 0.0, 0.0), at=1.0), naca)
+    (v,) = [v for v in step.violations if "jump" in v.check]
+    assert v.check.startswith("position") and v.worst == pytest.approx(1.0) and v.time == pytest.approx(1.0)
+    line = builtins.line(start=(0.0, 0.0, 1.0), end=(3.0, 1.0, 1.5))
+    assert not [v for v in feasibility.check(line, naca).violations if "jump" in v.check]
+    doc = builtins.circle(accel_g=1.0, radius=2.0, laps=1).to_dict()
+    # The last segment starts 0.3 m/s faster along x (coefficients in normalised time: c1 / T is the velocity).
+    doc["position"]["coefficients"][-1][1][0] += 0.3 * doc["durations"][-1]
+    bad = feasibility.check(Trajectory.from_dict(doc), naca)
+    (v,) = [v for v in bad.violations if "jump" in v.check]
+    assert v.check.startswith("velocity") and v.worst == pytest.approx(0.3, rel=1e-6) and v.limit == 0.02
+
+
 def test_polygon_geofence_margin():
     fence = feasibility.Geofence(z_min=0, z_max=5, polygon=((0, 0), (10, 0), (10, 10), (0, 10)))
     m = fence.margin(np.array([[5.0, 5.0, 2.5], [1.0, 5.0, 2.5], [-1.0, 5.0, 2.5], [5.0, 5.0, 4.8]]))

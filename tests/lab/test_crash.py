@@ -4,13 +4,9 @@ its thresholds against a fake clock; tests/system/test_sitl.py has it in the run
 
 import pytest
 
-from flight.airframe import get_airframe
-from flight.control.params import controller_params
 from flight.traj import builtins
 from sim.lab.experiment import ExperimentSpec, fly, run
 from sim.lab.studies import TRACK
-from sim.plant import Plant, PlantConfig
-from sim.wind import WindParams
 
 
 def test_a_vehicle_held_upside_down_is_detected_within_half_a_second():
@@ -23,12 +19,18 @@ def test_a_vehicle_held_upside_down_is_detected_within_half_a_second():
     dict(name="circle", accel_g=3.0, radius=2.5, laps=3, motor_loss=(2, 1.0, 3.0)),
     dict(name="hover", duration=6.0, gust=0.0, motor_loss=(1, 1.0, 1.0), airframe="quad"),
 ], ids=["3g-circle-motor-2-lost", "quad-hover-motor-1-lost"])
-def test_a_motor_fault_that_flips_the_vehicle_is_detected_within_half_a_second(spec):
+def test_a_motor_fault_is_detected_and_the_motors_cut(spec):
+    """The supervisor is in the loop: it cuts the motors on the crash, so the vehicle may fall without finishing
+    its flip. Detected within 0.75 s of the fault (measured 0.55-0.56 s: the tilt error grows past 45 deg, then 0.25 s
+    of persistence), and never later than 0.5 s after a flip (true tilt > 90 deg)."""
     r = run(ExperimentSpec(**spec))
+    lost = spec["motor_loss"][2]
     flipped, found = r.extra.get("flipped_t"), r.extra.get("crash_t")
-    print(f"{spec['name']}: motor {spec['motor_loss'][0]} lost at {spec['motor_loss'][2]:g} s, flipped (true tilt "
-          f"> 90 deg) at {flipped}, crash detected at {found}: {r.extra.get('crash')}")
-    assert flipped is not None and found is not None and found - flipped <= 0.5, r.extra
+    print(f"{spec['name']}: motor {spec['motor_loss'][0]} lost at {lost:g} s, flipped (true tilt > 90 deg) at "
+          f"{flipped}, crash detected at {found}: {r.extra.get('crash')}")
+    assert found is not None and 0.0 < found - lost <= 0.75, r.extra
+    assert flipped is None or found - flipped <= 0.5, r.extra
+    assert r.extra["left_tracking"]["mode"] == "disarmed", r.extra  # the motors cut, latched
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -53,9 +55,7 @@ def test_no_false_positive_on_the_hall_racetrack(speed, seed):
     tr = builtins.racetrack(speed=speed, **TRACK)
     m = tr.metadata
     t_ramp = 2.0 * m["ramp_laps"] * m["perimeter"] / m["speed"]
-    plant = Plant(get_airframe("xwing-naca0015"), PlantConfig(seed=seed, wind=WindParams(), ground=False))
-    r = fly(plant, tr, controller_params(variant="indi"), (t_ramp, tr.duration - t_ramp), "the lap",
-            ExperimentSpec(name="racetrack", seed=seed))
+    r = fly(ExperimentSpec(name="racetrack", seed=seed), tr, (t_ramp, tr.duration - t_ramp), "the lap")
     if r.max_position_error < 0.3:  # tracked
         assert "crash" not in r.extra and "flipped_t" not in r.extra, r.extra
     else:  # departed: a true crash, caught within 0.5 s of the flip
