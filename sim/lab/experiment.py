@@ -334,7 +334,8 @@ class _Meter:
         return ExperimentResult(
             name=spec.name, airframe=self.plant.af.name, controller=variant, seed=spec.seed, noise=spec.noise,
             window=tuple(self.window), window_note=note,
-            rms_position_error=math.sqrt(self.se / n) if n else nan, max_position_error=math.sqrt(self.e_max),
+            rms_position_error=math.sqrt(self.se / n) if n else nan,
+            max_position_error=math.sqrt(self.e_max) if n else nan,
             rms_altitude_error=math.sqrt(self.se_z / n) if n else nan,
             max_accel_g=math.sqrt(self.a_max) / GRAVITY, saturation_share=self.sat / n if n else 0.0,
             mean_power=energy / span if span > 0 else 0.0, energy=energy,

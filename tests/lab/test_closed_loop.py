@@ -133,7 +133,9 @@ def test_fast_cruise_holds_with_the_cross_path_feedforward_slowed(record_propert
     record_property("power_w", ours.mean_power)
     assert ours.rms_position_error < 0.02  # measured 0.8 cm
     assert ours.mean_power < 700.0  # measured 597 W; departed: ~1.5 kW
-    assert thesis.rms_position_error > 0.20  # measured 86 cm
+    # Departed: with the supervisor in the loop its crash detector cuts the motors before the constant-speed part
+    # (measured: flipped at 9.0 s of the reference, caught at 9.1 s, thrust axis 127 deg off); flown on, 86 cm.
+    assert "crash" in thesis.extra or thesis.rms_position_error > 0.20, thesis.extra
     # And in turns: the hall racetrack at 10 m/s (10 m turns, 1 g), where the full cross-path feedforward departed.
     from sim.lab.studies import efficiency_study
 
