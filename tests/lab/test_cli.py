@@ -33,6 +33,18 @@ def test_trim_table_sweep_shows_every_speed():
     assert "saving %" in r.stdout
 
 
+@pytest.mark.slow
+def test_an_experiment_the_supervisor_ends_says_so():
+    """The AG25 departs in a 12 m/s cruise; the autopilot's crash detector cuts the motors before the measured
+    part: the report says when and why and shows no numbers for the window it never reached."""
+    r = run("experiment", "cruise", "--speed", "12", "--distance", "40", "--airframe", "xwing-ag25")
+    assert r.returncode == 0, r.stderr
+    early = next(ln for ln in r.stdout.splitlines() if ln.startswith("ENDED EARLY"))
+    assert "now disarmed" in early and "crash: thrust axis" in early and "motors cut" in early, early
+    assert float(early.split("t = ")[1].split(" s")[0]) < 11.25  # before the constant-speed part begins
+    assert "RMS position error      nan cm" in r.stdout
+
+
 def test_trim_all_marks_the_minimum_power_equilibrium():
     r = run("trim", "--speed", "12", "--all")
     assert r.returncode == 0
