@@ -15,7 +15,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -291,12 +291,20 @@ def _box_inertia(m: float, size: Vec3) -> tuple[float, float, float]:
     return (m * (y * y + z * z) / 12.0, m * (x * x + z * z) / 12.0, m * (x * x + y * y) / 12.0)
 
 
-def derive(p: AirframeParams) -> Airframe:
-    """Compute geometry, mass properties and rotor constants from validated parameters."""
+class _Heights(NamedTuple):
+    """Heights along body z [m]: motors and wing centroid above the quarter-chord reference plane, hub and
+    battery centres after balancing, and the CG with and without that balancing."""
+
+    motor_ref: float
+    wing_ref: float
+    hub: float
+    cg: float
+    cg_unbalanced: float
+
+
+def _heights(p: AirframeParams, mass: float) -> _Heights:
+    """The vertical stack: where motors, wings, hub and battery sit, and where the CG falls."""
     g = p.geometry
-    gam = math.radians(g.dihedral_deg)
-    tilt = math.radians(g.motor_tilt_deg)
-    r_motor = g.hub_radius + g.wing_length
     chord = g.chord
     # Reference plane: z = 0 at the quarter chord (leading edge at +c/4, trailing edge at -3c/4).
     z_motor_ref = 0.25 * chord + g.motor_gap
@@ -304,73 +312,114 @@ def derive(p: AirframeParams) -> Airframe:
     m_wings = 4.0 * p.mass.wing
     m_motors = 4.0 * p.mass.motor
     m_center = p.mass.hub + p.mass.battery
-    mass = total_mass(p)
     # CG height if hub and battery sat on the quarter-chord plane.
     cg_offset = (m_motors * z_motor_ref + m_wings * z_wing_ref) / mass
     # Balance: move hub and battery (the builder's ballast) so the CG falls on the quarter chord.
     hub_z = -(m_motors * z_motor_ref + m_wings * z_wing_ref) / m_center if g.cg_at_quarter_chord else 0.0
     z_cg = (m_motors * z_motor_ref + m_wings * z_wing_ref + m_center * hub_z) / mass
+    return _Heights(z_motor_ref, z_wing_ref, hub_z, z_cg, cg_offset)
 
-    arms = []
-    for _, sx, sy, _ in MOTOR_LAYOUT:
-        arms.append((sx * math.sin(gam), sy * math.cos(gam), 0.0))
 
-    # Inertia about the CG (body axes), accumulated as a symmetric 3x3.
-    J = [[0.0] * 3 for _ in range(3)]
+_BODY_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
-    def add_point(m: float, r: Vec3) -> None:
+
+class _InertiaSum:
+    """Inertia about the CG (body axes) [kg m^2], accumulated part by part as a symmetric 3x3."""
+
+    def __init__(self) -> None:
+        self.J = [[0.0] * 3 for _ in range(3)]
+
+    def add_point(self, m: float, r: Vec3) -> None:
+        """A point mass ``m`` [kg] at ``r`` [m] from the CG."""
+        J = self.J
         r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
         for i in range(3):
             for j in range(3):
                 J[i][j] += m * ((r2 if i == j else 0.0) - r[i] * r[j])
 
-    def add_principal(diag: Vec3, axes: tuple[Vec3, Vec3, Vec3]) -> None:
-        # Inertia sum_k I_k e_k e_k^T of a body whose principal axes are `axes`.
+    def add_principal(self, diag: Vec3, axes: tuple[Vec3, Vec3, Vec3]) -> None:
+        """Inertia sum_k I_k e_k e_k^T of a body whose principal axes are ``axes`` (about its own centre)."""
+        J = self.J
         for I_k, e in zip(diag, axes, strict=True):
             for i in range(3):
                 for j in range(3):
                     J[i][j] += I_k * e[i] * e[j]
 
-    ex, ey, ez = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
-    hub_pos = (0.0, 0.0, hub_z - z_cg)
-    add_principal(_box_inertia(p.mass.hub, g.hub_size), (ex, ey, ez))
-    add_point(p.mass.hub, hub_pos)
-    add_principal(_box_inertia(p.mass.battery, g.battery_size), (ex, ey, ez))
-    add_point(p.mass.battery, hub_pos)
+    def tensor(self) -> tuple[Vec3, Vec3, Vec3]:
+        return tuple(tuple(row) for row in self.J)  # type: ignore[return-value]
+
+
+def _arms(p: AirframeParams) -> list[Vec3]:
+    """Unit vectors along the four arms, Betaflight order (the dihedral from the body y axis)."""
+    gam = math.radians(p.geometry.dihedral_deg)
+    return [(sx * math.sin(gam), sy * math.cos(gam), 0.0) for _, sx, sy, _ in MOTOR_LAYOUT]
+
+
+def _add_center(p: AirframeParams, z: _Heights, inertia: _InertiaSum) -> None:
+    """Hub and battery: boxes centred on the body axis at the balanced hub height."""
+    g = p.geometry
+    hub_pos = (0.0, 0.0, z.hub - z.cg)
+    inertia.add_principal(_box_inertia(p.mass.hub, g.hub_size), _BODY_AXES)
+    inertia.add_point(p.mass.hub, hub_pos)
+    inertia.add_principal(_box_inertia(p.mass.battery, g.battery_size), _BODY_AXES)
+    inertia.add_point(p.mass.battery, hub_pos)
+
+
+def _place_motors(p: AirframeParams, z: _Heights, inertia: _InertiaSum) -> list[Motor]:
+    """The four motors (position, tilted thrust axis), their masses and their wings' added to ``inertia``."""
+    g = p.geometry
+    tilt = math.radians(g.motor_tilt_deg)
+    r_motor = g.hub_radius + g.wing_length
+    chord = g.chord
+    ez = _BODY_AXES[2]
     motors = []
-    for idx, (arm, (name, _, _, spin)) in enumerate(zip(arms, MOTOR_LAYOUT, strict=True), start=1):
+    for idx, (arm, (name, _, _, spin)) in enumerate(zip(_arms(p), MOTOR_LAYOUT, strict=True), start=1):
         normal = (-arm[1], arm[0], 0.0)
-        pos = (r_motor * arm[0], r_motor * arm[1], z_motor_ref - z_cg)
-        add_point(p.mass.motor, pos)
+        pos = (r_motor * arm[0], r_motor * arm[1], z.motor_ref - z.cg)
+        inertia.add_point(p.mass.motor, pos)
         if p.mass.wing > 0.0:
             # Thin plate spanning [hub_radius, r_motor] along the arm, chord along z.
             L = g.wing_length
             mw = p.mass.wing
-            add_principal((mw * chord * chord / 12.0, mw * L * L / 12.0, mw * (L * L + chord * chord) / 12.0),
-                          (arm, ez, normal))
+            inertia.add_principal(
+                (mw * chord * chord / 12.0, mw * L * L / 12.0, mw * (L * L + chord * chord) / 12.0),
+                (arm, ez, normal))
             r_mid = g.hub_radius + 0.5 * L
-            add_point(mw, (r_mid * arm[0], r_mid * arm[1], z_wing_ref - z_cg))
+            inertia.add_point(mw, (r_mid * arm[0], r_mid * arm[1], z.wing_ref - z.cg))
         st, ct = math.sin(tilt), math.cos(tilt)
         axis = (spin * st * normal[0], spin * st * normal[1], ct)
         motors.append(Motor(idx, name, arm, normal, pos, axis, spin))
+    return motors
 
-    tm = ThrustMap.from_params(p.rotor)
+
+def _hover_rotor(p: AirframeParams, tm: ThrustMap, mass: float) -> tuple[float, float, float]:
+    """(disc area [m^2], per-motor hover thrust [N], reaction torque per thrust at hover [m])."""
     area = math.pi * (0.5 * p.rotor.prop_diameter) ** 2
-    hover_thrust = mass * GRAVITY / (4.0 * math.cos(tilt))
+    hover_thrust = mass * GRAVITY / (4.0 * math.cos(math.radians(p.geometry.motor_tilt_deg)))
     # Reaction torque per thrust at hover: Q = P_shaft / Omega with P_shaft = T^1.5 / (FM sqrt(2 rho A)).
     p_shaft = hover_thrust**1.5 / (p.rotor.figure_of_merit * math.sqrt(2.0 * RHO_AIR * area))
     omega = tm.krpm_for_thrust(hover_thrust) * 1000.0 * 2.0 * math.pi / 60.0
-    kappa = p_shaft / (omega * hover_thrust)
-    inertia = tuple(tuple(row) for row in J)
+    return area, hover_thrust, p_shaft / (omega * hover_thrust)
+
+
+def derive(p: AirframeParams) -> Airframe:
+    """Compute geometry, mass properties and rotor constants from validated parameters."""
+    mass = total_mass(p)
+    z = _heights(p, mass)
+    inertia = _InertiaSum()
+    _add_center(p, z, inertia)
+    motors = _place_motors(p, z, inertia)
+    tm = ThrustMap.from_params(p.rotor)
+    area, hover_thrust, kappa = _hover_rotor(p, tm, mass)
     return Airframe(
         params=p,
         mass=mass,
-        inertia=inertia,  # type: ignore[arg-type]
+        inertia=inertia.tensor(),
         motors=tuple(motors),  # type: ignore[arg-type]
         thrust_map=tm,
-        quarter_chord_z=-z_cg,
-        hub_z=hub_z,
-        cg_offset_z=cg_offset,
+        quarter_chord_z=-z.cg,
+        hub_z=z.hub,
+        cg_offset_z=z.cg_unbalanced,
         rotor_area=area,
         hover_thrust=hover_thrust,
         drag_torque_ratio=kappa,

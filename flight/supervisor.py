@@ -389,29 +389,53 @@ class Supervisor:
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, t: float, inp: SupervisorInputs) -> Mode:
-        p = self.params
         m = self.mode
         flying = m in FLYING
-        if flying and p.crash_detection:
+        if self._crashed_or_stuck(t, inp, flying) or self._progress(t, inp):
+            return self.mode
+        if not flying and m != Mode.ARMED:
+            return self.mode
+        demands = self._failsafe_demands(t, inp, flying)
+        if demands is None:
+            return self.mode
+        wanted, reasons = demands
+        if m == Mode.ARMED:
+            # On the ground, any failsafe simply disarms.
+            if reasons:
+                self._set(t, Mode.DISARMED, "; ".join(reasons))
+            return self.mode
+        if reasons and SEVERITY[wanted] > SEVERITY[self.mode]:
+            self._set(t, wanted, "; ".join(reasons))
+        return self.mode
+
+    def _crashed_or_stuck(self, t: float, inp: SupervisorInputs, flying: bool) -> bool:
+        """A crash (in any flying mode) or a stuck landing: disarmed at once. True if it disarmed."""
+        m = self.mode
+        if flying and self.params.crash_detection:
             why = self._crash(t, inp)
             if why:
                 self.latched.add("crash")
                 self.events.append((t, "failsafe", why))
                 self._set(t, Mode.DISARMED, why + ": motors cut")
-                return self.mode
+                return True
         if m in (Mode.LANDING, Mode.FAILSAFE_LAND):
             why = self._landing_stuck(t, inp)
             if why:
                 self.events.append((t, "failsafe", why))
                 self._set(t, Mode.DISARMED, why + ": disarmed")
                 self._clear_latches(t, inp)
-                return self.mode
-        # Mode progress.
+                return True
+        return False
+
+    def _progress(self, t: float, inp: SupervisorInputs) -> bool:
+        """Mode progress at the end of a reference: takeoff and trajectory to hold, a landing to disarmed (a
+        takeoff still on the ground disarms). True if it disarmed (the tick ends there)."""
+        m = self.mode
         if m == Mode.TAKEOFF and inp.reference_done and self.on_ground(inp):
             why = f"takeoff did not leave the ground (CG at {inp.position[2]:.2f} m at the reference's end)"
             self.events.append((t, "failsafe", why))
             self._set(t, Mode.DISARMED, why + ": disarmed")
-            return self.mode
+            return True
         if m == Mode.TAKEOFF and inp.reference_done:
             self._set(t, Mode.HOLD, "takeoff complete")
         elif m == Mode.TRACKING and inp.reference_done:
@@ -420,9 +444,13 @@ class Supervisor:
                 inp.reference_done or self.action() == Action.BLIND_DESCENT):
             self._set(t, Mode.DISARMED, "landed")
             self._clear_latches(t, inp)
-            return self.mode
-        if not flying and m != Mode.ARMED:
-            return self.mode
+            return True
+        return False
+
+    def _failsafe_demands(self, t: float, inp: SupervisorInputs, flying: bool) -> tuple[Mode, list[str]] | None:
+        """The most severe mode the failsafes ask for and every reason, the new ones latched and announced;
+        None when a non-finite output on the ground killed the motors (the tick ends there)."""
+        p = self.params
         wanted = Mode.HOLD  # placeholder: least severe
         reasons = []
 
@@ -440,7 +468,7 @@ class Supervisor:
             if not flying or self.on_ground(inp):
                 self.latched.add("nonfinite")
                 self._set(t, Mode.KILLED, "non-finite controller output on the ground: motors stopped")
-                return self.mode
+                return None
             want(Mode.FAILSAFE_LAND, "nonfinite", "non-finite controller output: landing")
         fc_ok = self._fresh(t, inp.fc_heartbeat_t, p.fc_heartbeat_timeout) and self._fresh(t, inp.imu_t,
                                                                                           p.fc_link_timeout)
@@ -467,11 +495,4 @@ class Supervisor:
                 want(Mode.FAILSAFE_LAND, "geofence", "geofence breach: landing")
             else:
                 want(Mode.FAILSAFE_HOLD, "geofence", "geofence breach: holding")
-        if m == Mode.ARMED:
-            # On the ground, any failsafe simply disarms.
-            if reasons:
-                self._set(t, Mode.DISARMED, "; ".join(reasons))
-            return self.mode
-        if reasons and SEVERITY[wanted] > SEVERITY[self.mode]:
-            self._set(t, wanted, "; ".join(reasons))
-        return self.mode
+        return wanted, reasons

@@ -230,14 +230,7 @@ class Plant:
         awy = (r10 * fx + r11 * fy + r12 * fz) * inv_m
         awz = (r20 * fx + r21 * fy + r22 * fz) * inv_m - self.g
         if self.on_ground and awz <= 0.0:
-            # Standing on the feet: the floor carries the weight, friction holds it.
-            self.a = [0.0, 0.0, 0.0]
-            self.v = [0.0, 0.0, 0.0]
-            self.w = [0.0, 0.0, 0.0]
-            self.p[2] = self.rest_height
-            yaw = quat_yaw(*self.q)
-            self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
-            self._R = quat_to_matrix(*self.q)
+            self._stand()
         else:
             self.on_ground = False
             vx0, vy0, vz0 = v
@@ -257,6 +250,17 @@ class Plant:
             self._rotate(mx, my, mz, dt)
         self.t = t + dt
         self._sense()
+
+    def _stand(self) -> None:
+        """Standing on the feet: the floor carries the weight, friction holds it (at rest, level, at the resting
+        height, the heading kept)."""
+        self.a = [0.0, 0.0, 0.0]
+        self.v = [0.0, 0.0, 0.0]
+        self.w = [0.0, 0.0, 0.0]
+        self.p[2] = self.rest_height
+        yaw = quat_yaw(*self.q)
+        self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        self._R = quat_to_matrix(*self.q)
 
     def _rotate(self, mx: float, my: float, mz: float, dt: float) -> None:
         j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._J_flat

@@ -165,16 +165,20 @@ class Rotors:
         for i in range(4):
             self.krpm[i] = krpm
 
+    def _speed_lag(self, dt: float) -> float:
+        """The speed lag's gain per step ``dt`` [s]: k += (k_ss - k) (1 - exp(-dt / tau)), exact for a constant
+        k_ss; kept for the next step of the same ``dt``."""
+        self._lag_dt = dt
+        self._lag = 1.0 - math.exp(-dt / self.tau)
+        return self._lag
+
     def step(self, commands, spinning: bool, voltage: float, dt: float,
              vx: float, vy: float, vz: float, wx: float, wy: float, wz: float):
         """Advance the speeds and return (force, moment) on the body [N, N m] and electrical power [W].
 
         (vx, vy, vz): body velocity relative to the air; (wx, wy, wz): body rates.
         """
-        if dt != self._lag_dt:
-            self._lag_dt = dt
-            self._lag = 1.0 - math.exp(-dt / self.tau)
-        lag = self._lag
+        lag = self._lag if dt == self._lag_dt else self._speed_lag(dt)
         ta, tb, tc, k0, v_ref, slope, offset = self._map
         vscale = voltage / v_ref
         sqrt = math.sqrt

@@ -55,90 +55,114 @@ class _System:
         m = 2 * k
         self.k, self.N, self.m, self.D = k, N, m, axes
         self.T = durations
-        F = derivative_table(m, 2 * k - 1)
-        self.F = F
+        self.F = derivative_table(m, 2 * k - 1)
         n_rows = m * N
-        fixed = cons.fixed or {}
-        self.fixed = fixed
-        j = np.arange(m)
-        idx = np.arange(N)
-        base = (k - 1) + m * idx
-        self.base = base
+        self.fixed = cons.fixed or {}
+        self.base = (k - 1) + m * np.arange(N)
         # Per row: the segment whose END it evaluates (-1: none), the derivative there, and the factor that
         # turns the absolute-time equation into the normalised one.
-        row_seg = np.full(n_rows, -1)
-        row_der = np.full(n_rows, -1)
-        row_scale = np.ones(n_rows)
+        self.row_seg = np.full(n_rows, -1)
+        self.row_der = np.full(n_rows, -1)
+        self.row_scale = np.ones(n_rows)
+        # The matrix entries (row, column, value), block by block.
         R, C, V = [], [], []
-        # Start: d! c_{0,d} = given_d T_0^d, rows 0..k-2.
-        dk = np.arange(1, k)
+        self._add_start(R, C, V)
+        self._add_positions(R, C, V)
+        self.fixed_rows: list[tuple[int, int, int]] = []
+        """(row, waypoint, derivative order) of each fixed interior derivative."""
+        if N > 1:
+            self._add_junctions(R, C, V)
+            self._add_fixed(R, C, V)
+        self._add_end(R, C, V)
+        self._assemble_band(R, C, V)
+
+    def _add_start(self, R: list, C: list, V: list) -> None:
+        """Start: d! c_{0,d} = given_d T_0^d, rows 0..k-2."""
+        dk = np.arange(1, self.k)
         R.append(dk - 1)
         C.append(dk)
         V.append(np.array([math.factorial(d) for d in dk], float))
-        row_scale[dk - 1] = durations[0] ** dk
-        # Positions at each segment's start and end.
+        self.row_scale[dk - 1] = self.T[0] ** dk
+
+    def _add_positions(self, R: list, C: list, V: list) -> None:
+        """Positions at each segment's start and end."""
+        m, N, base = self.m, self.N, self.base
+        j = np.arange(m)
+        idx = np.arange(N)
         R.append(base)
         C.append(m * idx)
         V.append(np.ones(N))
         R.append(np.repeat(base + 1, m))
         C.append((m * idx[:, None] + j[None, :]).ravel())
         V.append(np.ones(N * m))
-        row_seg[base + 1] = idx
-        row_der[base + 1] = 0
-        # Junctions i | i + 1, derivatives d = 1..2k-2 at rows base_i + 1 + d.
-        if N > 1:
-            ii = idx[:-1]
-            d = np.arange(1, 2 * k - 1)
-            keep = np.ones((N - 1, d.shape[0]), bool)
-            for w, orders in fixed.items():
-                for q in orders:
-                    keep[w - 1, (2 * k - 1 - q) - 1] = False
-            r = base[ii][:, None] + 1 + d[None, :]  # (N-1, 2k-2)
-            ratio = (durations[ii][:, None] / durations[ii + 1][:, None]) ** d[None, :]
-            kr = r[keep]
-            ki = np.broadcast_to(ii[:, None], r.shape)[keep]
-            kd = np.broadcast_to(d[None, :], r.shape)[keep]
-            R.append(np.repeat(kr, m))
-            C.append((m * ki[:, None] + j[None, :]).ravel())
-            V.append(F[kd].ravel())
-            R.append(kr)
-            C.append(m * (ki + 1) + kd)
-            V.append(-np.array([math.factorial(x) for x in range(2 * k - 1)], float)[kd] * ratio[keep])
-            row_seg[kr] = ki
-            row_der[kr] = kd
-            row_scale[kr] = durations[ki] ** kd
-            # Fixed derivatives at interior waypoints replace the continuity of order 2k-1-q.
-            self.fixed_rows = []
-            for w, orders in fixed.items():
-                for q in orders:
-                    rr = base[w - 1] + 1 + (2 * k - 1 - q)
-                    R.append(np.full(m, rr))
-                    C.append(m * (w - 1) + j)
-                    V.append(F[q])
-                    row_seg[rr], row_der[rr] = w - 1, q
-                    row_scale[rr] = durations[w - 1] ** q
-                    self.fixed_rows.append((rr, w, q))
-        else:
-            self.fixed_rows = []
-        # End conditions on the last segment, rows base_{N-1} + 1 + d.
-        re_ = base[N - 1] + 1 + dk
+        self.row_seg[base + 1] = idx
+        self.row_der[base + 1] = 0
+
+    def _add_junctions(self, R: list, C: list, V: list) -> None:
+        """Junctions i | i + 1, derivatives d = 1..2k-2 at rows base_i + 1 + d (N > 1), but those a fixed
+        derivative replaces."""
+        k, m, N, base, durations = self.k, self.m, self.N, self.base, self.T
+        j = np.arange(m)
+        ii = np.arange(N)[:-1]
+        d = np.arange(1, 2 * k - 1)
+        keep = np.ones((N - 1, d.shape[0]), bool)
+        for w, orders in self.fixed.items():
+            for q in orders:
+                keep[w - 1, (2 * k - 1 - q) - 1] = False
+        r = base[ii][:, None] + 1 + d[None, :]  # (N-1, 2k-2)
+        ratio = (durations[ii][:, None] / durations[ii + 1][:, None]) ** d[None, :]
+        kr = r[keep]
+        ki = np.broadcast_to(ii[:, None], r.shape)[keep]
+        kd = np.broadcast_to(d[None, :], r.shape)[keep]
+        R.append(np.repeat(kr, m))
+        C.append((m * ki[:, None] + j[None, :]).ravel())
+        V.append(self.F[kd].ravel())
+        R.append(kr)
+        C.append(m * (ki + 1) + kd)
+        V.append(-np.array([math.factorial(x) for x in range(2 * k - 1)], float)[kd] * ratio[keep])
+        self.row_seg[kr] = ki
+        self.row_der[kr] = kd
+        self.row_scale[kr] = durations[ki] ** kd
+
+    def _add_fixed(self, R: list, C: list, V: list) -> None:
+        """Fixed derivatives at interior waypoints replace the continuity of order 2k-1-q."""
+        k, m, base, durations = self.k, self.m, self.base, self.T
+        j = np.arange(m)
+        for w, orders in self.fixed.items():
+            for q in orders:
+                rr = base[w - 1] + 1 + (2 * k - 1 - q)
+                R.append(np.full(m, rr))
+                C.append(m * (w - 1) + j)
+                V.append(self.F[q])
+                self.row_seg[rr], self.row_der[rr] = w - 1, q
+                self.row_scale[rr] = durations[w - 1] ** q
+                self.fixed_rows.append((rr, w, q))
+
+    def _add_end(self, R: list, C: list, V: list) -> None:
+        """End conditions on the last segment, rows base_{N-1} + 1 + d."""
+        k, m, N = self.k, self.m, self.N
+        j = np.arange(m)
+        dk = np.arange(1, k)
+        re_ = self.base[N - 1] + 1 + dk
         R.append(np.repeat(re_, m))
         C.append(np.tile(m * (N - 1) + j, k - 1))
-        V.append(F[dk].ravel())
-        row_seg[re_] = N - 1
-        row_der[re_] = dk
-        row_scale[re_] = durations[N - 1] ** dk
+        V.append(self.F[dk].ravel())
+        self.row_seg[re_] = N - 1
+        self.row_der[re_] = dk
+        self.row_scale[re_] = self.T[N - 1] ** dk
         self.end_rows = re_
+
+    def _assemble_band(self, R: list, C: list, V: list) -> None:
+        """The entries as arrays and the banded (LAPACK) form of the matrix."""
         R = np.concatenate(R).astype(int)
         C = np.concatenate(C).astype(int)
         V = np.concatenate(V).astype(float)
         self.R, self.C, self.V = R, C, V
         self.l = int(np.max(R - C))
         self.u = int(np.max(C - R))
-        ab = np.zeros((self.l + self.u + 1, n_rows))
+        ab = np.zeros((self.l + self.u + 1, self.m * self.N))
         ab[self.u + R - C, C] = V
         self.ab = ab
-        self.row_seg, self.row_der, self.row_scale = row_seg, row_der, row_scale
 
     def rhs(self, points: np.ndarray, cons: Constraints) -> np.ndarray:
         k, D = self.k, self.D
