@@ -23,11 +23,15 @@ import httpx
 
 
 class GcsError(RuntimeError):
+    """A refusal: ``status``, ``detail`` (the error body's, ``{"code", "message", ...}``; the body's text when
+    it is not JSON) and ``code`` (``not_found``, ``refused``, ...; None without one)."""
+
     def __init__(self, status: int, detail):
         self.status = status
         self.detail = detail
-        reason = detail.get("reason", detail) if isinstance(detail, dict) else detail
-        super().__init__(f"HTTP {status}: {reason}")
+        self.code = detail.get("code") if isinstance(detail, dict) else None
+        message = detail.get("message", detail) if isinstance(detail, dict) else detail
+        super().__init__(f"HTTP {status}: {message}")
 
 
 class Client:

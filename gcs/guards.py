@@ -10,7 +10,8 @@ and the WebSockets included, before any route reads a byte of the body):
   :class:`TokenBucket` (429 with Retry-After).
 - :class:`BodyLimit`: a body larger than its route's limit is refused (413) before the route sees it.
 
-Each refusal is one line that says what was refused, the limit and what to do instead.
+Each refusal is one line that says what was refused, the limit and what to do instead, in the API's one error
+body (``{"detail": {"code", "message"}}``; the 421 is plain text: it answers any path, the console's too).
 """
 
 from __future__ import annotations
@@ -96,9 +97,10 @@ class TokenBucket:
 
 
 async def refuse_http(send: Send, status: int, text: str, headers: Iterable[tuple[str, str]] = (),
-                      as_json: bool = True) -> None:
-    """Answer with ``status`` and one line: ``{"detail": text}`` (as FastAPI would) or plain text."""
-    body = (json.dumps({"detail": text}) if as_json else text + "\n").encode()
+                      as_json: bool = True, code: str = "invalid") -> None:
+    """Answer with ``status`` and one line: the API's error body ``{"detail": {"code": code, "message": text}}``
+    (gcs/api/errors.py ErrorBody) or plain text."""
+    body = (json.dumps({"detail": {"code": code, "message": text}}) if as_json else text + "\n").encode()
     head = [(b"content-type", b"application/json" if as_json else b"text/plain; charset=utf-8"),
             (b"content-length", str(len(body)).encode()), (b"connection", b"close")]
     head += [(k.encode("latin-1"), v.encode("latin-1")) for k, v in headers]
@@ -155,7 +157,8 @@ class QueryTokenRefusal:
             if "token" in query:
                 if scope["type"] == "websocket":
                     return await refuse_websocket(receive, send, self.WS_TEXT)
-                return await refuse_http(send, 401, self.HTTP_TEXT, [("www-authenticate", "Bearer")])
+                return await refuse_http(send, 401, self.HTTP_TEXT, [("www-authenticate", "Bearer")],
+                                         code="unauthorized")
         await self.app(scope, receive, send)
 
 
@@ -178,7 +181,7 @@ class PlanRateLimit:
                 retry = max(1, math.ceil(wait))
                 text = (f"planning without the operator token: at most {self.buckets.rate:g} requests per second "
                         f"per client address; retry after {retry} s")
-                return await refuse_http(send, 429, text, [("retry-after", str(retry))])
+                return await refuse_http(send, 429, text, [("retry-after", str(retry))], code="rate_limited")
         await self.app(scope, receive, send)
 
 
@@ -198,7 +201,7 @@ class BodyLimit:
         limit = (self.routes(scope) if self.routes else None) or self.limit
         declared = header(scope, b"content-length")
         if declared is not None and declared.strip().isdigit() and int(declared) > limit:
-            return await refuse_http(send, 413, self._text(int(declared), limit))
+            return await refuse_http(send, 413, self._text(int(declared), limit), code="too_large")
         chunks, size = [], 0
         while True:
             msg = await receive()
@@ -207,7 +210,8 @@ class BodyLimit:
             chunk = msg.get("body", b"")
             size += len(chunk)
             if size > limit:
-                return await refuse_http(send, 413, self._text(size, limit, more=msg.get("more_body", False)))
+                return await refuse_http(send, 413, self._text(size, limit, more=msg.get("more_body", False)),
+                                         code="too_large")
             chunks.append(chunk)
             if not msg.get("more_body"):
                 break

@@ -29,6 +29,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flight.airframe import DEFAULT_AIRFRAME
+
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
@@ -41,7 +43,7 @@ class VehicleSpec:
     """How one vehicle's processes are started."""
 
     id: str
-    airframe: str = "xwing-naca0015"
+    airframe: str = DEFAULT_AIRFRAME
     controller: str = "indi"
     fc: str | None = None
     """None: simulated (a sim process plays the FC on a free UDP port); else the real FC link of flight."""

@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from flight.airframe import AirframeError, available_airframes, get_airframe
+from flight.airframe import DEFAULT_AIRFRAME, AirframeError, available_airframes, get_airframe
 from flight.traj import builtins, feasibility, planner, waypoints
 from flight.traj.minsnap import PlanError
 from flight.traj.poly import Piecewise
@@ -231,7 +231,7 @@ def _airframe(name: str):
         raise MissionError(f"airframe: {err}") from None
 
 
-def check(traj: Trajectory, req: PlanRequest, default_airframe: str = "xwing-naca0015") -> feasibility.Report:
+def check(traj: Trajectory, req: PlanRequest, default_airframe: str = DEFAULT_AIRFRAME) -> feasibility.Report:
     """Check an already planned trajectory with a request's limits, geofence and airframe."""
     if traj.position.segments > UPLOAD_SEGMENTS_MAX:
         raise MissionError(f"trajectory: {traj.position.segments} segments; at most {UPLOAD_SEGMENTS_MAX}")
@@ -292,7 +292,7 @@ def precheck(req: PlanRequest) -> None:
         _segment_budget(builtin_segments(req.builtin, req.params), f"builtin '{req.builtin}'")
 
 
-def build(req: PlanRequest, default_airframe: str = "xwing-naca0015") -> tuple[Trajectory, feasibility.Report, object]:
+def build(req: PlanRequest, default_airframe: str = DEFAULT_AIRFRAME) -> tuple[Trajectory, feasibility.Report, object]:
     """Plan and check; raises MissionError on bad input (an infeasible plan is a report, not an error).
 
     Every limit on the request's size (waypoints, text, segments) is checked before any planning work."""

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from flight.airframe import DEFAULT_AIRFRAME
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
 from gcs.analyze import LogError, read_log
 
@@ -375,9 +376,9 @@ class ReplaySession:
             from flight.airframe import get_airframe
 
             try:
-                airframe = get_airframe(log.airframe or "xwing-naca0015")
+                airframe = get_airframe(log.airframe or DEFAULT_AIRFRAME)
             except Exception:  # noqa: BLE001 - a log of an airframe this gcs does not know: draw the baseline
-                airframe = get_airframe("xwing-naca0015")
+                airframe = get_airframe(DEFAULT_AIRFRAME)
             self.scene.add_vehicle(self.ghost, airframe, replay=True,
                                    label=f"replay {log.vehicle} ({self.console})")
         self.draw(now, jumped=True)

@@ -24,13 +24,14 @@ from flight.airframe import DEFAULT_AIRFRAME, get_airframe
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key
 from flight.control.params import VARIANTS
+from gcs.api import build_app
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
 from gcs.guards import allowed_hosts
 from gcs.launcher import Launcher, VehicleSpec
 from gcs.plan_workers import PLAN_TIME_BUDGET, PlanWorkers
 from gcs.recorder import Recorder
-from gcs.server import Gcs, create_app
+from gcs.server import Gcs
 
 DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
 _HOST_NAME = re.compile(r"[a-z0-9]([a-z0-9.-]{0,251}[a-z0-9])?|\[[0-9a-f:.]{2,45}\]")
@@ -157,7 +158,7 @@ class GroundStation:
         self.fleet.add_listener(self.recorder.on_message)
         self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)
         self._flusher.start()
-        self.app = create_app(gcs)
+        self.app = build_app(gcs)
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
 

@@ -1,4 +1,6 @@
-"""A real `xwing up` (gcs + sim + flight processes) on free ports, for the API, browser and bench runs."""
+"""A real `xwing up` (gcs + sim + flight processes) on free ports, for the API, browser and bench runs; and, for
+tests that need no vehicle process, the gcs's app served in this process (:func:`serve`) over a real Fleet on
+loopback Zenoh whose vehicles are known from a status message of their own (:func:`loopback_fleet`)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,10 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -136,3 +141,51 @@ def ws_refused(url: str, token: str | None = None, **kw):
         return None
 
     return asyncio.run(attempt())
+
+
+@contextmanager
+def serve(app) -> Iterator[str]:
+    """``app`` served by uvicorn on a free loopback port in a thread of this process: its base URL."""
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20.0
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{server.servers[0].sockets[0].getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(10.0)
+
+
+@contextmanager
+def loopback_fleet(vehicles: tuple[str, ...] = ("x1",)):
+    """A gcs Fleet on a loopback Zenoh session (no heartbeat) that has heard each of ``vehicles`` publish a
+    disarmed status on a session of its own, the way a flight process joins."""
+    from flight import schemas as S
+    from flight.bus import Bus
+    from gcs.fleet import Fleet
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    gcs_bus = Bus(listen=[ep])
+    fleet = Fleet(gcs_bus, heartbeat=False)
+    vehicle_bus = Bus(connect=[ep])
+    try:
+        time.sleep(0.5)
+        for vid in vehicles:
+            status = S.Status(vehicle=vid, seq=1, t=1.0, wall=time.time(), mode="disarmed", armed=False,
+                              arming_failures=[], latched=[], fc_link_age=0.1, mocap_age=0.01, gcs_age=0.1,
+                              airframe="xwing-naca0015", controller="indi")
+            vehicle_bus.publish(f"xwing/{vid}/status", S.encode(status), reliable=True)
+            if fleet.wait_for(vid, 5.0) is None:
+                raise RuntimeError(f"the fleet did not hear {vid}'s status")
+        yield fleet
+    finally:
+        fleet.close()
+        vehicle_bus.close()
+        gcs_bus.close()

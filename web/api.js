@@ -32,40 +32,40 @@ export const token = readToken();
 export const consoleId = readConsoleId();
 
 /**
- * A refusal's ``detail``: a string, an object ({reason, failing, mode, violations, holder, report}) or pydantic's
- * list of {loc, msg}.
- * @typedef {string | RefusalDetail | { loc?: (string | number)[]; msg: string }[] | null} Detail
- * @typedef {{ reason?: string; mode?: string | null; failing?: string[]; holder?: string;
- *   violations?: import("./types/rest").Violation[]; report?: import("./types/rest").Report }} RefusalDetail
+ * The gcs's error detail (every 4xx and 5xx of the API: ``{"detail": {code, message, ...}}``, gcs/api/errors.py):
+ * ``code`` for the page, ``message`` for the operator, and what applies of reason, mode, failing, holder,
+ * violations, report and errors.
+ * @typedef {import("./types/wire").ErrorDetail} ErrorDetail
  */
 
 export class ApiError extends Error {
   /**
    * @param {number} status HTTP status (0: no answer)
-   * @param {Detail} detail
+   * @param {ErrorDetail | string} detail the gcs's error detail, or the text of an answer that is not one (no
+   *   answer at all, a page of something between the console and the gcs)
    * @param {string} method
    * @param {string} path
    */
   constructor(status, detail, method, path) {
     super(`HTTP ${status}: ${describeDetail(detail)}`);
     this.status = status;
-    this.detail = detail;
+    /** @type {ErrorDetail | null} */
+    this.detail = typeof detail === "string" ? null : detail;
+    /** @type {ErrorDetail["code"] | null} */
+    this.code = this.detail ? this.detail.code : null;
     this.method = method;
     this.path = path;
   }
 }
 
 /**
- * One line (or a few) from a 4xx body's detail: a string, {reason, failing, mode, violations}, or pydantic's list.
- * @param {Detail | undefined} detail
+ * A refusal in a line (or a few): the message, then the vehicle's mode, every failing check and every violation.
+ * @param {ErrorDetail | string | null | undefined} detail
  */
 export function describeDetail(detail) {
   if (detail == null) return "no detail";
   if (typeof detail === "string") return detail;
-  if (Array.isArray(detail)) {
-    return detail.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".") || "body"}: ${e.msg}`).join("; ");
-  }
-  const parts = [detail.reason || "refused"];
+  const parts = [detail.message || detail.code];
   if (detail.mode) parts.push(`mode ${detail.mode}`);
   if (detail.failing && detail.failing.length) parts.push("failing: " + detail.failing.join("; "));
   if (detail.violations && detail.violations.length) {
@@ -75,11 +75,27 @@ export function describeDetail(detail) {
 }
 
 /**
+ * The error detail of a refused request's parsed body: the gcs's ``detail`` when it has the one shape, else the
+ * body's text (or the status line).
+ * @param {unknown} data
+ * @param {string} statusText
+ * @returns {ErrorDetail | string}
+ */
+function errorDetail(data, statusText) {
+  if (data && typeof data === "object" && "detail" in data) {
+    const d = /** @type {{ detail: unknown }} */ (data).detail;
+    if (d && typeof d === "object" && "code" in d && "message" in d) return /** @type {ErrorDetail} */ (d);
+    return JSON.stringify(d);
+  }
+  return typeof data === "string" && data ? data.trim() : statusText;
+}
+
+/**
  * A request to the gcs: the parsed JSON answer, or ApiError with the refusal's detail.
  * @param {string} method
  * @param {string} path
  * @param {unknown} [body] sent as JSON
- * @returns {Promise<any>} the route's answer (its type is the caller's: see types/wire.d.ts and types/rest.d.ts)
+ * @returns {Promise<any>} the route's answer (its type is the caller's: see types/wire.d.ts)
  */
 export async function api(method, path, body) {
   /** @type {Record<string, string>} */
@@ -106,10 +122,7 @@ export async function api(method, path, body) {
       data = text;
     }
   }
-  if (!r.ok) {
-    const detail = data && typeof data === "object" && "detail" in data ? data.detail : (data || r.statusText);
-    throw new ApiError(r.status, detail, method, path);
-  }
+  if (!r.ok) throw new ApiError(r.status, errorDetail(data, r.statusText), method, path);
   return data;
 }
 

@@ -1,6 +1,7 @@
 // The operator console: vehicle selection, the live stream and its status strip, commands, plots, events.
 
 import { ApiError, consoleId, del, describeDetail, get, openSocket, post, streamUrl, token } from "./api.js";
+import { applyInputBounds } from "./bounds.js";
 import { holdToConfirm } from "./hold.js";
 import { refreshLogs } from "./logs.js";
 import { EPM_MIN_DISTANCE, LivePlots } from "./plots.js";
@@ -18,9 +19,9 @@ import { $, button, iframe, input, select } from "./dom.js";
  * @typedef {import("./types/wire").ConsoleLimits} ConsoleLimits
  * @typedef {import("./types/wire").Band} Band
  * @typedef {import("./types/wire").SimControl} SimControl
- * @typedef {import("./types/rest").VehicleSummary} VehicleSummary
- * @typedef {import("./types/rest").VehicleDetail} VehicleDetail
- * @typedef {import("./types/rest").Airframe} Airframe
+ * @typedef {import("./types/wire").VehicleSummary} VehicleSummary
+ * @typedef {import("./types/wire").VehicleDetail} VehicleDetail
+ * @typedef {import("./types/wire").Airframe} Airframe
  * @typedef {State | Telemetry | Status | VehicleEvent} StreamMessage what the vehicle stream sends
  * @typedef {{ wall?: number; level?: string; topic?: string; text?: string }} LogLine an event log line: a
  *   vehicle's Event, or the console's own
@@ -97,12 +98,10 @@ function report(text, level = "info") {
  * @param {Error} err an ApiError carries the server's detail
  */
 function refused(what, err) {
-  const detail = err instanceof ApiError ? err.detail : err.message;
+  const detail = err instanceof ApiError ? err.detail : null;
   const status = err instanceof ApiError && err.status ? ` (HTTP ${err.status})` : "";
-  let text = `${what} refused${status}: ${describeDetail(detail)}`;
-  if (detail && typeof detail === "object" && "holder" in detail && detail.holder) {
-    text += " — press “Take control” to take over";
-  }
+  let text = `${what} refused${status}: ${detail ? describeDetail(detail) : err.message.replace(/^HTTP \d+: /, "")}`;
+  if (detail && detail.code === "controlled_by_other") text += " — press “Take control” to take over";
   report(text, "error");
   logEvent({ wall: Date.now() / 1000, level: "error", topic: "console", text });
 }
@@ -159,7 +158,7 @@ async function loadEvents(vid) {
 // ---- role ---------------------------------------------------------------------------------------
 async function loadRole() {
   try {
-    /** @type {import("./types/rest").WhoAmI} */
+    /** @type {import("./types/wire").WhoAmI} */
     const who = await get("/api/whoami");
     app.role = who.role;
   } catch {
@@ -556,7 +555,7 @@ function initCommands() {
   $("btn-takeover").addEventListener("click", async () => {
     if (!app.vid) return;
     try {
-      /** @type {import("./types/rest").ControlReply} */
+      /** @type {import("./types/wire").ControlReply} */
       const r = await post(`/api/vehicles/${encodeURIComponent(app.vid)}/control`,
         /** @type {import("./types/wire").ControlRequest} */ ({ takeover: true }));
       report(`control of ${r.vehicle}: this console (${r.controlled_by})`, "ok");
@@ -567,7 +566,7 @@ function initCommands() {
   $("btn-release").addEventListener("click", async () => {
     if (!app.vid) return;
     try {
-      /** @type {import("./types/rest").ReleaseReply} */
+      /** @type {import("./types/wire").ReleaseReply} */
       const r = await del(`/api/vehicles/${encodeURIComponent(app.vid)}/control`);
       report(r.released ? `released control of ${r.vehicle}` : `this console did not hold ${r.vehicle}`, "info");
     } catch (err) {
@@ -624,7 +623,7 @@ async function initAirframes() {
     applyEnabled();
     report(`switching ${vid} to ${airframe}: its processes restart…`, "info");
     try {
-      /** @type {import("./types/rest").SourceReply} */
+      /** @type {import("./types/wire").SourceReply} */
       const r = await post(`/api/vehicles/${encodeURIComponent(vid)}/source`,
         /** @type {import("./types/wire").SourceRequest} */ ({ airframe }));
       report(`${vid} now flies ${r.airframe} (${r.controller})`, "ok");
@@ -735,6 +734,7 @@ async function main() {
   initView3d();
   initCommands();
   initSimPanel({ send: simSend });
+  applyInputBounds().catch((err) => refused("input bounds", err));
   const vehicleSelect = select("vehicle-select");
   vehicleSelect.addEventListener("change", () => selectVehicle(vehicleSelect.value));
   applyEnabled();

@@ -16,7 +16,7 @@ function size(bytes) {
  * @param {{ start(name: string): void; canReplay(): boolean; current(): string | null }} replay
  */
 export async function refreshLogs(list, onError, replay) {
-  /** @type {import("./types/rest").LogEntry[]} */
+  /** @type {import("./types/wire").LogEntry[]} */
   let logs;
   try {
     logs = await get("/api/logs");

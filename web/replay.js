@@ -1,12 +1,12 @@
 // Replay of a recorded flight "as if live": the gcs runs the playback clock of this console's replay session
 // (WS /api/replay) and moves its ghost through the shared 3D view; this page gets the clock 15 times a second
 // and feeds the live plots from the log (GET /api/logs/{name}/replay), stamped with the recorded times.
-import { consoleId, describeDetail, get, openSocket, token, wsUrl } from "./api.js";
+import { ApiError, consoleId, describeDetail, get, openSocket, token, wsUrl } from "./api.js";
 import { $, button, input, select } from "./dom.js";
 import { EPM_MIN_DISTANCE, WINDOW_MS } from "./plots.js";
 
 /**
- * @typedef {import("./types/rest").ReplayData & { epm: (number | null)[] }} LoadedReplay the log, with energy
+ * @typedef {import("./types/wire").ReplayData & { epm: (number | null)[] }} LoadedReplay the log, with energy
  *   per metre at each telemetry sample
  * @typedef {import("./types/rest").ReplayClock & { receivedMs?: number }} Clock the clock, and when it came [ms]
  * @typedef {Pick<Clock, "t" | "duration" | "playing" | "speed" | "position" | "mode" | "receivedMs" | "sent_ms">} Shown
@@ -26,8 +26,12 @@ const JUMP_S = 5;
 const SEEK_THROTTLE_MS = 100;
 const RECONNECT_MS = 1000;
 
-/** @param {readonly number[]} v */
-const norm = (v) => Math.hypot(v[0], v[1], v[2]);
+/**
+ * A 3-vector's length; null when the log holds no finite number for one of its components.
+ * @param {readonly (number | null)[]} v
+ * @returns {number | null}
+ */
+const norm = (v) => (v[0] == null || v[1] == null || v[2] == null ? null : Math.hypot(v[0], v[1], v[2]));
 
 /**
  * Index of the first item of ``list`` (sorted by t) with t >= ``t``.
@@ -51,8 +55,8 @@ function replayUrl() {
 
 /**
  * Energy per metre at each telemetry sample, from the energy since the first sample over the distance flown.
- * @param {import("./types/rest").ReplayState[]} states
- * @param {import("./types/rest").ReplayTelemetry[]} telemetry
+ * @param {import("./types/wire").ReplayState[]} states
+ * @param {import("./types/wire").ReplayTelemetry[]} telemetry
  */
 function energyPerMetre(states, telemetry) {
   /** @type {(number | null)[]} */
@@ -136,7 +140,7 @@ export class Replay {
     try {
       data = await get(`/api/logs/${encodeURIComponent(name)}/replay?rate=${RATE}`);
     } catch (err) {
-      this.ctx.report(`replay of ${name} refused: ${describeDetail(err.detail || err.message)}`, "error");
+      this.ctx.report(`replay of ${name} refused: ${err instanceof ApiError && err.detail ? describeDetail(err.detail) : err.message}`, "error");
       return;
     }
     data.epm = energyPerMetre(data.states, data.telemetry);

@@ -2,16 +2,17 @@
 // previewed, uploaded to the vehicle and started.
 /* global Plotly */
 
+import { ApiError } from "./api.js";
 import { $, input, select } from "./dom.js";
 import { PLOT_CONFIG, THEME } from "./plots.js";
 
 /**
  * @typedef {import("./types/wire").PlanRequest} PlanRequest
- * @typedef {import("./types/rest").BuiltinCatalog} BuiltinCatalog
- * @typedef {import("./types/rest").PlanResponse} PlanResponse
- * @typedef {import("./types/rest").Preview} Preview
- * @typedef {import("./types/rest").Report} Report
- * @typedef {import("./types/rest").UploadReply} UploadReply
+ * @typedef {Record<string, import("./types/wire").Builtin>} BuiltinCatalog
+ * @typedef {import("./types/wire").PlanResponse} PlanResponse
+ * @typedef {import("./types/wire").Preview} Preview
+ * @typedef {import("./types/wire").Report} Report
+ * @typedef {import("./types/wire").UploadReply} UploadReply
  * @typedef {import("./types/wire").CommandReply} CommandReply
  * @typedef {{ post(path: string, body?: unknown): Promise<any>; vehicle(): string | null;
  *   position(): [number, number, number] | null; airframe(): string | null;
@@ -205,8 +206,7 @@ export class TrajectoryPanel {
       this.showPreview(up.preview);
       this.ctx.report(`uploaded ${up.name} to ${vid} (${up.duration.toFixed(1)} s): ${up.reason || "accepted"}`, "ok");
     } catch (err) {
-      if (err.detail && err.detail.report) this.showReport(err.detail.report);
-      else if (err.detail && err.detail.violations) this.showReport({ feasible: false, violations: err.detail.violations });
+      if (err instanceof ApiError && err.detail && err.detail.report) this.showReport(err.detail.report);
       this.ctx.refused("upload", err);
     }
   }

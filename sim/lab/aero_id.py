@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flight.airframe import NU_AIR, RHO_AIR, get_airframe
+from flight.airframe import DEFAULT_AIRFRAME, NU_AIR, RHO_AIR, get_airframe
 
 ALPHA_MAX_DEG = 10.0
 """Samples with a wing beyond this angle of attack are left out (attached flow only) [deg]."""
@@ -191,7 +191,7 @@ def true_lift_slope(af, speed: float, secant_to_deg: float | None = None) -> flo
     return float((cl_hi - cl_lo) / math.radians(6.0))
 
 
-def aero_id_study(airframe: str = "xwing-naca0015", seeds=(0, 1, 2), noise: bool = True,
+def aero_id_study(airframe: str = DEFAULT_AIRFRAME, seeds=(0, 1, 2), noise: bool = True,
                   controller: str = "indi", h_force: str = "airframe", **manoeuvre) -> dict:
     """Fly the yo-yo per seed (noisy and clean sensors) and identify the lift slope from each log.
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight.airframe import Airframe, get_airframe
+from flight.airframe import DEFAULT_AIRFRAME, Airframe, get_airframe
 from sim.battery import Battery
 from sim.rotor import Rotors
 
@@ -146,7 +146,7 @@ def fit_thrust_map(data: dict[str, np.ndarray], v_ref: float | None = None) -> d
     return out
 
 
-def thrust_map_study(airframe: str = "xwing-naca0015", seed: int = 0, bench_csv: str | None = None) -> dict:
+def thrust_map_study(airframe: str = DEFAULT_AIRFRAME, seed: int = 0, bench_csv: str | None = None) -> dict:
     af = get_airframe(airframe)
     tm = af.thrust_map
     truth = {"a": tm.a, "b": tm.b, "c": tm.c, "slope": tm.rpm_slope, "offset": tm.rpm_offset, "v_ref": tm.v_ref}
@@ -210,7 +210,7 @@ def thrust_map_html(res: dict) -> str:
 
 
 # ---- agility (8.2) ----------------------------------------------------------------------------------
-def agility_study(airframe: str = "xwing-naca0015", seed: int = 0, laps: float = 3.0) -> dict:
+def agility_study(airframe: str = DEFAULT_AIRFRAME, seed: int = 0, laps: float = 3.0) -> dict:
     from sim.lab.experiment import ExperimentSpec, run
 
     rows = []

@@ -45,8 +45,16 @@ def web_copy(tmp_path: Path) -> Path:
 def test_committed_wire_types_are_what_the_models_give():
     text = webtypes.render()
     assert webtypes.OUT.read_text() == text, "web/types/wire.d.ts is stale: run `python -m gcs.webtypes`"
-    # Every model, and the two they contain (Band in ConsoleLimits, LimitsModel in PlanRequest).
-    assert text.count("export interface ") == len(webtypes.RECEIVED) + len(webtypes.SENT) + 2 == 13
+    # Every model, and the models they contain (Band in ConsoleLimits, LimitsModel in PlanRequest, Report in
+    # PlanResponse, ErrorDetail in ErrorBody, ...).
+    nested = {"Band", "BusCounts", "ErrorDetail", "LimitsModel", "LoadedTrajectory", "Preview", "ReplayEvent",
+              "ReplayMode", "ReplayState", "ReplayTelemetry", "ReplayTrajectory", "Report", "ScenePose",
+              "ValidationItem", "Violation"}
+    models = len(webtypes.RECEIVED) + len(webtypes.SENT) + len(webtypes.PARTIAL)
+    assert text.count("export interface ") == models + len(nested) == 46
+    assert all(f"export interface {n} {{" in text for n in nested)
+    assert "  controlled_by: string | null;" in text  # a REST answer (VehicleSummary): every field present
+    assert "  holder?: string | null;" in text  # the error body: an extra that does not apply is left out
     assert "  position: [number, number, number];" in text  # a Vec3 is a 3-tuple
     assert '  kind: "state";' in text and '  level: "info" | "warning" | "error";' in text
     assert "  traj_time: number | null;" in text  # received: present even where Python has a default

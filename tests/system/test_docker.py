@@ -399,7 +399,8 @@ def test_dockerfile(role):
         assert 'Path(sys.prefix) / "share" / "xwing" / "web"' in server
         assert any("test -f /usr/local/share/xwing/web/index.html" in r for r in runs), path.name
         (health,) = [a for k, a in ins if k == "HEALTHCHECK"]
-        assert "http://127.0.0.1:8000/api/health" in health and '"/api/health"' in server
+        routes = (REPO / "gcs" / "api" / "server.py").read_text()
+        assert "http://127.0.0.1:8000/api/health" in health and '"/api/health"' in routes
 
 
 def test_the_build_context_holds_the_sources_and_no_secrets():

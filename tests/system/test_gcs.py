@@ -99,14 +99,15 @@ def test_bad_input_gets_4xx_and_nothing_reaches_the_vehicle(rig):
     before = c.get("/api/vehicles/x1").json()
     seq_before = before["status"]["seq"]
     r = c.post("/api/vehicles/x1/trajectory", json={"text": "waypoints:\n  - position: [0, 0]\n", "format": "yaml"})
-    assert r.status_code == 422 and "position" in json.dumps(r.json()["detail"]), r.text
+    assert r.status_code == 422 and "position" in r.json()["detail"]["message"], r.text
     r = c.post("/api/vehicles/x1/trajectory", json={"text": "x,y\n1,2\n", "format": "csv"})
     assert r.status_code == 422, r.text
     r = c.post("/api/vehicles/x1/trajectory",
                json={"builtin": "circle", "params": {"accel_g": 3.0, "radius": 2.5, "laps": 3}})
     assert r.status_code == 422
     d = r.json()["detail"]
-    assert "nothing was sent" in d["reason"] and d["violations"][0]["check"].startswith("thrust per motor"), d
+    assert d["code"] == "infeasible" and "nothing was sent" in d["message"] and d["report"]["feasible"] is False, d
+    assert d["violations"][0]["check"].startswith("thrust per motor"), d
     assert c.post("/api/vehicles/x1/trajectory", json={"builtin": "circle", "params": {"radius": -1}}) \
         .status_code == 422
     assert c.post("/api/plan", json={"builtin": "nope"}).status_code == 422
@@ -114,7 +115,8 @@ def test_bad_input_gets_4xx_and_nothing_reaches_the_vehicle(rig):
     assert c.post("/api/vehicles/x1/sim", json={"turbulence": 99}).status_code == 422
     # A command in the wrong mode: refused by the vehicle with its reason.
     r = c.post("/api/vehicles/x1/start")
-    assert r.status_code == 409 and "disarmed" in r.json()["detail"]["reason"], r.text
+    assert r.status_code == 409 and "disarmed" in r.json()["detail"]["message"], r.text
+    assert r.json()["detail"]["code"] == "refused" and r.json()["detail"]["mode"] == "disarmed", r.text
     time.sleep(0.5)
     after = c.get("/api/vehicles/x1").json()
     assert after["status"]["trajectory"] is None and after["mode"] == "disarmed"
@@ -129,18 +131,19 @@ def test_an_upload_cannot_change_the_vehicles_airframe_or_geofence(rig):
     wide = [-100.0, -100.0, -1.0, 100.0, 100.0, 50.0]
     # Another airframe, or a wider geofence: 422 naming the request's and the vehicle's.
     r = c.post("/api/vehicles/x1/trajectory", json={**CIRCLE, "airframe": "quad"})
-    assert r.status_code == 422 and "'quad'" in r.json()["detail"] and "'xwing-naca0015'" in r.json()["detail"]
+    m = r.json()["detail"]["message"]
+    assert r.status_code == 422 and "'quad'" in m and "'xwing-naca0015'" in m, m
     r = c.post("/api/vehicles/x1/trajectory", json={**far, "geofence": wide})
-    d = r.json()["detail"]
+    d = r.json()["detail"]["message"]
     assert r.status_code == 422 and str(wide) in d and str(list(DEFAULT_FENCE)) in d, d
     # No geofence in the request, or the vehicle's own named: the vehicle's applies (x = 50 m is outside it).
     for body in (far, {**far, "geofence": list(DEFAULT_FENCE), "airframe": "xwing-naca0015"}):
         r = c.post("/api/vehicles/x1/trajectory", json=body)
-        assert r.status_code == 422 and "outside the geofence" in r.json()["detail"], r.text
+        assert r.status_code == 422 and "outside the geofence" in r.json()["detail"]["message"], r.text
     # A planned trajectory with another airframe: refused the same way.
     planned = c.post("/api/plan", json=CIRCLE).json()["trajectory"]
     r = c.post("/api/vehicles/x1/trajectory", json={"trajectory": planned, "airframe": "xwing-ag25"})
-    assert r.status_code == 422 and "'xwing-ag25'" in r.json()["detail"]
+    assert r.status_code == 422 and "'xwing-ag25'" in r.json()["detail"]["message"]
     # Planned trajectories whose numbers overflow: 422, never a 500.
     huge = json.loads(json.dumps(planned))
     huge["position"]["coefficients"][0][0] = [1e308, 0.0, 1.0]
@@ -166,7 +169,9 @@ def test_one_operator_at_a_time_and_explicit_takeover(rig):
     a, b = rig.http(rig.operator, "console-a"), rig.http(rig.operator, "console-b")
     assert a.post("/api/vehicles/x1/control").status_code == 200
     r = b.post("/api/vehicles/x1/hold")
-    assert r.status_code == 409 and "console-a" in r.json()["detail"]["reason"]
+    d = r.json()["detail"]
+    assert r.status_code == 409 and d["code"] == "controlled_by_other" and d["holder"] == "console-a", d
+    assert "console-a" in d["message"] and "takeover: true" in d["message"], d
     assert b.post("/api/vehicles/x1/control", json={"takeover": False}).status_code == 409
     assert b.post("/api/vehicles/x1/control", json={"takeover": True}).json()["controlled_by"] == "console-b"
     assert a.post("/api/vehicles/x1/hold").status_code == 409
@@ -259,6 +264,7 @@ def test_parameters_sim_controls_and_log_download(rig, tmp_path):
         time.sleep(0.1)
     r = c.post("/api/vehicles/x1/arm")
     assert r.status_code == 409 and any("estimate" in f for f in r.json()["detail"]["failing"]), r.text
+    assert r.json()["detail"]["code"] == "refused"
     assert c.post("/api/vehicles/x1/sim", json={"mocap_lost": False}).json()["accepted"]
     _wait_ready(c)
     r = c.get("/api/logs/x1-flight.log")

@@ -25,9 +25,12 @@ from gcs_rig import GcsRig, socket_inodes, ws_auth, ws_refused
 
 from flight.traj import builtins
 from gcs import mission
+from gcs.api import build_app
+from gcs.api.app import ROUTERS
+from gcs.api.errors import validation_error
 from gcs.auth import Tokens
 from gcs.guards import TokenBucket, allowed_hosts, host_name
-from gcs.server import BODY_MAX, Gcs, create_app, validation_error
+from gcs.server import BODY_MAX, Gcs
 
 pytestmark = pytest.mark.sitl
 
@@ -62,7 +65,8 @@ def test_api_routes_take_the_token_from_headers_only(rig):
                          ("POST", "/api/viser/session")):
         r = anon.request(method, f"{path}?token={rig.operator}")
         assert r.status_code == 401, (path, r.text)
-        assert "Authorization: Bearer" in r.json()["detail"] and "header" in r.json()["detail"], r.text
+        d = r.json()["detail"]
+        assert d["code"] == "unauthorized" and "Authorization: Bearer" in d["message"] and "header" in d["message"], d
         assert r.headers["www-authenticate"] == "Bearer"
     assert rig.http(rig.operator).get("/api/whoami").json()["role"] == "operator"
     assert anon.get("/api/whoami", headers={"X-Xwing-Token": rig.viewer}).json()["role"] == "viewer"
@@ -214,7 +218,8 @@ def test_airframe_fields_take_registered_names_only(rig):
             body = {"airframe": bad} if path.endswith("source") else {"builtin": "hover", "airframe": bad}
             r = c.post(path, json=body)
             assert r.status_code == 422, (bad[:20], path, r.status_code, r.text[:200])
-            e = r.json()["detail"][0]
+            assert r.json()["detail"]["code"] == "invalid"
+            e = r.json()["detail"]["errors"][0]
             assert e["loc"] == ["body", "airframe"] and all(n in e["msg"] for n in mission.AIRFRAMES), e
             assert len(e["input"]) <= 200
     r = c.post("/api/plan", json={"builtin": "hover", "airframe": "quad"})
@@ -230,18 +235,19 @@ def test_a_422_echoes_only_a_short_excerpt_of_the_input(rig):
         r = c.post("/api/plan", json=body)
         dt = time.perf_counter() - t0
         assert r.status_code == 422 and len(r.content) < 3000, (loc, len(r.content))
-        for e in r.json()["detail"]:
+        assert set(r.json()["detail"]) == {"code", "message", "errors"} and len(r.json()["detail"]["message"]) <= 2000
+        for e in r.json()["detail"]["errors"]:
             assert set(e) <= {"loc", "msg", "type", "input", "ctx"} and {"loc", "msg", "type"} <= set(e), e
             assert len(json.dumps(e.get("input"))) <= 210, e
         if loc:
-            assert r.json()["detail"][0]["loc"] == loc
+            assert r.json()["detail"]["errors"][0]["loc"] == loc
         print(f"422 for a {len(json.dumps(body)) / 1e6:.1f} MB body: {len(r.content)} bytes back in {dt * 1e3:.0f} ms")
     # A planning error that quotes the input (a waypoint's name of 1 MB) is cut too.
     r = c.post("/api/plan", json={"waypoints": {"name": mb, "waypoints": [{"position": [0, 0, 1]}] * 2}})
-    assert r.status_code == 422 and len(r.json()["detail"]) <= 2000, len(r.content)
+    assert r.status_code == 422 and len(r.json()["detail"]["message"]) <= 2000, len(r.content)
 
 
-def test_the_422_handler_keeps_fastapis_shape_and_drops_what_is_not_json():
+def test_the_422_handler_keeps_pydantics_list_and_drops_what_is_not_json():
     from fastapi.exceptions import RequestValidationError
 
     exc = RequestValidationError([
@@ -251,7 +257,9 @@ def test_the_422_handler_keeps_fastapis_shape_and_drops_what_is_not_json():
         {"loc": ("body",), "msg": "short", "type": "t", "input": {"ok": 1}, "ctx": {"le": 5.0}},
     ])
     r = asyncio.run(validation_error(None, exc))
-    detail = json.loads(r.body)["detail"]
+    body = json.loads(r.body)["detail"]
+    assert body["code"] == "invalid" and body["message"] == "x: bad; query.rate: finite; body: short", body
+    detail = body["errors"]
     assert r.status_code == 422 and [e["loc"] for e in detail] == [["body", "x"], ["query", "rate"], ["body"]]
     assert len(detail[0]["input"]) == 200 and detail[0]["input"].endswith("\u2026") and "ctx" not in detail[0]
     assert detail[1]["input"] == "nan" and detail[2] == {"loc": ["body"], "msg": "short", "type": "t",
@@ -269,7 +277,8 @@ def test_body_size_limit(rig):
     t0 = time.perf_counter()
     r = op.post("/api/plan", content=big, headers={"Content-Type": "application/json"})
     dt = time.perf_counter() - t0
-    assert r.status_code == 413 and str(BODY_MAX) in r.json()["detail"], r.text
+    assert r.status_code == 413 and str(BODY_MAX) in r.json()["detail"]["message"], r.text
+    assert r.json()["detail"]["code"] == "too_large"
     print(f"3 MiB body refused (413) in {dt * 1e3:.0f} ms")
 
     def chunks():  # no Content-Length: the limit counts what arrives
@@ -277,7 +286,7 @@ def test_body_size_limit(rig):
             yield b"y" * 65536
 
     r = op.post("/api/plan", content=chunks(), headers={"Content-Type": "application/json"})
-    assert r.status_code == 413 and "more than" in r.json()["detail"], r.text
+    assert r.status_code == 413 and "more than" in r.json()["detail"]["message"], r.text
     # The operator's trajectory upload has the larger limit (here it reaches the route: no such vehicle);
     # anyone else has the default one there too.
     five = b'{"trajectory": {"pad": "' + b"z" * (5 * 2**20) + b'"}}'
@@ -300,12 +309,12 @@ def test_waypoint_count_limit(rig):
         t0 = time.perf_counter()
         r = c.post("/api/plan", json=body)
         dt = time.perf_counter() - t0
-        assert r.status_code == 422 and r.json()["detail"].startswith(what), r.text[:300]
-        assert f"at most {n}" in r.json()["detail"]
+        assert r.status_code == 422 and r.json()["detail"]["message"].startswith(what), r.text[:300]
+        assert f"at most {n}" in r.json()["detail"]["message"] and r.json()["detail"]["code"] == "invalid"
         print(f"{what}: refused in {dt * 1e3:.0f} ms")
         assert dt < 1.0
     r = c.post("/api/plan", json={"text": "x" * (mission.MAX_TEXT + 1), "format": "csv"})
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "text"]
+    assert r.status_code == 422 and r.json()["detail"]["errors"][0]["loc"] == ["body", "text"]
     timed = [{**w, "time": 2.0 * i} for i, w in enumerate(_waypoints(n))]  # no time allocation: fast
     t0 = time.perf_counter()
     r = c.post("/api/plan", json={"waypoints": {"waypoints": timed}, "limits": {"duration_max": 3600}})
@@ -331,8 +340,9 @@ def test_planning_budget_refuses_plans_that_would_take_too_long(rig):
         t0 = time.perf_counter()
         r = c.post("/api/plan", json={"builtin": builtin, "params": params})
         dt = time.perf_counter() - t0
-        assert r.status_code == 422 and f"budget is {mission.PLAN_SEGMENTS_MAX}" in r.json()["detail"], r.text
-        print(f"{builtin} {params}: refused in {dt * 1e3:.0f} ms: {r.json()['detail']}")
+        m = r.json()["detail"]["message"]
+        assert r.status_code == 422 and f"budget is {mission.PLAN_SEGMENTS_MAX}" in m, r.text
+        print(f"{builtin} {params}: refused in {dt * 1e3:.0f} ms: {r.json()['detail']['message']}")
         assert dt < 1.0
 
 
@@ -350,7 +360,8 @@ def test_a_plan_past_the_time_budget_is_stopped_and_refused(tmp_path):
         r = c.post("/api/plan", json={"waypoints": {"waypoints": _waypoints(1000)}, "limits": {"duration_max": 3600}})
         dt = time.perf_counter() - t0
         print(f"1000 zigzag waypoints with a {budget} s budget: {r.status_code} after {dt:.2f} s: {r.text[:120]}")
-        assert r.status_code == 422 and f"budget of {budget:g} s" in r.json()["detail"], r.text[:300]
+        assert r.status_code == 422 and f"budget of {budget:g} s" in r.json()["detail"]["message"], r.text[:300]
+        assert r.json()["detail"]["code"] == "over_budget"
         assert budget <= dt < budget + 1.0
         assert c.post("/api/plan", json={"builtin": "hover"}, timeout=60).status_code == 200  # a new worker
     finally:
@@ -378,7 +389,7 @@ def test_anonymous_planning_is_rate_limited(rig):
     assert codes == [422] * 5
     r = anon.post("/api/plan", json=bad)
     assert r.status_code == 429 and r.headers["retry-after"] == "1", r.text
-    assert "5 requests per second" in r.json()["detail"]
+    assert "5 requests per second" in r.json()["detail"]["message"] and r.json()["detail"]["code"] == "rate_limited"
     assert viewer.post("/api/plan", json=bad).status_code == 429  # a viewer is not exempt
     assert all(op.post("/api/plan", json=bad).status_code == 422 for _ in range(20))
     refill()
@@ -391,7 +402,8 @@ def test_anonymous_planning_is_rate_limited(rig):
     worker.start()
     time.sleep(0.3)
     r = anon.post("/api/plan", json={"builtin": "hover"})
-    assert r.status_code == 429 and "one plan at a time" in r.json()["detail"], r.text
+    assert r.status_code == 429 and "one plan at a time" in r.json()["detail"]["message"], r.text
+    assert r.json()["detail"]["code"] == "rate_limited"
     assert r.headers["retry-after"] == "1"
     assert op.post("/api/plan", json={"builtin": "hover"}).status_code == 200
     worker.join()
@@ -498,8 +510,8 @@ def test_100k_waypoint_plans_are_refused_fast_and_health_stays_responsive(rig, r
 def test_plans_run_in_worker_processes_and_the_loop_stays_responsive(rig):
     import inspect
 
-    app = create_app(Gcs(fleet=None, tokens=Tokens("o" * 16, "v" * 16)))
-    endpoints = {r.path: r.endpoint for r in app.routes if hasattr(r, "endpoint") and hasattr(r, "methods")}
+    build_app(Gcs(fleet=None, tokens=Tokens("o" * 16, "v" * 16)))  # builds
+    endpoints = {r.path: r.endpoint for router in ROUTERS for r in router.routes if hasattr(r, "methods")}
     for path in ("/api/plan", "/api/vehicles/{vid}/trajectory", "/api/vehicles/{vid}/source", "/api/airframes"):
         assert not inspect.iscoroutinefunction(endpoints[path]), path  # a def route: it waits in the thread pool
     asyncs = sorted(p for p, e in endpoints.items() if inspect.iscoroutinefunction(e) and p.startswith("/api/"))

@@ -23,6 +23,7 @@ from flight import schemas as S
 from flight.rotation import quat_from_axis_angle
 from flight.traj import builtins
 from gcs.analyze import LogError
+from gcs.api.models import ReplayData
 from gcs.recorder import Recorder
 from gcs.replay import (
     RATE_MAX,
@@ -297,6 +298,7 @@ def test_rest_replay_route(rig, log_path):
     assert r.status_code == 200, r.text
     d = r.json()
     assert d["rate"] == 50.0 and d["duration"] == FLIGHT_S
+    ReplayData.model_validate(d)  # what /openapi.json documents (the route sends replay_json unchecked)
     assert len(d["states"]) == pytest.approx(50 * FLIGHT_S + 1, abs=1)
     assert len(d["trajectories"]) == 1 and len(d["trajectories"][0]["path"]) == 400
     r = rig.http(rig.viewer).get(f"/api/logs/{name}/replay", params={"rate": 5})
@@ -305,12 +307,13 @@ def test_rest_replay_route(rig, log_path):
     for bad in ("0.5", "200.5", "nan", "inf", "-1", "fast"):
         r = anon.get(f"/api/logs/{name}/replay", params={"rate": bad})
         assert r.status_code == 422, (bad, r.text)
-        assert r.json()["detail"][0]["loc"] == ["query", "rate"], r.text
-    assert anon.get("/api/logs/nope.mcap/replay").status_code == 404
+        assert r.json()["detail"]["errors"][0]["loc"] == ["query", "rate"], r.text
+    r = anon.get("/api/logs/nope.mcap/replay")
+    assert r.status_code == 404 and r.json()["detail"]["code"] == "not_found", r.text
     # A listed process log is no flight: 404; an unreadable .mcap: 422 with the reason.
     assert "notes.log" in logs and anon.get("/api/logs/notes.log/replay").status_code == 404
     r = anon.get("/api/logs/broken.mcap/replay")
-    assert r.status_code == 422 and "broken.mcap" in r.json()["detail"], r.text
+    assert r.status_code == 422 and "broken.mcap" in r.json()["detail"]["message"], r.text
     # Path traversal: a file one folder up is never reached, however the name is spelt.
     for spelling in ("..%2Fsecret.mcap", "%2E%2E%2Fsecret.mcap", "..%5Csecret.mcap", "secret.mcap",
                      "%2Fetc%2Fpasswd"):
