@@ -204,132 +204,171 @@ OPEN = {"wait_until": "domcontentloaded", "timeout": 90_000}
 
 
 # ---- the mission -----------------------------------------------------------------------------------------
+def open_as_operator(page: Page, rig: GcsRig) -> None:
+    """The operator's token opens a live console (then leaves the address bar), the 3D view renders and is
+    paused, and the vehicle is ready to arm."""
+    page.goto(f"{rig.url}/?token={rig.operator}", **OPEN)
+    expect(page.locator("#role")).to_have_text("operator", timeout=10_000)
+    assert "token" not in page.url, page.url  # stripped from the address bar, kept in the tab
+    assert page.evaluate("sessionStorage.getItem('xwing.token')") == rig.operator
+    expect(page.locator("#readonly-note")).to_be_hidden()
+    expect(page.locator("#conn-state")).to_have_text("live", timeout=40_000)
+
+    t = time.monotonic()
+    colours, canvas_colours = wait_3d_rendered(page, "3d")
+    print(f"3D view: {colours} distinct colours, {canvas_colours} in the canvas quarter, "
+          f"after {time.monotonic() - t:.1f} s")
+    shot(page, "01-open")
+    # Without a GPU the 3D view renders in software and takes most of a core; on a shared 2-core machine
+    # that delays the real-time sim and flight processes enough to make the hover swing by 0.5-1.9 m
+    # (measured). The operator's pause is what a laptop without a GPU would use; the view comes back at
+    # the end to show the flown trail and the planned path.
+    page.uncheck("#view3d-toggle")
+    expect(page.locator("#view3d")).to_have_attribute("src", "about:blank")
+    expect(page.locator("#view3d-paused")).to_be_visible()
+
+    expect(page.locator("#readiness")).to_have_text("ready", timeout=30_000)
+    expect(page.locator("#arming-failures li")).to_have_count(0)
+
+
+def refuse_start_while_disarmed(page: Page) -> None:
+    """A start while disarmed is refused: the refusal is shown in the message area and in the event log."""
+    page.click("#btn-start")
+    expect(page.locator("#message")).to_have_class(re.compile(r"\berror\b"))
+    expect(page.locator("#message")).to_contain_text("start refused (HTTP 409)")
+    expect(page.locator("#event-log li.error").first).to_contain_text("start refused (HTTP 409)")
+    shot(page, "02-ready-refusal")
+
+
+def arm_by_holding_the_button(page: Page, rig: GcsRig) -> None:
+    """A plain click does not arm: the hold-to-confirm needs 1 s; a 1.3 s hold arms, and the airframe is locked."""
+    page.click("#btn-arm")
+    expect(page.locator("#message")).to_contain_text("hold the button for 1 s")
+    time.sleep(1.5)
+    assert rest_mode(rig) == "disarmed"
+    expect(page.locator("#st-mode")).to_have_text("disarmed")
+    page.click("#btn-arm", delay=1300)  # mouse down, 1.3 s, mouse up
+    wait_mode(page, "armed", 5)
+    assert rest_mode(rig) == "armed"
+    expect(page.locator("#btn-airframe")).to_be_disabled()  # switching airframes only when disarmed
+    shot(page, "03-armed")
+
+
+def take_off(page: Page) -> None:
+    """Take-off ends in hold."""
+    page.click("#btn-takeoff")
+    wait_mode(page, "hold", 20)
+    shot(page, "04-hold")
+
+
+def check_the_circle_plan(page: Page) -> None:
+    """A 3 g circle is infeasible with the default 20 % thrust margin (the motors' limit named, the need as by
+    hand) and feasible with 5 %."""
+    page.select_option("#builtin-select", "circle")
+    page.fill("#param-accel_g", "3")
+    page.fill("#param-radius", "2.5")
+    page.fill("#param-laps", "1")
+    page.check("#start-here")
+    expect(page.locator("#thrust-margin")).to_have_value("0.2")
+    page.click("#btn-check")
+    expect(page.locator("#plan-feasible")).to_have_text("infeasible", timeout=10_000)
+    violation = page.locator("#plan-violations li").first
+    expect(violation).to_contain_text("thrust per motor (share of max)")
+    # The need at 3 g with a 20 % margin: 1.05 of the motors' maximum (1.052 by hand), limit 1.
+    m = re.search(r"worst ([0-9.]+) at t = ([0-9.]+) s \(limit 1\)", violation.inner_text())
+    assert m and abs(float(m.group(1)) - 1.05) <= 0.015, violation.inner_text()
+    expect(page.locator("#preview-xy .scatterlayer .trace")).not_to_have_count(0)
+    shot(page, "05-infeasible")
+
+    page.fill("#thrust-margin", "0.05")
+    page.click("#btn-check")
+    expect(page.locator("#plan-feasible")).to_have_text("feasible", timeout=10_000)
+    expect(page.locator("#plan-violations")).to_have_count(0)
+    expect(page.locator("#plan-report")).to_contain_text(re.compile(r"peak acceleration\s*3\.00 g"))
+    shot(page, "06-feasible")
+
+
+def upload_and_start(page: Page) -> float:
+    """The circle is uploaded and started: tracking. Returns when, on the page's clock (UNIX ms)."""
+    page.click("#btn-upload")
+    expect(page.locator("#message")).to_contain_text("uploaded circle", timeout=10_000)
+    expect(page.locator("#st-traj")).to_have_text("circle", timeout=5_000)
+    page.click("#btn-start")
+    wait_mode(page, "tracking", 5)
+    return page.evaluate("Date.now()")
+
+
+def check_the_live_plots_keep_up(page: Page) -> None:
+    """The live plots keep up: over 2 s the drawn position-error trace gains points (10 Hz samples, redrawn at up
+    to 5 Hz: ~20 expected) and its window moves on; the buffer never holds more than 30 s."""
+    before = trace(page, "poserr-0")
+    time.sleep(2.0)
+    after = trace(page, "poserr-0")
+    new = [x for x in after["drawn"] if x > before["drawn"][-1]]
+    assert len(new) >= 12, (len(before["drawn"]), len(after["drawn"]), len(new))
+    assert after["range_end"] - before["range_end"] >= 1500, (before["range_end"], after["range_end"])
+    assert after["x"][-1] - after["x"][0] <= 30_000
+    shot(page, "07-tracking")
+
+
+def check_the_flown_circle(page: Page, rig: GcsRig, t_start: float) -> None:
+    """Back in hold after the circle: the plotted position error, energy per metre and wing lift share of the
+    flight from ``t_start`` (UNIX ms)."""
+    wait_mode(page, "hold", 30)
+    t_end = page.evaluate("Date.now()")
+    err = trace(page, "poserr-0")
+    flown = [y for x, y in zip(err["x"], err["y"], strict=True) if t_start <= x <= t_end and y is not None]
+    rms = float(np.sqrt(np.mean(np.square(flown))))
+    print(f"circle in the browser test: {len(flown)} samples over {(t_end - t_start) / 1e3:.1f} s, "
+          f"position error RMS {100 * rms:.1f} cm, max {100 * max(flown):.1f} cm")
+    # Real time on a shared 2-core machine next to a browser: looser than lockstep's 4 cm RMS.
+    assert len(flown) > 50 and rms < 0.10 and max(flown) < 0.25, (len(flown), rms, max(flown))
+    # Energy per metre once 1 m is flown: the circle is ~15 m at up to 3 kW, so a few hundred J/m.
+    epm = [y for y in trace(page, "epm-0")["y"] if y is not None]
+    assert epm and 100 < epm[-1] < 2000, epm[-5:]
+    # Wing lift share: plotted when the vehicle estimates it, a gap (never a made-up 0) when it sends null.
+    lift = trace(page, "lift-0")["y"]
+    with rig.http() as c:
+        sent = c.get("/api/vehicles/x1").json()["telemetry"]["wing_lift_share"]
+    assert lift and (all(y is None for y in lift) if sent is None else any(y is not None for y in lift))
+    shot(page, "08-after-circle")
+
+
+def land_and_release(page: Page, rig: GcsRig) -> None:
+    """Landing disarms, the flight's log is listed, control is released, and the 3D view comes back."""
+    page.click("#btn-land")
+    wait_mode(page, "disarmed", 30)
+    assert rest_mode(rig) == "disarmed"
+    expect(page.locator("#event-log li")).not_to_have_count(0)
+    # The flight's log is listed (the recorder closes it 1 s after disarm; the list refreshes every 5 s).
+    listed = page.locator("#log-list li.flight a", has_text=".mcap")
+    expect(listed).to_have_count(1, timeout=12_000)
+    assert listed.get_attribute("href").startswith("/api/logs/x1-")
+    page.click("#btn-release")
+    expect(page.locator("#message")).to_contain_text("released control of x1")
+    expect(page.locator("#st-control")).to_have_text("free", timeout=5_000)
+    page.check("#view3d-toggle")
+    wait_3d_rendered(page, "3d-after")
+    shot(page, "09-landed")
+
+
 def test_console_flies_the_mission(rig, browser):
+    """The whole mission through the page's own buttons, as an operator: open, refuse, arm, take off, plan, fly
+    the circle, land; no script error on the page."""
     context = browser.new_context(viewport=VIEWPORT)
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     try:
-        page.goto(f"{rig.url}/?token={rig.operator}", **OPEN)
-        expect(page.locator("#role")).to_have_text("operator", timeout=10_000)
-        assert "token" not in page.url, page.url  # stripped from the address bar, kept in the tab
-        assert page.evaluate("sessionStorage.getItem('xwing.token')") == rig.operator
-        expect(page.locator("#readonly-note")).to_be_hidden()
-        expect(page.locator("#conn-state")).to_have_text("live", timeout=40_000)
-
-        t = time.monotonic()
-        colours, canvas_colours = wait_3d_rendered(page, "3d")
-        print(f"3D view: {colours} distinct colours, {canvas_colours} in the canvas quarter, "
-              f"after {time.monotonic() - t:.1f} s")
-        shot(page, "01-open")
-        # Without a GPU the 3D view renders in software and takes most of a core; on a shared 2-core machine
-        # that delays the real-time sim and flight processes enough to make the hover swing by 0.5-1.9 m
-        # (measured). The operator's pause is what a laptop without a GPU would use; the view comes back at
-        # the end to show the flown trail and the planned path.
-        page.uncheck("#view3d-toggle")
-        expect(page.locator("#view3d")).to_have_attribute("src", "about:blank")
-        expect(page.locator("#view3d-paused")).to_be_visible()
-
-        expect(page.locator("#readiness")).to_have_text("ready", timeout=30_000)
-        expect(page.locator("#arming-failures li")).to_have_count(0)
-
-        # A refusal is shown in the message area and in the event log.
-        page.click("#btn-start")
-        expect(page.locator("#message")).to_have_class(re.compile(r"\berror\b"))
-        expect(page.locator("#message")).to_contain_text("start refused (HTTP 409)")
-        expect(page.locator("#event-log li.error").first).to_contain_text("start refused (HTTP 409)")
-        shot(page, "02-ready-refusal")
-
-        # A plain click does not arm: the hold-to-confirm needs 1 s.
-        page.click("#btn-arm")
-        expect(page.locator("#message")).to_contain_text("hold the button for 1 s")
-        time.sleep(1.5)
-        assert rest_mode(rig) == "disarmed"
-        expect(page.locator("#st-mode")).to_have_text("disarmed")
-        page.click("#btn-arm", delay=1300)  # mouse down, 1.3 s, mouse up
-        wait_mode(page, "armed", 5)
-        assert rest_mode(rig) == "armed"
-        expect(page.locator("#btn-airframe")).to_be_disabled()  # switching airframes only when disarmed
-        shot(page, "03-armed")
-
-        page.click("#btn-takeoff")
-        wait_mode(page, "hold", 20)
-        shot(page, "04-hold")
-
-        page.select_option("#builtin-select", "circle")
-        page.fill("#param-accel_g", "3")
-        page.fill("#param-radius", "2.5")
-        page.fill("#param-laps", "1")
-        page.check("#start-here")
-        expect(page.locator("#thrust-margin")).to_have_value("0.2")
-        page.click("#btn-check")
-        expect(page.locator("#plan-feasible")).to_have_text("infeasible", timeout=10_000)
-        violation = page.locator("#plan-violations li").first
-        expect(violation).to_contain_text("thrust per motor (share of max)")
-        # The need at 3 g with a 20 % margin: 1.05 of the motors' maximum (1.052 by hand), limit 1.
-        m = re.search(r"worst ([0-9.]+) at t = ([0-9.]+) s \(limit 1\)", violation.inner_text())
-        assert m and abs(float(m.group(1)) - 1.05) <= 0.015, violation.inner_text()
-        expect(page.locator("#preview-xy .scatterlayer .trace")).not_to_have_count(0)
-        shot(page, "05-infeasible")
-
-        page.fill("#thrust-margin", "0.05")
-        page.click("#btn-check")
-        expect(page.locator("#plan-feasible")).to_have_text("feasible", timeout=10_000)
-        expect(page.locator("#plan-violations")).to_have_count(0)
-        expect(page.locator("#plan-report")).to_contain_text(re.compile(r"peak acceleration\s*3\.00 g"))
-        shot(page, "06-feasible")
-
-        page.click("#btn-upload")
-        expect(page.locator("#message")).to_contain_text("uploaded circle", timeout=10_000)
-        expect(page.locator("#st-traj")).to_have_text("circle", timeout=5_000)
-        page.click("#btn-start")
-        wait_mode(page, "tracking", 5)
-        t_start = page.evaluate("Date.now()")
-
-        # The live plots keep up: over 2 s the drawn position-error trace gains points (10 Hz samples, redrawn
-        # at up to 5 Hz: ~20 expected) and its window moves on; the buffer never holds more than 30 s.
-        before = trace(page, "poserr-0")
-        time.sleep(2.0)
-        after = trace(page, "poserr-0")
-        new = [x for x in after["drawn"] if x > before["drawn"][-1]]
-        assert len(new) >= 12, (len(before["drawn"]), len(after["drawn"]), len(new))
-        assert after["range_end"] - before["range_end"] >= 1500, (before["range_end"], after["range_end"])
-        assert after["x"][-1] - after["x"][0] <= 30_000
-        shot(page, "07-tracking")
-
-        wait_mode(page, "hold", 30)
-        t_end = page.evaluate("Date.now()")
-        err = trace(page, "poserr-0")
-        flown = [y for x, y in zip(err["x"], err["y"], strict=True) if t_start <= x <= t_end and y is not None]
-        rms = float(np.sqrt(np.mean(np.square(flown))))
-        print(f"circle in the browser test: {len(flown)} samples over {(t_end - t_start) / 1e3:.1f} s, "
-              f"position error RMS {100 * rms:.1f} cm, max {100 * max(flown):.1f} cm")
-        # Real time on a shared 2-core machine next to a browser: looser than lockstep's 4 cm RMS.
-        assert len(flown) > 50 and rms < 0.10 and max(flown) < 0.25, (len(flown), rms, max(flown))
-        # Energy per metre once 1 m is flown: the circle is ~15 m at up to 3 kW, so a few hundred J/m.
-        epm = [y for y in trace(page, "epm-0")["y"] if y is not None]
-        assert epm and 100 < epm[-1] < 2000, epm[-5:]
-        # Wing lift share: plotted when the vehicle estimates it, a gap (never a made-up 0) when it sends null.
-        lift = trace(page, "lift-0")["y"]
-        with rig.http() as c:
-            sent = c.get("/api/vehicles/x1").json()["telemetry"]["wing_lift_share"]
-        assert lift and (all(y is None for y in lift) if sent is None else any(y is not None for y in lift))
-        shot(page, "08-after-circle")
-
-        page.click("#btn-land")
-        wait_mode(page, "disarmed", 30)
-        assert rest_mode(rig) == "disarmed"
-        expect(page.locator("#event-log li")).not_to_have_count(0)
-        # The flight's log is listed (the recorder closes it 1 s after disarm; the list refreshes every 5 s).
-        flight_log = page.locator("#log-list li.flight a", has_text=".mcap")
-        expect(flight_log).to_have_count(1, timeout=12_000)
-        assert flight_log.get_attribute("href").startswith("/api/logs/x1-")
-        page.click("#btn-release")
-        expect(page.locator("#message")).to_contain_text("released control of x1")
-        expect(page.locator("#st-control")).to_have_text("free", timeout=5_000)
-        page.check("#view3d-toggle")
-        wait_3d_rendered(page, "3d-after")
-        shot(page, "09-landed")
+        open_as_operator(page, rig)
+        refuse_start_while_disarmed(page)
+        arm_by_holding_the_button(page, rig)
+        take_off(page)
+        check_the_circle_plan(page)
+        t_start = upload_and_start(page)
+        check_the_live_plots_keep_up(page)
+        check_the_flown_circle(page, rig, t_start)
+        land_and_release(page, rig)
         assert not errors, errors
     finally:
         context.close()
@@ -456,7 +495,131 @@ def ghost(rig: GcsRig) -> dict:
     return sessions[0]
 
 
+def open_the_replay(page: Page, rig: GcsRig, name: str, log: dict) -> tuple[float, float]:
+    """A viewer opens the console and replays the log ``name``: the replay bar and flag show, the plots are the
+    replay's, the duration is the log's, the clock stands at 0 and the gcs holds this page's session.
+    Returns (when the page was opened, UNIX ms; the replay's duration, s)."""
+    opened_ms = time.time() * 1000
+    page.goto(f"{rig.url}/?token={rig.viewer}", **OPEN)  # a viewer may replay: it moves no vehicle
+    expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
+    button = page.locator(f"[data-testid=replay-btn][data-log='{name}']")
+    expect(button).to_be_enabled(timeout=10_000)
+    button.click()
+    expect(page.locator("#replay-bar")).to_be_visible()
+    expect(page.locator("#replay-flag")).to_be_visible()
+    expect(page.locator("#replay-flag")).to_contain_text("REPLAY")
+    expect(page.locator("#plots-title")).to_have_text("Replay")
+    expect(page.locator("#replay-time")).to_have_attribute("data-duration", re.compile(r"^\d"), timeout=5_000)
+    duration = float(page.get_attribute("#replay-time", "data-duration"))
+    assert duration == pytest.approx(log["duration"], abs=1e-3) and duration > 10, duration
+    wait_replay_time(page, 0.0, 1e-9)
+    assert ghost(rig)["console"].startswith("web-")
+    return opened_ms, duration
+
+
+def play_at_2x_from(page: Page, rig: GcsRig, target: float) -> tuple[list[dict], list]:
+    """Seek to ``target`` [s] (the readout jumps there), then play at 2x for 4 s: the page's readings and the
+    scene's ghost positions, every 0.2 s."""
+    seek(page, target)
+    r0 = wait_replay_time(page, target, 0.2)
+    print(f"seek to {target:.2f} s: readout {r0['t']:.3f} s")
+    page.select_option("#replay-speed", "2")
+    page.click("#btn-replay-play")
+    expect(page.locator("#replay-time")).to_have_attribute("data-playing", "true", timeout=3_000)
+    first = replay_reading(page)
+    readings, scene = [first], [ghost(rig)["scene"]["position"]]
+    while time.monotonic() - first["wall"] < 4.0:
+        time.sleep(0.2)
+        readings.append(replay_reading(page))
+        scene.append(ghost(rig)["scene"]["position"])
+    return readings, scene
+
+
+def check_the_played_stretch(readings: list[dict], scene: list, log: dict, modes: dict, duration: float) -> None:
+    """What was played at 2x: its rate on the gcs's clock and this test's, the page's lag, the distance moved by
+    the page's pose and the scene's ghost, the pose against the log, and the modes shown."""
+    first, last = readings[0], readings[-1]
+    # The gcs's clock against its own send stamps (what "2x" means), and against this test's clock: one late
+    # frame does not decide it. How late the page shows a frame is its own measure (the page's main thread
+    # is shared with the plots; on a slow host it gets frames late, never a wrong one).
+    rate_gcs = float(np.polyfit([r["sent"] for r in readings], [r["t"] for r in readings], 1)[0])
+    rate = float(np.polyfit([r["wall"] for r in readings], [r["t"] for r in readings], 1)[0])
+    lag = np.array([r["received"] - r["sent"] for r in readings])
+    pts = np.array([[r["x"], r["y"], r["z"]] for r in readings])
+    path = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    spread = float(np.max(np.linalg.norm(pts - pts[0], axis=1)))
+    scene_spread = float(np.max(np.linalg.norm(np.array(scene) - scene[0], axis=1)))
+    worst = max(float(np.linalg.norm(logged_position(log["states"], r["t"]) - [r["x"], r["y"], r["z"]]))
+                for r in readings)
+    print(f"replay at 2x: {last['t'] - first['t']:.2f} s of log in {last['wall'] - first['wall']:.2f} s, "
+          f"{len(readings)} readings, slope {rate_gcs:.3f}x on the gcs's clock ({rate:.3f}x on this test's); "
+          f"page lag behind the gcs p50 {1000 * np.median(lag):.0f} ms, max {1000 * lag.max():.0f} ms; "
+          f"the page's pose went {path:.2f} m (at most {spread:.2f} m from the start), the scene's "
+          f"ghost {scene_spread:.2f} m; page pose vs log at the page's t: worst {100 * worst:.1f} cm")
+    assert rate_gcs == pytest.approx(2.0, abs=0.05) and rate == pytest.approx(2.0, abs=0.25), (
+        [(round(r["wall"] - first["wall"], 2), r["t"], r["playing"]) for r in readings], duration)
+    assert np.median(lag) <= 0.5 and lag.max() <= 1.5, lag
+    # From just before the move, 8 s of log: the climb to 1.2 m at least (the circle, after the mission).
+    assert spread >= 0.8 and scene_spread >= 0.8, (spread, scene_spread, scene)
+    assert worst <= 0.05, worst  # and it is the logged flight, at the time the page shows
+    if "tracking" in modes:
+        assert "tracking" in {r["mode"] for r in readings}, [r["mode"] for r in readings]
+
+
+def pause_the_replay(page: Page, rig: GcsRig) -> None:
+    """Pause: the clock stops, in the page and on the gcs."""
+    page.click("#btn-replay-play")
+    expect(page.locator("#replay-time")).to_have_attribute("data-playing", "false", timeout=3_000)
+    p1, g1 = replay_reading(page), ghost(rig)
+    time.sleep(1.0)
+    p2, g2 = replay_reading(page), ghost(rig)
+    print(f"paused: readout {p1['t']:.3f} -> {p2['t']:.3f} s over 1 s")
+    assert abs(p2["t"] - p1["t"]) <= 0.05 and g2["t"] == g1["t"] and not g2["playing"]
+
+
+def check_the_replayed_plots(page: Page, log: dict, duration: float, opened_ms: float) -> float:
+    """The plots show the log, stamped with its own times (before this page was opened), not the live stream.
+    Returns the log's start (UNIX ms)."""
+    alt = trace(page, "altitude-0")
+    assert len(alt["x"]) >= 20, len(alt["x"])
+    t0_ms = log["t0"] * 1000
+    assert all(t0_ms - 1 <= x <= t0_ms + 1000 * duration + 1 for x in alt["x"]), (alt["x"][:3], t0_ms)
+    assert alt["x"][-1] < opened_ms
+    z_log = logged_position(log["states"], (alt["x"][-1] - t0_ms) / 1000)[2]
+    assert alt["y"][-1] == pytest.approx(z_log, abs=0.02), (alt["y"][-1], z_log)
+    assert trace(page, "thrust-0")["x"], "no replayed thrust"
+    shot(page, "11-replay")
+    return t0_ms
+
+
+def seek_back_while_paused(page: Page, rig: GcsRig, t0_ms: float) -> None:
+    """Seek backwards while paused: the readout, the scene and the plots' window follow."""
+    seek(page, 2.0)
+    wait_replay_time(page, 2.0, 0.2)
+    time.sleep(0.3)
+    assert ghost(rig)["t"] == pytest.approx(2.0, abs=1e-6)
+    assert max(trace(page, "altitude-0")["x"]) <= t0_ms + 2000 + 1
+
+
+def back_to_live(page: Page, rig: GcsRig) -> None:
+    """Back to live: the replay bar and flag go, the plots are live again, and the gcs ends the session."""
+    page.click("#btn-replay-live")
+    expect(page.locator("#replay-bar")).to_be_hidden()
+    expect(page.locator("#replay-flag")).to_be_hidden()
+    expect(page.locator("#plots-title")).to_have_text("Live")
+    end = time.monotonic() + 5
+    while time.monotonic() < end:
+        with rig.http() as c:
+            if not c.get("/api/replay").json():
+                break
+        time.sleep(0.1)
+    with rig.http() as c:
+        assert c.get("/api/replay").json() == []  # the session ended and its ghost left the scene
+
+
 def test_console_replays_the_flown_flight(rig, browser):
+    """The flown flight's log replayed in the page: open, seek, play at 2x, pause, the replayed plots, seek back,
+    the 3D view, back to live; no script error on the page."""
     name = flight_log(rig)
     assert name, "no flight log"
     with rig.http() as c:
@@ -471,107 +634,22 @@ def test_console_replays_the_flown_flight(rig, browser):
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     try:
-        opened_ms = time.time() * 1000
-        page.goto(f"{rig.url}/?token={rig.viewer}", **OPEN)  # a viewer may replay: it moves no vehicle
-        expect(page.locator("#role")).to_have_text("read-only (viewer token)", timeout=10_000)
-        button = page.locator(f"[data-testid=replay-btn][data-log='{name}']")
-        expect(button).to_be_enabled(timeout=10_000)
-        button.click()
-        expect(page.locator("#replay-bar")).to_be_visible()
-        expect(page.locator("#replay-flag")).to_be_visible()
-        expect(page.locator("#replay-flag")).to_contain_text("REPLAY")
-        expect(page.locator("#plots-title")).to_have_text("Replay")
-        expect(page.locator("#replay-time")).to_have_attribute("data-duration", re.compile(r"^\d"), timeout=5_000)
-        duration = float(page.get_attribute("#replay-time", "data-duration"))
-        assert duration == pytest.approx(log["duration"], abs=1e-3) and duration > 10, duration
-        wait_replay_time(page, 0.0, 1e-9)
-        assert ghost(rig)["console"].startswith("web-")
-
-        # Seek to just before the vehicle starts to move: the readout jumps there.
-        target = max(0.0, t_move - 0.5)
-        seek(page, target)
-        r0 = wait_replay_time(page, target, 0.2)
-        print(f"seek to {target:.2f} s: readout {r0['t']:.3f} s")
-        page.select_option("#replay-speed", "2")
-        page.click("#btn-replay-play")
-        expect(page.locator("#replay-time")).to_have_attribute("data-playing", "true", timeout=3_000)
-        first = replay_reading(page)
-        readings, scene = [first], [ghost(rig)["scene"]["position"]]
-        while time.monotonic() - first["wall"] < 4.0:
-            time.sleep(0.2)
-            readings.append(replay_reading(page))
-            scene.append(ghost(rig)["scene"]["position"])
-        last = readings[-1]
-        # The gcs's clock against its own send stamps (what "2x" means), and against this test's clock: one late
-        # frame does not decide it. How late the page shows a frame is its own measure (the page's main thread
-        # is shared with the plots; on a slow host it gets frames late, never a wrong one).
-        rate_gcs = float(np.polyfit([r["sent"] for r in readings], [r["t"] for r in readings], 1)[0])
-        rate = float(np.polyfit([r["wall"] for r in readings], [r["t"] for r in readings], 1)[0])
-        lag = np.array([r["received"] - r["sent"] for r in readings])
-        pts = np.array([[r["x"], r["y"], r["z"]] for r in readings])
-        path = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
-        spread = float(np.max(np.linalg.norm(pts - pts[0], axis=1)))
-        scene_spread = float(np.max(np.linalg.norm(np.array(scene) - scene[0], axis=1)))
-        worst = max(float(np.linalg.norm(logged_position(log["states"], r["t"]) - [r["x"], r["y"], r["z"]]))
-                    for r in readings)
-        print(f"replay at 2x: {last['t'] - first['t']:.2f} s of log in {last['wall'] - first['wall']:.2f} s, "
-              f"{len(readings)} readings, slope {rate_gcs:.3f}x on the gcs's clock ({rate:.3f}x on this test's); "
-              f"page lag behind the gcs p50 {1000 * np.median(lag):.0f} ms, max {1000 * lag.max():.0f} ms; "
-              f"the page's pose went {path:.2f} m (at most {spread:.2f} m from the start), the scene's "
-              f"ghost {scene_spread:.2f} m; page pose vs log at the page's t: worst {100 * worst:.1f} cm")
-        assert rate_gcs == pytest.approx(2.0, abs=0.05) and rate == pytest.approx(2.0, abs=0.25), (
-            [(round(r["wall"] - first["wall"], 2), r["t"], r["playing"]) for r in readings], duration)
-        assert np.median(lag) <= 0.5 and lag.max() <= 1.5, lag
-        # From just before the move, 8 s of log: the climb to 1.2 m at least (the circle, after the mission).
-        assert spread >= 0.8 and scene_spread >= 0.8, (spread, scene_spread, scene)
-        assert worst <= 0.05, worst  # and it is the logged flight, at the time the page shows
-        if "tracking" in modes:
-            assert "tracking" in {r["mode"] for r in readings}, [r["mode"] for r in readings]
+        opened_ms, duration = open_the_replay(page, rig, name, log)
+        # Seek to just before the vehicle starts to move, and play from there.
+        readings, scene = play_at_2x_from(page, rig, max(0.0, t_move - 0.5))
+        check_the_played_stretch(readings, scene, log, modes, duration)
         # The status strip still shows the live vehicle (on the ground), not the replayed one.
         expect(page.locator("#st-mode")).to_have_text(rest_mode(rig))
-        # Pause: the clock stops, in the page and on the gcs.
-        page.click("#btn-replay-play")
-        expect(page.locator("#replay-time")).to_have_attribute("data-playing", "false", timeout=3_000)
-        p1, g1 = replay_reading(page), ghost(rig)
-        time.sleep(1.0)
-        p2, g2 = replay_reading(page), ghost(rig)
-        print(f"paused: readout {p1['t']:.3f} -> {p2['t']:.3f} s over 1 s")
-        assert abs(p2["t"] - p1["t"]) <= 0.05 and g2["t"] == g1["t"] and not g2["playing"]
-        # The plots show the log, stamped with its own times (before this page was opened), not the live stream.
-        alt = trace(page, "altitude-0")
-        assert len(alt["x"]) >= 20, len(alt["x"])
-        t0_ms = log["t0"] * 1000
-        assert all(t0_ms - 1 <= x <= t0_ms + 1000 * duration + 1 for x in alt["x"]), (alt["x"][:3], t0_ms)
-        assert alt["x"][-1] < opened_ms
-        z_log = logged_position(log["states"], (alt["x"][-1] - t0_ms) / 1000)[2]
-        assert alt["y"][-1] == pytest.approx(z_log, abs=0.02), (alt["y"][-1], z_log)
-        assert trace(page, "thrust-0")["x"], "no replayed thrust"
-        shot(page, "11-replay")
-
-        # Seek backwards while paused: the readout, the scene and the plots' window follow.
-        seek(page, 2.0)
-        wait_replay_time(page, 2.0, 0.2)
-        time.sleep(0.3)
-        assert ghost(rig)["t"] == pytest.approx(2.0, abs=1e-6)
-        assert max(trace(page, "altitude-0")["x"]) <= t0_ms + 2000 + 1
+        pause_the_replay(page, rig)
+        t0_ms = check_the_replayed_plots(page, log, duration, opened_ms)
+        seek_back_while_paused(page, rig, t0_ms)
 
         page.check("#view3d-toggle")
         seek(page, t_move + 1.0)
         wait_3d_rendered(page, "3d-replay")
         shot(page, "12-replay-3d")
 
-        page.click("#btn-replay-live")
-        expect(page.locator("#replay-bar")).to_be_hidden()
-        expect(page.locator("#replay-flag")).to_be_hidden()
-        expect(page.locator("#plots-title")).to_have_text("Live")
-        end = time.monotonic() + 5
-        while time.monotonic() < end:
-            with rig.http() as c:
-                if not c.get("/api/replay").json():
-                    break
-            time.sleep(0.1)
-        with rig.http() as c:
-            assert c.get("/api/replay").json() == []  # the session ended and its ghost left the scene
+        back_to_live(page, rig)
         assert not errors, errors
     finally:
         context.close()
