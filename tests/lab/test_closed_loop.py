@@ -27,7 +27,7 @@ def test_3g_circle_indi_within_5_cm_and_70_percent_better_than_ndi(circle_3g, re
     assert indi.window_note.startswith("the constant-speed laps")
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", [0, *(pytest.param(s, marks=pytest.mark.slow) for s in (1, 2, 3))])
 def test_circle_with_3_m_s_mean_wind_and_turbulence_indi_within_10_cm(seed, record_property):
     # 3 m/s along +x and 0.5 m/s turbulence per axis (0.5 s correlation time); measured over seeds 0-19:
     # 3.7-4.4 cm RMS (docs/controller.md). The vehicle still pulls its 3 g, the motors at the edge half the time.

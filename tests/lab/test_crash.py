@@ -33,7 +33,7 @@ def test_a_motor_fault_is_detected_and_the_motors_cut(spec):
     assert r.extra["left_tracking"]["mode"] == "disarmed", r.extra  # the motors cut, latched
 
 
-@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("seed", [0, *(pytest.param(s, marks=pytest.mark.slow) for s in range(1, 10))])
 @pytest.mark.parametrize("spec", [
     dict(name="circle", accel_g=3.0, radius=2.5, laps=3),
     dict(name="gust", gust=5.0),
