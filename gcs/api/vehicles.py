@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse
 
 from flight import schemas as S
 from gcs.api.deps import GcsDep, VehicleDep
@@ -34,15 +35,18 @@ def vehicles(gcs: GcsDep) -> list[dict]:
 
 
 @router.get("/api/vehicles/{vid}", response_model=VehicleDetail, responses=documented(404))
-def vehicle_detail(gcs: GcsDep, v: VehicleDep) -> dict:
+def vehicle_detail(gcs: GcsDep, v: VehicleDep) -> JSONResponse:
     """One vehicle: its summary, the latest status, state and telemetry, its last 50 events, the trajectory last
     uploaded through the gcs and whether the gcs sends it its heartbeat."""
     traj = gcs.trajectories.get(v.id)
     procs = gcs.launcher.status().get(v.id) if gcs.launcher else None
-    return {**_summary(gcs, v, procs), "status": v.status, "state": v.state, "telemetry": v.telemetry,
-            "events": list(v.events)[-50:],
-            "trajectory": {k: traj[k] for k in ("name", "duration", "report", "preview")} if traj else None,
-            "heartbeat": v.heartbeat}
+    # Sent as it is, not validated again against VehicleDetail (which documents it): every part was validated
+    # when it arrived from the vehicle (flight/schemas.py) or was planned here, and re-checking status, state,
+    # telemetry and 50 events cost a console polling at 10 Hz beside 50 viewers 10 ms at p50 and 50 at p99
+    # (bench/bench_gcs.py). tests/system/test_gcs.py validates the answers against the model.
+    loaded = {k: traj[k] for k in ("name", "duration", "report", "preview")} if traj else None
+    return JSONResponse({**_summary(gcs, v, procs), "status": v.status, "state": v.state, "telemetry": v.telemetry,
+                         "events": list(v.events)[-50:], "trajectory": loaded, "heartbeat": v.heartbeat})
 
 
 @router.get("/api/vehicles/{vid}/events", response_model=list[S.Event], responses=documented(404, 422))

@@ -12,6 +12,7 @@ import pytest
 import websockets
 from gcs_rig import GcsRig, ws_auth, ws_refused
 
+from gcs.api.models import VehicleDetail
 from gcs.client import Client, GcsError
 from gcs.up import DEFAULT_FENCE
 
@@ -32,11 +33,18 @@ def rig(tmp_path_factory):
         r.close()
 
 
+def _vehicle(c: httpx.Client) -> dict:
+    """GET /api/vehicles/x1, checked against the model the OpenAPI documents (the route sends it unvalidated)."""
+    v = c.get("/api/vehicles/x1").json()
+    VehicleDetail.model_validate(v)
+    return v
+
+
 def _wait_mode(c: httpx.Client, modes, timeout: float) -> dict:
     end = time.monotonic() + timeout
     v = None
     while time.monotonic() < end:
-        v = c.get("/api/vehicles/x1").json()
+        v = _vehicle(c)
         if v["mode"] in modes:
             return v
         time.sleep(0.1)
@@ -47,7 +55,7 @@ def _wait_ready(c: httpx.Client, timeout: float = 30.0) -> dict:
     end = time.monotonic() + timeout
     v = None
     while time.monotonic() < end:
-        v = c.get("/api/vehicles/x1").json()
+        v = _vehicle(c)
         if v["mode"] == "disarmed" and not v["arming_failures"]:
             return v
         time.sleep(0.2)
