@@ -163,8 +163,8 @@ def attitude_signals(q_wxyz, q_cmd_wxyz, accel) -> tuple[float, float | None, fl
 
 @dataclass
 class CrashDetector:
-    """Attitude failure and impact detection, pure (time is an argument): the supervisor's in flight, the
-    lockstep harness's to show it never trips in a documented experiment."""
+    """Attitude failure and impact detection, pure (time is an argument): the supervisor's in flight, in the
+    lockstep experiments too, since they fly the same autopilot (sim/lab/experiment.py)."""
 
     _bad: dict = field(default_factory=dict)
     """key -> (time beyond the limit net of RECOVERY_WEIGHT x the time within it [s], last update t)."""

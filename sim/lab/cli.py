@@ -158,8 +158,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     print(f"measured over {r.window_note}: t = {r.window[0]:.2f}..{r.window[1]:.2f} s of the reference")
     left = r.extra.get("left_tracking")
     if left is not None:
-        print(f"ENDED EARLY at t = {left['t']:.2f} s of the reference, now {left['mode']}: {left['events'][-1]}"
-              if left["events"] else f"ENDED EARLY at t = {left['t']:.2f} s of the reference, now {left['mode']}")
+        why = f": {left['events'][-1]}" if left["events"] else ""
+        print(f"ENDED EARLY at t = {left['t']:.2f} s of the reference, now {left['mode']}{why}")
     rows = [
         ("RMS position error", f"{100 * r.rms_position_error:.2f} cm"),
         ("max position error", f"{100 * r.max_position_error:.2f} cm"),

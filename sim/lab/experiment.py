@@ -172,9 +172,6 @@ def fly(spec: ExperimentSpec, traj, window, note: str, wind: WindParams | None =
     aero acceleration estimate, kRPM). ExperimentError when the autopilot refuses or never gets there."""
     wall0 = time.perf_counter()
     m = _to_start(spec, traj, wind)
-    t0 = m.t
-    for g in gusts:
-        m.plant.wind.add_gust(dataclasses.replace(g, start=t0 + g.start))
     meter = _Meter(m, window, spec.name == "gust")
     faults = _Faults(spec)
     try:
@@ -184,6 +181,8 @@ def fly(spec: ExperimentSpec, traj, window, note: str, wind: WindParams | None =
         raise ExperimentError(f"{spec.name}: {err}") from None
     ap = m.ap
     t_start = ap.ref_t0  # the reference's clock: FC time, which is the plant's here
+    for g in gusts:
+        m.plant.wind.add_gust(dataclasses.replace(g, start=t_start + g.start))
     while True:
         tick = m.tick()
         tr = ap.fc_now - t_start

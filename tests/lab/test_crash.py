@@ -1,5 +1,5 @@
-"""Crash detection in lockstep: the onboard CrashDetector, fed what the flight process feeds it, trips on a
-vehicle held upside down within 0.5 s and never in the documented experiments (tests/flight/test_supervisor.py has
+"""Crash detection in lockstep: the supervisor's CrashDetector in the onboard autopilot cuts the motors of a
+vehicle held upside down within 0.5 s and never trips in the documented experiments (tests/flight/test_supervisor.py has
 its thresholds against a fake clock; tests/system/test_sitl.py has it in the running system)."""
 
 import pytest
