@@ -24,10 +24,18 @@ from flight.thrust_map import ThrustMap
 AIRFRAME_DIR = Path(__file__).with_name("airframes")
 GRAVITY = 9.81
 """Gravitational acceleration [m/s^2] (world ENU gravity is (0, 0, -GRAVITY))."""
-RHO_AIR = 1.225
-"""Sea-level air density [kg/m^3] (thesis section 5.1.3)."""
-NU_AIR = 1.4207e-5
-"""Kinematic viscosity of air [m^2/s] (thesis eq 5.1)."""
+RHO_AIR = 1.17
+"""Default air density [kg/m^3]: an indoor flight hall at about 20-25 degC and a few hundred metres of
+altitude (1.15-1.18; the thesis's estimates use ISA sea level, 1.225). The thrust map and the hover figure of
+merit hold at this density (they were measured in the lab the vehicle flies in); a plant at another density
+scales them (docs/model.md)."""
+RHO_SEA_LEVEL = 1.225
+"""ISA sea-level air density [kg/m^3] (thesis section 5.1.3)."""
+MU_AIR = 1.7404e-5
+"""Dynamic viscosity of air [Pa s]: the thesis's kinematic viscosity 1.4207e-5 m^2/s (eq 5.1) times the
+sea-level density; the kinematic viscosity at another density is MU_AIR / rho."""
+NU_AIR = MU_AIR / RHO_AIR
+"""Kinematic viscosity of air at the default density [m^2/s]."""
 
 # Betaflight Quad X: (name, sign of body x, sign of body y, spin) for motors 1..4.
 # spin +1: clockwise seen from above (the prop's reaction torque on the body is +z).
@@ -82,6 +90,10 @@ class WingParams(_Strict):
         True, description="lifting-line correction with the aspect ratio of a pair of opposite wings"
     )
     oswald: float = Field(0.85, ge=0.3, le=1.0, description="span efficiency for the finite-span correction [-]")
+    interference: bool = Field(
+        True, description=("the two wing pairs' mutual induced drag (a Trefftz-plane calculation at the"
+                           " dihedral; none at +-45 deg) in the finite-span correction"),
+    )
 
 
 class RotorParams(_Strict):
@@ -93,7 +105,16 @@ class RotorParams(_Strict):
     time_constant: float = Field(0.033, ge=0.002, le=0.5, description="first-order motor speed lag [s]")
     prop_diameter: float = Field(0.1778, ge=0.02, le=1.0, description="propeller diameter (7 in) [m]")
     figure_of_merit: float = Field(0.60, ge=0.2, le=0.9, description="hover figure of merit [-]")
-    motor_esc_efficiency: float = Field(0.78, ge=0.3, le=1.0, description="shaft over electrical power [-]")
+    motor_kv: float = Field(1100.0, ge=50.0, le=10000.0, description="motor speed constant [RPM/V]")
+    motor_resistance: float = Field(0.08, ge=0.0, le=5.0, description="motor winding resistance [ohm]")
+    motor_no_load_current: float = Field(
+        1.2, ge=0.0, le=20.0,
+        description="motor current spinning without load at 10 V, the datasheets' figure (iron and friction) [A]",
+    )
+    esc_efficiency: float = Field(0.96, ge=0.5, le=1.0, description="ESC output over input power under load [-]")
+    esc_fixed_power: float = Field(
+        0.5, ge=0.0, le=20.0, description="each ESC's switching and gate-drive loss while its motor spins [W]"
+    )
     h_force_coeff: float = Field(
         0.008, ge=0.0, le=0.1, description="rotor H-force per thrust per edgewise speed [1/(m/s)]"
     )
@@ -106,7 +127,13 @@ class RotorParams(_Strict):
 
 
 class BodyParams(_Strict):
-    drag_area: float = Field(0.012, ge=0.0, le=1.0, description="C_D * A of hub and motors [m^2]")
+    drag_area: float = Field(
+        0.012, ge=0.0, le=1.0, description="C_D * A of hub and motors for air along body x and y (the side) [m^2]"
+    )
+    axial_drag_area: float = Field(
+        0.025, ge=0.0, le=1.0,
+        description="C_D * A for air along body z: the hub's face and the batteries, met in wing-borne flight [m^2]",
+    )
 
 
 class BatteryParams(_Strict):
@@ -144,10 +171,22 @@ def available_airframes() -> list[str]:
     return sorted(p.stem for p in AIRFRAME_DIR.glob("*.toml"))
 
 
+_REPLACED = {
+    ("rotor", "motor_esc_efficiency"): ("rotor.motor_kv, rotor.motor_resistance, rotor.motor_no_load_current,"
+                                        " rotor.esc_efficiency and rotor.esc_fixed_power (a loss model whose"
+                                        " efficiency falls at light load; docs/model.md)"),
+}
+"""Fields of older airframe files and what replaced them, for a clear refusal."""
+
+
 def parse_airframe(data: dict, source: str = "airframe") -> AirframeParams:
     """Validate a dict (from TOML or JSON); raise :class:`AirframeError` naming every bad field."""
     if isinstance(data, dict) and data.get("wing") == {}:
         data = {**data, "wing": None}
+    if isinstance(data, dict):
+        for (section, key), instead in _REPLACED.items():
+            if isinstance(data.get(section), dict) and key in data[section]:
+                raise AirframeError(f"{source}: field '{section}.{key}' is no longer used: set {instead} instead")
     try:
         params = AirframeParams.model_validate(data)
     except ValidationError as err:

@@ -21,10 +21,40 @@ import math
 import numpy as np
 from numba import njit
 
-from flight.airframe import NU_AIR, RHO_AIR, Airframe
+from flight.airframe import MU_AIR, RHO_AIR, Airframe
 from sim.polars import polar_lookup
 
 TWO_PI = 2.0 * math.pi
+
+
+def pair_interference(dihedral_deg: float) -> float:
+    """Induced drag of the X's two wing pairs flown together over that of the two alone [-].
+
+    Each pair of opposite wings is a straight lifting line through the hub at +-dihedral from the horizontal
+    (seen along the flight path), elliptically loaded, both pairs at the same lift coefficient. In the
+    Trefftz plane the trailing sheet of a line on [-a, a] with circulation G0 sqrt(1 - s^2/a^2) induces the
+    complex velocity u - i v = i G0 / (2 a) (1 - z / sqrt(z^2 - a^2)) (the flat plate's flow; on the line
+    the downwash is the uniform G0 / (2 a)). The mutual drag D_12 = -rho/2 int G_2 w_n is that velocity's
+    component along the other line's lift normal, integrated along it (Gauss-Legendre in s = a sin theta,
+    smooth through the crossing). The ratio is 1 + D_12 / D_11, D_11 = pi rho G0^2 / 8: 1 at +-45 deg
+    (the normalwash of one line on a perpendicular one cancels by symmetry), 1.35 at +-20 deg, 2 as the
+    pairs merge. It multiplies the induced angle and drag of the finite-span correction (docs/aerodynamics.md).
+    """
+    if not (0.0 < dihedral_deg < 90.0):
+        raise ValueError(f"dihedral must be in (0, 90) deg (got {dihedral_deg})")
+    phi = 2.0 * math.radians(dihedral_deg)  # angle between the two lines
+    theta, weight = np.polynomial.legendre.leggauss(64)
+    theta = 0.25 * math.pi * (theta + 1.0)  # [0, pi/2]
+    weight = 0.25 * math.pi * weight
+    # Line 1 on the real axis, a = 1, G0 = 1; line 2 at angle phi, its lift normal i e^{i phi}.
+    along = complex(math.cos(phi), math.sin(phi))
+    z = np.sin(theta) * along
+    f = 0.5j * (1.0 - z / (np.sqrt(z - 1.0) * np.sqrt(z + 1.0)))  # u - i v of line 1's sheet
+    w_n = (f * (1j * along)).real  # velocity along line 2's normal
+    # Both halves of line 2 see the same normalwash (the sheet is symmetric), hence the factor 2.
+    d12 = -0.5 * 2.0 * float(np.sum(weight * np.cos(theta) * w_n * np.cos(theta)))
+    d11 = math.pi / 8.0
+    return 1.0 + d12 / d11
 
 
 def wing_aspect_ratio(airframe: Airframe) -> float:
@@ -37,7 +67,7 @@ def wing_aspect_ratio(airframe: Airframe) -> float:
 class Wings:
     """The four wings (or the quad's arms) of an airframe; :meth:`forces` is the per-step entry."""
 
-    def __init__(self, airframe: Airframe, strips: int | None = None):
+    def __init__(self, airframe: Airframe, strips: int | None = None, air_density: float = RHO_AIR):
         wp = airframe.params.wing
         if wp is None:
             raise ValueError(f"airframe '{airframe.name}' has no wings")
@@ -49,14 +79,18 @@ class Wings:
         nodes, weights = np.polynomial.legendre.leggauss(n)
         half = 0.5 * g.wing_length
         self.radii = tuple(float(g.hub_radius + half * (1.0 + x)) for x in nodes)
-        self.strip_k = tuple(float(0.5 * RHO_AIR * g.chord * half * w) for w in weights)
+        self.strip_k = tuple(float(0.5 * air_density * g.chord * half * w) for w in weights)
         """1/2 rho S_j of each strip [kg/m]."""
         self.chord = g.chord
         self.z_qc = airframe.quarter_chord_z
-        self.re_per_speed = g.chord / NU_AIR
+        self.re_per_speed = g.chord * air_density / MU_AIR
         ar = wing_aspect_ratio(airframe) if wp.finite_span else None
         self.aspect_ratio = ar
-        self.lookup = polar_lookup(wp.airfoil, ar, wp.oswald)
+        self.interference = pair_interference(g.dihedral_deg) if (wp.interference and ar is not None) else 1.0
+        """Induced-drag factor of the two pairs flown together (1: independent lifting lines)."""
+        # The interference scales the induced angle and drag k = 1 / (pi e AR): the same as a span
+        # efficiency e / interference.
+        self.lookup = polar_lookup(wp.airfoil, ar, wp.oswald / self.interference)
         # Each wing's upper (suction) side faces body -x: up when the vehicle pitches forward to fly along
         # +x. sigma = +1 when that side is the +n side; a cambered section's lift then helps in cruise.
         self.arms = tuple(

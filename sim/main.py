@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import Field
 
+from flight.airframe import RHO_AIR
 from flight.cli_common import EXIT_OK, UsageError
 from flight.process import LinkSettings, add_link_arguments, settings_from_args
 
@@ -20,6 +21,8 @@ class SimSettings(LinkSettings):
     seed: int = 0
     noise: Literal["on", "off"] = "on"
     battery_soc: float = Field(1.0, ge=0.0, le=1.0, allow_inf_nan=False)
+    air_density: float = Field(RHO_AIR, ge=0.5, le=1.5, allow_inf_nan=False)
+    """Air density of the simulated hall [kg/m^3] (the thrust map holds at RHO_AIR; docs/model.md)."""
     sync_wait: float = Field(0.010, ge=0.0, le=0.1, allow_inf_nan=False)
     """Armed, with no new motor command for a period: wait up to this long [s] for it, pausing the plant."""
 
@@ -33,6 +36,8 @@ def build_parser(command: str = "sim") -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", choices=["on", "off"], default="on")
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge 0..1")
+    p.add_argument("--air-density", type=float, default=RHO_AIR,
+                   help=f"air density of the simulated hall [kg/m^3] (default {RHO_AIR:g}; ISA sea level 1.225)")
     p.add_argument("--sync-wait", type=float, default=0.010,
                    help="armed, with no new motor command for a period: wait up to this long [s] for it, "
                         "pausing the plant (a starved host slows the simulation instead of the controller "
@@ -60,7 +65,7 @@ def simulate(s: SimSettings) -> int:
     key = signing_key(s)
     bus = open_bus(s, f"sim.{s.vehicle}")
     proc = SimProcess(af, s.vehicle, (host, port), bus, seed=s.seed, noise=s.noise == "on", signing_key=key,
-                      battery_soc=s.battery_soc, sync_wait=s.sync_wait)
+                      battery_soc=s.battery_soc, sync_wait=s.sync_wait, air_density=s.air_density)
     run_until_signalled(proc, bus, f"xwing sim: vehicle {s.vehicle} ({af.name}) FC on udp:{host}:{port}",
                         s.duration)
     return EXIT_OK

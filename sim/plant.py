@@ -48,6 +48,8 @@ class PlantConfig:
     controller directly in lockstep runs)."""
     battery_soc: float = 1.0
     """Initial state of charge [-]."""
+    air_density: float = RHO_AIR
+    """Air density [kg/m^3]: wings, body drag and rotors (the thrust map holds at RHO_AIR; docs/model.md)."""
     wind: WindParams = field(default_factory=WindParams)
     sensors: SensorParams = field(default_factory=SensorParams)
 
@@ -56,6 +58,8 @@ class PlantConfig:
             raise ValueError(f"dt must be in [1e-5, 0.02] s (got {self.dt})")
         if not (0.0 <= self.battery_soc <= 1.0):
             raise ValueError(f"battery_soc must be in [0, 1] (got {self.battery_soc})")
+        if not (math.isfinite(self.air_density) and 0.5 <= self.air_density <= 1.5):
+            raise ValueError(f"air_density must be in [0.5, 1.5] kg/m^3 (got {self.air_density})")
         if not (1.0 <= self.esc_rate <= 2000.0):
             raise ValueError(f"esc_rate must be in [1, 2000] Hz (got {self.esc_rate})")
         ratio = 1.0 / (self.dt * self.imu_rate) if self.imu_rate > 0 else 0.0
@@ -89,6 +93,15 @@ class TruthState:
     on_ground: bool
 
 
+def body_drag_coefficients(airframe: Airframe, air_density: float) -> tuple[float, float]:
+    """1/2 rho C_D A of the body [kg/m] for air across it (body x, y) and along it (body z).
+
+    The drag is -1/2 rho |v_a| (C_DA_side v_x, C_DA_side v_y, C_DA_axial v_z) in body axes: each component of
+    the airspeed meets the area facing it (hub side and motors across, hub face and batteries along z)."""
+    b = airframe.params.body
+    return 0.5 * air_density * b.drag_area, 0.5 * air_density * b.axial_drag_area
+
+
 class Plant:
     def __init__(self, airframe: Airframe, config: PlantConfig | None = None):
         self.af = airframe
@@ -103,8 +116,9 @@ class Plant:
         self._J_flat = tuple(x for row in J for x in row)
         self._Jinv_flat = tuple(x for row in self.Jinv for x in row)
         """J and its inverse row-major, for the per-step rotation (the airframe's inertia is fixed)."""
-        self.wings = Wings(airframe, cfg.strips) if (airframe.params.wing is not None and cfg.aero) else None
-        self.rotors = Rotors(airframe)
+        rho = cfg.air_density
+        self.wings = Wings(airframe, cfg.strips, rho) if (airframe.params.wing is not None and cfg.aero) else None
+        self.rotors = Rotors(airframe, rho)
         self.rotors.aero = cfg.aero
         bp = airframe.params.battery
         self.battery = Battery(bp.cells, bp.capacity_mah, bp.internal_resistance, cfg.battery_soc)
@@ -113,7 +127,8 @@ class Plant:
 
         hover_k = airframe.thrust_map.krpm_for_thrust(airframe.hover_thrust)
         self.sensors = Sensors(cfg.sensors, cfg.seed, hover_k)
-        self.half_rho_cda = 0.5 * RHO_AIR * airframe.params.body.drag_area if cfg.aero else 0.0
+        self.body_drag = body_drag_coefficients(airframe, rho) if cfg.aero else (0.0, 0.0)
+        """1/2 rho C_D A across (body x, y) and along body z [kg/m]."""
         self.g = GRAVITY if cfg.gravity else 0.0
         g = airframe.params.geometry
         self.rest_height = max(0.75 * g.chord + 0.02, 0.08) - airframe.quarter_chord_z
@@ -213,12 +228,13 @@ class Plant:
         mx += dtq[0]
         my += dtq[1]
         mz += dtq[2]
-        k = self.half_rho_cda
-        if k > 0.0:
-            k *= math.sqrt(bx * bx + by * by + bz * bz)
-            fx -= k * bx
-            fy -= k * by
-            fz -= k * bz
+        k_side, k_axial = self.body_drag
+        if k_side > 0.0 or k_axial > 0.0:
+            speed = math.sqrt(bx * bx + by * by + bz * bz)
+            k_side *= speed
+            fx -= k_side * bx
+            fy -= k_side * by
+            fz -= k_axial * speed * bz
         # Battery.
         p_elec += self.avionics_power
         self.power = p_elec

@@ -19,7 +19,16 @@ Per motor and step (plain floats):
   P_shaft = T (v_a + v_i) (not below 0) + P_profile, with P_profile = (1/FM - 1) T_s^1.5 / sqrt(2 rho A)
   (1 + 4.65 mu^2) where T_s is the static thrust at the current speed (so profile power grows as Omega^3),
   and in hover P_shaft = T^1.5 / (FM sqrt(2 rho A)) exactly;
-- reaction torque (P_shaft / Omega + I_r dOmega/dt) along the tilted thrust axis, sign by spin direction.
+- reaction torque (P_shaft / Omega + I_r dOmega/dt) along the tilted thrust axis, sign by spin direction;
+- electrical power per motor from a DC motor's losses: iron and friction P_0 = I_0 (10 V) (Omega / Omega_10)^1.5
+  (the datasheet's no-load current at 10 V, Omega_10 = Kv 10 V; hysteresis grows with the field's frequency,
+  eddy currents with its square), the current I = (Q + P_0 / Omega) / K_t (K_t = 60 / (2 pi Kv), Q the shaft
+  torque) and copper I^2 R; the ESC passes P / eta_ESC and loses a fixed switching power while the motor
+  spins. At hover this is the 0.78 the constant efficiency used to assume; at the 1 N of wing-borne cruise it
+  falls to about 0.70 (docs/model.md).
+
+Air density: the thrust map and the figure of merit hold at ``RHO_AIR`` (where they were measured); at another
+density the static thrust at a speed scales with rho / RHO_AIR and the momentum-theory terms use rho.
 """
 
 from __future__ import annotations
@@ -32,14 +41,15 @@ KRPM_TO_RAD_S = 1000.0 * 2.0 * math.pi / 60.0
 TWO_PI = 2.0 * math.pi
 
 
-def induced_velocity(thrust: float, v_axial: float, v_edge: float, area: float, guess: float = -1.0) -> float:
+def induced_velocity(thrust: float, v_axial: float, v_edge: float, area: float, guess: float = -1.0,
+                     air_density: float = RHO_AIR) -> float:
     """Glauert induced velocity [m/s] for thrust [N] with axial and edgewise inflow [m/s]; Newton steps.
 
     ``guess`` < 0 starts from the hover value. Valid outside the vortex-ring state; clamped to [0, 4 v_h].
     """
     if thrust <= 0.0:
         return 0.0
-    c = thrust / (2.0 * RHO_AIR * area)
+    c = thrust / (2.0 * air_density * area)
     vh = math.sqrt(c)
     v = vh if guess < 0.0 else guess
     for _ in range(30):
@@ -59,18 +69,28 @@ def induced_velocity(thrust: float, v_axial: float, v_edge: float, area: float, 
 class Rotors:
     """The four rotors of an airframe and their state (speeds, induced velocities, phases)."""
 
-    def __init__(self, airframe: Airframe):
+    def __init__(self, airframe: Airframe, air_density: float = RHO_AIR):
         rp = airframe.params.rotor
         self.tm = airframe.thrust_map
+        self.air_density = air_density
+        self.density_ratio = air_density / RHO_AIR
+        """Static thrust at a speed over the map's (the map holds at RHO_AIR)."""
         self.k0 = self.tm.krpm_zero_thrust
         self.tau = rp.time_constant
         self.area = airframe.rotor_area
         self.tip_radius = 0.5 * rp.prop_diameter
-        self.k_profile = (1.0 / rp.figure_of_merit - 1.0) / math.sqrt(2.0 * RHO_AIR * self.area)
-        self.inv_2rhoa = 1.0 / (2.0 * RHO_AIR * self.area)
+        self.k_profile = (1.0 / rp.figure_of_merit - 1.0) / math.sqrt(2.0 * air_density * self.area)
+        self.inv_2rhoa = 1.0 / (2.0 * air_density * self.area)
         self.c_h = rp.h_force_coeff
         self.i_r = rp.rotor_inertia
-        self.inv_eta = 1.0 / rp.motor_esc_efficiency
+        self.kt = 60.0 / (2.0 * math.pi * rp.motor_kv)
+        """Motor torque constant [N m / A] (= back-EMF per rad/s)."""
+        omega_10 = 10.0 / self.kt
+        iron = rp.motor_no_load_current * 10.0 / (omega_10 * math.sqrt(omega_10))
+        self._motor = (1.0 / self.kt, iron, rp.motor_resistance, 1.0 / rp.esc_efficiency, rp.esc_fixed_power)
+        """The loss model's constants: 1 / K_t, P_0 / Omega^1.5, R, 1 / eta_ESC, the ESC's fixed loss."""
+        self.current = [0.0, 0.0, 0.0, 0.0]
+        """Each motor's current in the last step [A]."""
         # Pitch speed V_p = J0 n D = k / inflow_k with k in kRPM (inflow_k 0: the static map only).
         j0 = rp.zero_thrust_advance_ratio
         self.inflow_k = 0.0 if j0 <= 0.0 else 1.0 / (j0 * rp.prop_diameter * 1000.0 / 60.0)
@@ -102,13 +122,17 @@ class Rotors:
         k_top = (tm.rpm_slope + tm.rpm_offset) * 1.3
         for j in range(1, 41):
             k = tm.krpm_zero_thrust + (k_top - tm.krpm_zero_thrust) * j / 40.0
-            vp, vh = k / self.inflow_k, math.sqrt(tm.thrust(k) * self.inv_2rhoa)
+            vp, vh = k / self.inflow_k, math.sqrt(self.static_thrust(k) * self.inv_2rhoa)
             if vp < 1.2 * vh:
                 j0 = airframe.params.rotor.zero_thrust_advance_ratio
                 raise ValueError(
                     f"{airframe.name}: rotor.zero_thrust_advance_ratio {j0}"
                     f" gives a pitch speed of {vp:.1f} m/s at {k:.1f} kRPM, below 1.2 x the static induced velocity"
                     f" {vh:.1f} m/s: raise it (or 0 for the static map only)")
+
+    def static_thrust(self, k: float) -> float:
+        """Thrust [N] of a healthy rotor at ``k`` [kRPM] without inflow, at this air density."""
+        return self.tm.thrust(k) * self.density_ratio
 
     def inflow_factor(self, k: float, t0: float, v_axial: float, v_induced: float) -> float:
         """Thrust over the static thrust ``t0`` [N] at speed ``k`` [kRPM] with axial inflow and induced
@@ -122,13 +146,13 @@ class Rotors:
     def steady_thrust(self, k: float, v_axial: float, v_edge: float = 0.0) -> float:
         """Thrust [N] of a healthy rotor held at ``k`` [kRPM] in steady inflow (axial, edgewise [m/s]): the
         fixed point T = T_0 f(v_i(T)), by bisection."""
-        t0 = self.tm.thrust(k)
+        t0 = self.static_thrust(k)
         if t0 <= 0.0 or self.inflow_k <= 0.0:
             return t0
         lo, hi = 0.0, 1.5 * t0
         for _ in range(80):
             mid = 0.5 * (lo + hi)
-            vi = induced_velocity(mid, v_axial, v_edge, self.area)
+            vi = induced_velocity(mid, v_axial, v_edge, self.area, air_density=self.air_density)
             if mid < t0 * self.inflow_factor(k, t0, v_axial, vi):
                 lo = mid
             else:
@@ -140,13 +164,13 @@ class Rotors:
         tm = self.tm
         if thrust <= 0.0:
             return tm.krpm_zero_thrust
-        k = tm.krpm_for_thrust(thrust)
+        k = tm.krpm_for_thrust(thrust / self.density_ratio)
         if self.inflow_k <= 0.0:
             return k
-        vi = induced_velocity(thrust, v_axial, v_edge, self.area)
+        vi = induced_velocity(thrust, v_axial, v_edge, self.area, air_density=self.air_density)
 
         def made(kk: float) -> float:  # thrust at kk with the inflow this thrust induces
-            t0 = tm.thrust(kk)
+            t0 = self.static_thrust(kk)
             return t0 * self.inflow_factor(kk, t0, v_axial, vi) if t0 > 0.0 else 0.0
 
         lo, hi = tm.krpm_zero_thrust, max(k, 1.0)
@@ -189,6 +213,9 @@ class Rotors:
                                                      self.shaft_power, self.thrust_loss, self.angle)
         inv_tip = self.inv_tip
         inflow_k = self.inflow_k
+        rho_r = self.density_ratio
+        inv_kt, iron, r_m, inv_esc, esc_fixed = self._motor
+        currents = self.current
         fx = fy = fz = mx = my = mz = 0.0
         p_total = 0.0
         two_pi = TWO_PI
@@ -199,7 +226,7 @@ class Rotors:
             krpm[i] = k
             omega = k * to_rad
             angles[i] = (angles[i] + spin * omega * dt) % two_pi
-            t_static = ((ta * k + tb) * k + tc) if k > k0 else 0.0
+            t_static = ((ta * k + tb) * k + tc) * rho_r if k > k0 else 0.0
             # Local air velocity at the rotor: v + omega x p.
             lx = vx + wy * pz - wz * py
             ly = vy + wz * px - wx * pz
@@ -244,10 +271,18 @@ class Rotors:
                 vind[i] = 0.0
                 p = k_prof * t_static * sqrt(t_static)
             powers[i] = p
-            p_total += p
             q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * to_rad / dt
+            if spinning:
+                # The motor's input: shaft torque plus the iron loss's torque P_0 / Omega through K_t (slowing
+                # down, the ESC brakes actively: no energy comes back), copper, then the ESC's losses.
+                q_m = (q if q > 0.0 else 0.0) + iron * sqrt(omega)
+                amps = q_m * inv_kt
+                currents[i] = amps
+                p_total += (q_m * omega + amps * amps * r_m) * inv_esc + esc_fixed
+            else:
+                currents[i] = 0.0
             q *= spin
             mx += py * rfz - pz * rfy + q * tx
             my += pz * rfx - px * rfz + q * ty
             mz += px * rfy - py * rfx + q * tz
-        return fx, fy, fz, mx, my, mz, p_total * self.inv_eta
+        return fx, fy, fz, mx, my, mz, p_total

@@ -12,7 +12,7 @@ import threading
 import time
 
 from flight import schemas as S
-from flight.airframe import Airframe
+from flight.airframe import RHO_AIR, Airframe
 from flight.bus import Bus
 from flight.mavlink_bridge import FC_COMPONENT_ID, FC_SYSTEM_ID, MavCodec, UdpLink
 from sim.fc_emulator import FcEmulator
@@ -38,10 +38,10 @@ roll/pitch limit cycle). A dead flight process still meets the FC's 100 ms timeo
 class SimProcess:
     def __init__(self, airframe: Airframe, vehicle: str, fc_bind: tuple[str, int], bus: Bus, seed: int = 0,
                  noise: bool = True, signing_key: bytes | None = None, start=(0.0, 0.0), battery_soc: float = 1.0,
-                 sync_wait: float = SYNC_WAIT):
+                 sync_wait: float = SYNC_WAIT, air_density: float = RHO_AIR):
         self.vehicle = vehicle
         cfg = PlantConfig(seed=seed, sensors=SensorParams() if noise else SensorParams(noise=False),
-                          battery_soc=battery_soc)
+                          battery_soc=battery_soc, air_density=air_density)
         self.plant = Plant(airframe, cfg)
         p = self.plant
         p.set_state(position=(start[0], start[1], p.rest_height))

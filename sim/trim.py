@@ -20,6 +20,7 @@ import numpy as np
 
 from flight.airframe import GRAVITY, RHO_AIR, Airframe
 from sim.aero import Wings
+from sim.plant import body_drag_coefficients
 from sim.rotor import Rotors, induced_velocity
 
 
@@ -73,12 +74,13 @@ class TrimPoint:
 class Trimmer:
     """Evaluates forces for an attitude and thrusts, and solves for equilibria."""
 
-    def __init__(self, airframe: Airframe):
+    def __init__(self, airframe: Airframe, air_density: float = RHO_AIR):
         self.af = airframe
-        self.wings = Wings(airframe) if airframe.params.wing is not None else None
-        self.rotors = Rotors(airframe)
+        self.air_density = air_density
+        self.wings = Wings(airframe, air_density=air_density) if airframe.params.wing is not None else None
+        self.rotors = Rotors(airframe, air_density)
         self.tm = airframe.thrust_map
-        self.half_rho_cda = 0.5 * RHO_AIR * airframe.params.body.drag_area
+        self.body_drag = body_drag_coefficients(airframe, air_density)
         self.weight = airframe.mass * GRAVITY
 
     @staticmethod
@@ -105,7 +107,8 @@ class Trimmer:
             k = rot.krpm_for_thrust(max(float(f), 0.0), va, ve)
             rot.krpm[i] = k
             cmds.append((k - self.tm.rpm_offset) / self.tm.rpm_slope)
-            rot.v_induced[i] = induced_velocity(max(float(f), 0.0), va, ve, self.af.rotor_area)
+            rot.v_induced[i] = induced_velocity(max(float(f), 0.0), va, ve, self.af.rotor_area,
+                                                air_density=self.air_density)
         fx, fy, fz, mx, my, mz, p_elec = rot.step(cmds, True, self.tm.v_ref, 1.0, bx, by, bz, 0.0, 0.0, 0.0)
         # Negative requested thrust is not physical: keep the residual continuous for Newton.
         for i, f in enumerate(thrusts):
@@ -118,8 +121,8 @@ class Trimmer:
             fx, fy, fz = fx + wfx, fy + wfy, fz + wfz
             mx, my, mz = mx + wmx, my + wmy, mz + wmz
             wing_world = R @ np.array([wfx, wfy, wfz])
-        k = self.half_rho_cda * speed
-        fx, fy, fz = fx - k * bx, fy - k * by, fz - k * bz
+        k_side, k_axial = self.body_drag
+        fx, fy, fz = fx - k_side * speed * bx, fy - k_side * speed * by, fz - k_axial * speed * bz
         f_world = R @ np.array([fx, fy, fz]) - np.array([0.0, 0.0, self.weight])
         p_elec += self.af.params.battery.avionics_power
         return f_world, np.array([mx, my, mz]), p_elec, wing_world, cmds
@@ -209,16 +212,19 @@ class Trimmer:
         return min(pts, key=lambda p: p.electrical_power) if pts else None
 
 
-def trim(airframe: Airframe, speed: float, heading_deg: float = 0.0) -> TrimPoint | None:
-    return Trimmer(airframe).best(speed, heading_deg)
+def trim(airframe: Airframe, speed: float, heading_deg: float = 0.0,
+         air_density: float = RHO_AIR) -> TrimPoint | None:
+    return Trimmer(airframe, air_density).best(speed, heading_deg)
 
 
-def sweep(airframe: Airframe, speeds, heading_deg: float = 0.0) -> list[TrimPoint | None]:
-    tr = Trimmer(airframe)
+def sweep(airframe: Airframe, speeds, heading_deg: float = 0.0,
+          air_density: float = RHO_AIR) -> list[TrimPoint | None]:
+    tr = Trimmer(airframe, air_density)
     return [tr.best(float(v), heading_deg) for v in speeds]
 
 
-def heading_curve(airframe: Airframe, speed: float, headings_deg) -> list[TrimPoint | None]:
+def heading_curve(airframe: Airframe, speed: float, headings_deg,
+                  air_density: float = RHO_AIR) -> list[TrimPoint | None]:
     """Minimum-power trim against the flight direction seen in the body frame."""
-    tr = Trimmer(airframe)
+    tr = Trimmer(airframe, air_density)
     return [tr.best(speed, float(h)) for h in headings_deg]

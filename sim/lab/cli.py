@@ -8,11 +8,21 @@ import json
 import math
 import sys
 
-from flight.airframe import DEFAULT_AIRFRAME, available_airframes
+from flight.airframe import DEFAULT_AIRFRAME, RHO_AIR, available_airframes
 from flight.cli_common import EXIT_NO_RESULT, EXIT_OK, UsageError, airframe_arg, floats, parse_range, table
 from flight.control.params import VARIANTS
 
 COMMANDS = ("trim", "aero", "experiment", "experiments")
+DENSITY_LIMITS = (0.5, 1.5)
+"""Air densities the plant accepts [kg/m^3] (PlantConfig)."""
+
+
+def density_arg(value: float) -> float:
+    """``--air-density``, checked against the plant's limits."""
+    lo, hi = DENSITY_LIMITS
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise UsageError(f"--air-density: {value:g} is outside the limit [{lo:g}, {hi:g}] kg/m^3")
+    return value
 
 
 # ---- xwing trim ---------------------------------------------------------------------------------
@@ -21,8 +31,14 @@ def cmd_trim(args: argparse.Namespace) -> int:
 
     speeds = parse_range(args.speed, "--speed", 0.0, 40.0)
     af = airframe_arg(args.airframe)
-    trimmer = Trimmer(af)
-    cmp = Trimmer(airframe_arg(args.compare)) if args.compare else None
+    rho = density_arg(args.air_density)
+    if args.sensitivity:
+        if args.heading_sweep or args.all or rho != RHO_AIR:
+            raise UsageError("--sensitivity: trims at the default air density, one heading, the best equilibrium"
+                             " (without --heading-sweep, --all or --air-density)")
+        return _trim_sensitivity(af, speeds, args)
+    trimmer = Trimmer(af, rho)
+    cmp = Trimmer(airframe_arg(args.compare), rho) if args.compare else None
     if args.heading_sweep:
         headings = parse_range(args.heading_sweep, "--heading-sweep", -360.0, 360.0)
         if len(speeds) != 1:
@@ -95,6 +111,72 @@ def cmd_trim(args: argparse.Namespace) -> int:
 
 
 
+def _trim_sensitivity(af, speeds: list[float], args: argparse.Namespace) -> int:
+    from sim.sensitivity import EFFECTS, Sensitivity
+
+    if not (math.isfinite(args.heading) and abs(args.heading) <= 360.0):
+        raise UsageError(f"--heading: {args.heading:g} is outside the limit [-360, 360]")
+    sens = Sensitivity(af, airframe_arg(args.compare) if args.compare else None)
+    progress = not args.json and sys.stderr.isatty()
+    points = []
+    for n, v in enumerate(speeds, start=1):
+        if progress:
+            print(f"\rtrim {n}/{len(speeds)} ({len(sens.variants)} variants each)", end="", file=sys.stderr,
+                  flush=True)
+        points.append(sens.point(v, args.heading))
+    if progress:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+
+    def watts(pt) -> float | None:
+        return pt.electrical_power if pt is not None else None
+
+    if args.json:
+        out = []
+        for bp in points:
+            entry = {"speed": bp.speed, "power": watts(bp.default),
+                     "lift_share": bp.default.lift_share if bp.default else None,
+                     "effects": {name: {"low": watts(lo), "high": watts(hi)} for name, (lo, hi) in bp.effects.items()},
+                     "all": {"low": watts(bp.together[0]), "high": watts(bp.together[1])}}
+            if bp.compare is not None:
+                entry["compare_power"] = watts(bp.compare["default"])
+                entry["saving_percent"] = {k: bp.saving(k) for k in bp.keys()}
+            out.append(entry)
+        print(json.dumps({"airframe": af.name, "compare": args.compare, "heading_deg": args.heading,
+                          "effects": [{"name": e.name, "low": e.low.label, "high": e.high.label, "why": e.why}
+                                      for e in EFFECTS], "points": out}, indent=2))
+        return EXIT_OK
+
+    def span(lo, hi) -> str:
+        a, b = watts(lo), watts(hi)
+        return "-" if a is None or b is None else f"{a:.0f}..{b:.0f}"
+
+    print(f"{af.name}: power [W] of the minimum-power trim, each effect at its low and high end (the rest at "
+          "their defaults), then all of them together")
+    headers = ["V m/s", "lift %", "P W"] + [e.name for e in EFFECTS] + ["all"]
+    if args.compare:
+        headers += [f"{args.compare} W", "saving %", "saving band %"]
+    rows = []
+    for bp in points:
+        d = bp.default
+        row = [f"{bp.speed:.1f}", f"{100 * d.lift_share:.0f}" if d else "none",
+               f"{d.electrical_power:.0f}" if d else "-"]
+        row += [span(*bp.effects[e.name]) for e in EFFECTS] + [span(*bp.together)]
+        if args.compare:
+            savings = [x for x in (bp.saving(k) for k in bp.keys()) if x is not None]
+            ref = watts(bp.compare["default"])
+            row += [f"{ref:.0f}" if ref is not None else "-",
+                    f"{bp.saving():.0f}" if bp.saving() is not None else "-",
+                    f"{min(savings):.0f}..{max(savings):.0f}" if savings else "-"]
+        rows.append(row)
+    print(table(headers, rows))
+    for e in EFFECTS:
+        print(f"{e.name}: {e.low.label} .. {e.high.label}: {e.why}")
+    if args.compare:
+        print("saving band: the smallest and largest saving over every variant, the compared airframe flying under"
+              " the same one")
+    return EXIT_OK
+
+
 # ---- xwing aero ---------------------------------------------------------------------------------
 def cmd_aero(args: argparse.Namespace) -> int:
     from sim.polars import PolarError, available_sections, section_polar
@@ -140,7 +222,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             params[k] = v
     spec_kw = {"name": args.name, "airframe": args.airframe, "controller": args.controller, "seed": args.seed,
                "noise": args.noise == "on", "wind": wind, "turbulence": args.turbulence, "params": params,
-               "yaw": args.yaw}
+               "yaw": args.yaw, "air_density": density_arg(args.air_density)}
     for key in ("accel_g", "radius", "laps", "speed", "distance", "size", "gust", "duration"):
         v = getattr(args, key)
         if v is not None:
@@ -228,7 +310,8 @@ def _trim_parser() -> argparse.ArgumentParser:
         description="Trim the simulated airframe in steady level flight at an airspeed.",
         epilog="examples:\n  xwing trim --airframe xwing-naca0015 --speed 12\n"
                "  xwing trim --airframe xwing-naca0015 --speed 0:16:1 --compare quad\n"
-               "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15")
+               "  xwing trim --airframe xwing-ag25 --speed 12 --heading-sweep 0:90:15\n"
+               "  xwing trim --airframe xwing-ag25 --speed 0:16:2 --compare quad --sensitivity")
     t.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"name or TOML path ({_airframes()})")
     t.add_argument("--speed", default="12", help="airspeed V or START:STOP:STEP [m/s], 0..40 (default 12)")
     t.add_argument("--heading", type=float, default=0.0,
@@ -237,6 +320,10 @@ def _trim_parser() -> argparse.ArgumentParser:
     t.add_argument("--compare", metavar="AIRFRAME",
                    help="add another airframe's power and the saving (e.g. quad)")
     t.add_argument("--all", action="store_true", help="show every equilibrium, not only the minimum-power one")
+    t.add_argument("--sensitivity", action="store_true",
+                   help="each uncertain effect of the plant at its low and high value (docs/efficiency.md)")
+    t.add_argument("--air-density", type=float, default=RHO_AIR,
+                   help=f"air density [kg/m^3] (default {RHO_AIR:g}, a flight hall; ISA sea level 1.225)")
     t.add_argument("--json", action="store_true", help="machine-readable output")
     t.set_defaults(func=cmd_trim)
     return t
@@ -271,6 +358,8 @@ def _experiment_parser() -> argparse.ArgumentParser:
     ex.add_argument("--controller", default="indi", choices=VARIANTS)
     ex.add_argument("--wind", metavar="WX,WY,WZ", help="mean wind, world ENU [m/s]")
     ex.add_argument("--turbulence", type=float, default=0.0, help="turbulence intensity per axis [m/s]")
+    ex.add_argument("--air-density", type=float, default=RHO_AIR,
+                    help=f"air density [kg/m^3] (default {RHO_AIR:g}; the controller does not know it)")
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--noise", choices=["on", "off"], default="on", help="sensor noise, bias and vibration")
     ex.add_argument("--accel-g", dest="accel_g", type=float, help="circle: centripetal acceleration [g]")

@@ -17,7 +17,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 
-from flight.airframe import GRAVITY, get_airframe
+from flight.airframe import GRAVITY, RHO_AIR, get_airframe
 from flight.control.params import VARIANTS, controller_params
 from flight.schemas import Mode
 from flight.supervisor import SupervisorParams
@@ -55,6 +55,8 @@ class ExperimentSpec:
     noise: bool = True
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence: float = 0.0
+    air_density: float = RHO_AIR
+    """Air density [kg/m^3] (the plant's; the controller does not know it)."""
     accel_g: float = 3.0
     radius: float = 2.5
     laps: float = 3.0
@@ -209,7 +211,8 @@ def _to_start(spec: ExperimentSpec, traj, wind: WindParams | None) -> LockstepMi
     # the thrust axis cannot follow its jump, which the crash detector takes for a crash (80 deg for 0.25 s).
     sup = SupervisorParams(crash_detection=False) if spec.name == "step" else None
     m = LockstepMission(spec.airframe, spec.controller, seed=spec.seed, noise=spec.noise, wind=wind,
-                        params=spec.params, start=ref0.position[:2], yaw_deg=yaw_deg, supervisor=sup)
+                        params=spec.params, start=ref0.position[:2], yaw_deg=yaw_deg, supervisor=sup,
+                        air_density=spec.air_density)
     try:
         m.airborne()
         here = tuple(m.ap.est.p)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from flight.airframe import DEFAULT_AIRFRAME, get_airframe
+from flight.airframe import DEFAULT_AIRFRAME, RHO_AIR, get_airframe
 from flight.autopilot import Autopilot, Reply, Tick
 from flight.control.params import controller_params
 from flight.supervisor import Mode, Supervisor, SupervisorParams
@@ -43,11 +43,11 @@ class LockstepMission:
     def __init__(self, airframe: str = DEFAULT_AIRFRAME, controller: str = "indi", seed: int = 0,
                  noise: bool = True, geofence=None, battery_soc: float = 1.0, start=(0.0, 0.0),
                  wind: WindParams | None = None, supervisor: SupervisorParams | None = None,
-                 params: dict | None = None, yaw_deg: float = 0.0):
+                 params: dict | None = None, yaw_deg: float = 0.0, air_density: float = RHO_AIR):
         """On the floor at ``start`` (x, y) [m], heading ``yaw_deg``, disarmed."""
         af = get_airframe(airframe)
         cfg = PlantConfig(seed=seed, sensors=SensorParams() if noise else SensorParams(noise=False),
-                          battery_soc=battery_soc, wind=wind or WindParams())
+                          battery_soc=battery_soc, wind=wind or WindParams(), air_density=air_density)
         self.plant = Plant(af, cfg)
         half = math.radians(yaw_deg) / 2.0
         self.plant.set_state(position=(start[0], start[1], self.plant.rest_height),

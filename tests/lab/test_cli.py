@@ -24,6 +24,28 @@ def test_trim_json_hover_and_cruise():
     assert cruise["best"]["energy_per_metre"] == pytest.approx(cruise["best"]["electrical_power"] / 12.0)
 
 
+def test_trim_sensitivity_brackets_the_default_with_every_effect():
+    """docs/efficiency.md's bands: each effect at its low and high end moves the power to either side of the
+    default (or leaves it: the +-45 deg X has no pair interference), all of them together further."""
+    r = run("trim", "--airframe", "xwing-naca0015", "--speed", "12", "--compare", "quad", "--sensitivity", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert [e["name"] for e in out["effects"]] == ["air density", "axial body drag", "pair interference",
+                                                    "motor and ESC losses"]
+    (pt,) = out["points"]
+    p = pt["power"]
+    assert pt["lift_share"] > 0.9  # the wing-borne branch
+    for name, band in pt["effects"].items():
+        assert band["low"] <= p + 0.5 and band["high"] >= p - 0.5, (name, band, p)
+    assert pt["effects"]["pair interference"]["low"] == pytest.approx(p, abs=1e-6)
+    assert pt["effects"]["axial body drag"]["high"] > p + 5.0  # 0.030 against 0.025 m^2 at 12 m/s
+    assert pt["all"]["low"] < min(b["low"] for b in pt["effects"].values()) + 0.5
+    assert pt["all"]["high"] > max(b["high"] for b in pt["effects"].values()) - 0.5
+    savings = [v for v in pt["saving_percent"].values() if v is not None]
+    assert min(savings) <= pt["saving_percent"]["default"] <= max(savings)
+    assert pt["saving_percent"]["default"] == pytest.approx(100 * (1 - p / pt["compare_power"]), abs=1e-9)
+
+
 @pytest.mark.slow
 def test_trim_table_sweep_shows_every_speed():
     r = run("trim", "--airframe", "xwing-ag25", "--speed", "0:16:4", "--compare", "quad")
@@ -68,6 +90,9 @@ def test_aero_polar_table_full_range():
         (("trim", "--speed", "0:10:0"), "step must be > 0"),
         (("trim", "--airframe", "nope"), "unknown airframe 'nope'"),
         (("trim", "--speed", "5", "--heading-sweep", "0:90:500", "--speed", "5:6:1"), "single --speed"),
+        (("trim", "--speed", "12", "--air-density", "2"), "--air-density: 2 is outside the limit [0.5, 1.5]"),
+        (("trim", "--speed", "12", "--sensitivity", "--all"), "--sensitivity: trims at the default"),
+        (("experiment", "hover", "--air-density", "nan"), "--air-density: nan is outside the limit"),
         (("aero", "--airfoil", "naca2412"), "unknown 'naca2412'"),
         (("aero", "--alpha", "-200:0:1"), "-200 is outside the limit [-180, 180]"),
         (("aero", "--re", "1e9"), "outside the limit [1e3, 1e7]"),
@@ -87,6 +112,15 @@ def test_bad_airframe_file_exits_2(tmp_path):
     r = run("trim", "--airframe", str(f))
     assert r.returncode == 2
     assert "field 'geometry.chord'" in r.stderr and "greater than or equal to 0.005" in r.stderr
+
+
+def test_an_airframe_file_with_the_old_efficiency_field_is_told_what_replaced_it(tmp_path):
+    f = tmp_path / "old.toml"
+    f.write_text('name = "old"\n[rotor]\nmotor_esc_efficiency = 0.78\n')
+    r = run("trim", "--airframe", str(f))
+    assert r.returncode == 2
+    assert "field 'rotor.motor_esc_efficiency' is no longer used" in r.stderr
+    assert "rotor.motor_no_load_current" in r.stderr
 
 
 def test_help_lists_the_commands():

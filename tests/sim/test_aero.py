@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight.airframe import RHO_AIR, derive, get_airframe, load_airframe
-from sim.aero import Wings, wing_aspect_ratio
+from flight.airframe import NU_AIR, RHO_AIR, derive, get_airframe, load_airframe
+from sim.aero import Wings, pair_interference, wing_aspect_ratio
 from sim.polars import section_polar
 
 
@@ -33,7 +33,7 @@ def test_single_strip_at_10_deg_in_12_m_s_is_the_hand_calculation():
     wings.forces(*v, 0.0, 0.0, 0.0)
     f = np.array(wings.wing_force[3])
     s = af.params.geometry.chord * af.params.geometry.wing_length
-    re = speed * af.params.geometry.chord / 1.4207e-5
+    re = speed * af.params.geometry.chord / NU_AIR
     b = wings.lookup.bin_for(re)
     re_bin = math.exp(wings.lookup.log_re_lo + b / wings.lookup.inv_log_step)
     cl, cd, _ = section_polar("naca0015", re_bin).at(10.0)
@@ -49,7 +49,7 @@ def test_single_strip_at_10_deg_in_12_m_s_is_the_hand_calculation():
     ax, ay, nx, ny, _ = wings.arms[3]
     assert float(lift_vec @ np.array([nx, ny, 0.0])) > 0.0
     # And the hand number itself: 0.5 * 1.225 * 144 * 0.1125 * 0.97 ~= 9.62 N.
-    assert np.linalg.norm(lift_vec) == pytest.approx(0.5 * 1.225 * 144 * 0.1125 * 0.97, rel=0.01)
+    assert np.linalg.norm(lift_vec) == pytest.approx(0.5 * 1.17 * 144 * 0.1125 * 0.97, rel=0.01)
 
 
 def test_spanwise_flow_is_removed():
@@ -122,7 +122,11 @@ def test_broadside_dash_is_an_air_brake_and_wing_borne_flow_lifts(naca):
     th = math.radians(80.0)
     fx, fy, fz, *_ = wings.forces(12.0 * math.cos(th), 0.0, 12.0 * math.sin(th), 0.0, 0.0, 0.0)
     world_up = -fx * math.sin(th) + fz * math.cos(th)  # world z of the body force for R_y(80 deg)
-    assert world_up > 15.0
+    assert world_up == pytest.approx(14.8, abs=0.1)  # docs/aerodynamics.md: 14.8 N at the hall's 1.17 kg/m^3
+    # Lift scales with the density (the Reynolds number barely moves the polar here).
+    dense = Wings(naca, air_density=1.225)
+    fx, fy, fz, *_ = dense.forces(12.0 * math.cos(th), 0.0, 12.0 * math.sin(th), 0.0, 0.0, 0.0)
+    assert (-fx * math.sin(th) + fz * math.cos(th)) / world_up == pytest.approx(1.225 / 1.17, rel=0.01)
 
 
 @pytest.mark.parametrize("name", ["xwing-naca0015", "xwing-ag25", "quad"])
@@ -142,3 +146,57 @@ def test_the_compiled_strip_sums_equal_the_interpreted_code_bit_for_bit(name):
         assert compiled == interpreted, state
         assert np.array_equal(per_wing, out), state
 
+
+
+def _trefftz_vortex_lattice(dihedral_deg: float, n: int = 256) -> float:
+    """Induced drag of two crossing elliptically loaded lines over the two alone, by discrete point vortices
+    in the Trefftz plane (an independent method: no complex potential, no quadrature rule)."""
+    g = math.radians(dihedral_deg)
+    edges = np.cos(np.linspace(math.pi, 0.0, n + 1))
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    circ = np.sqrt(1.0 - mids**2)
+    shed = np.concatenate([[0.0], circ]) - np.concatenate([circ, [0.0]])
+    lines = []
+    for sign in (1.0, -1.0):
+        d = np.array([math.cos(g), sign * math.sin(g)])
+        lines.append((np.outer(edges, d), np.outer(mids, d), np.array([-d[1], d[0]])))
+
+    def drag(on, by):
+        r = lines[on][1][:, None, :] - lines[by][0][None, :, :]
+        r2 = (r**2).sum(-1)
+        u = (-r[..., 1] / r2 * shed).sum(1) / (2 * math.pi)
+        v = (r[..., 0] / r2 * shed).sum(1) / (2 * math.pi)
+        w_n = u * lines[on][2][0] + v * lines[on][2][1]
+        return -(w_n * circ * np.diff(edges)).sum()
+
+    return (drag(0, 0) + drag(0, 1)) / drag(0, 0)
+
+
+def test_pair_interference_is_the_trefftz_plane_calculation():
+    # +-45 deg: the lines are perpendicular and one's normalwash on the other cancels by symmetry.
+    assert pair_interference(45.0) == pytest.approx(1.0, abs=1e-12)
+    # +-20 deg (the AG25): the review's Trefftz-plane figures, 0.766 of a planar wing's induced drag against
+    # 0.566 for two independent lifting lines.
+    assert pair_interference(20.0) == pytest.approx(0.766 / 0.566, rel=2e-3)
+    for deg in (10.0, 20.0, 30.0, 60.0):
+        assert pair_interference(deg) == pytest.approx(_trefftz_vortex_lattice(deg), rel=3e-3)
+    # Merging pairs: the induced drag of one wing carrying both pairs' lift, twice the pairs' own.
+    assert 1.7 < pair_interference(5.0) < 2.0
+    with pytest.raises(ValueError, match="dihedral"):
+        pair_interference(90.0)
+
+
+def test_interference_lowers_the_lift_slope_and_raises_the_induced_drag_of_the_ag25_only():
+    naca, ag = get_airframe("xwing-naca0015"), get_airframe("xwing-ag25")
+    assert Wings(naca).interference == pytest.approx(1.0, abs=1e-12)
+    off = derive(load_airframe("xwing-ag25").model_copy(
+        update={"wing": load_airframe("xwing-ag25").wing.model_copy(update={"interference": False})}))
+    with_it, without = Wings(ag), Wings(off)
+    assert with_it.interference == pytest.approx(1.3525, abs=1e-3)
+    # The lookup's table at alpha 6 deg (attached flow): less lift, more drag, the induced part 35 % larger.
+    i = int(round((math.radians(6.0) + math.pi) * with_it.lookup.inv_step))
+    b = with_it.lookup.bins // 2
+    cl_w, cd_w = with_it.lookup.tables[b, i, 0], with_it.lookup.tables[b, i, 2]
+    cl_o, cd_o = without.lookup.tables[b, i, 0], without.lookup.tables[b, i, 2]
+    assert cl_w < 0.95 * cl_o
+    assert cd_w > cd_o

@@ -91,17 +91,94 @@ def test_hover_trim_holds_in_the_plant(naca):
     assert max(abs(w) for w in plant.w) < 1e-9
 
 
+def _electrical(rp, shaft: float, omega: float) -> float:
+    """One motor's battery power for a shaft power at a speed, by hand: DC motor and ESC losses."""
+    kt = 60.0 / (2.0 * math.pi * rp.motor_kv)
+    omega_10 = 10.0 / kt
+    p_iron = rp.motor_no_load_current * 10.0 * (omega / omega_10) ** 1.5
+    amps = (shaft + p_iron) / omega / kt
+    return (shaft + p_iron + amps**2 * rp.motor_resistance) / rp.esc_efficiency + rp.esc_fixed_power
+
+
 def test_hover_power_is_momentum_theory_with_the_figure_of_merit(naca):
     pt = Trimmer(naca).best(0.0)
     rp = naca.params.rotor
     area = math.pi * (rp.prop_diameter / 2) ** 2
     t = pt.motor_thrust[0]
-    p_motor = t**1.5 / (rp.figure_of_merit * math.sqrt(2 * RHO_AIR * area)) / rp.motor_esc_efficiency
-    p_total = 4 * p_motor + naca.params.battery.avionics_power
-    assert pt.electrical_power == pytest.approx(p_total, rel=0.005)
-    # Reaction torque per thrust at hover is what the allocation matrix assumes.
+    shaft = t**1.5 / (rp.figure_of_merit * math.sqrt(2 * RHO_AIR * area))
     omega = naca.thrust_map.krpm_for_thrust(t) * 1000 * 2 * math.pi / 60
-    assert (p_motor * rp.motor_esc_efficiency / omega) / t == pytest.approx(naca.drag_torque_ratio, rel=1e-6)
+    p_total = 4 * _electrical(rp, shaft, omega) + naca.params.battery.avionics_power
+    assert pt.electrical_power == pytest.approx(p_total, rel=0.005)
+    # The loss model's defaults keep the hover efficiency where the constant 0.78 had it.
+    assert 4 * shaft / (pt.electrical_power - naca.params.battery.avionics_power) == pytest.approx(0.78, abs=0.01)
+    # Reaction torque per thrust at hover is what the allocation matrix assumes.
+    assert (shaft / omega) / t == pytest.approx(naca.drag_torque_ratio, rel=1e-6)
+
+
+def test_motor_and_esc_efficiency_fall_at_light_load(naca):
+    """At light load the no-load and ESC losses weigh more (docs/model.md): 1 N static (4 % of the motor's 24 N)
+    gives 0.47 against 0.78 at hover; in wing-borne cruise at 12 m/s the props make about 1.3 N each but their
+    shaft power is 4x the static one (the inflow), and the efficiency is 0.69. The plant's figure is the hand one."""
+    rp = naca.params.rotor
+    effs = {}
+    for thrust in (1.0, 6.1):
+        plant = Plant(naca, PlantConfig(ground=False, gravity=False, aero=False, sensors=QUIET))
+        k = naca.thrust_map.krpm_for_thrust(thrust)
+        plant.spin_up(k)
+        plant.battery.voltage = rp.v_ref
+        u = naca.thrust_map.command_for_krpm(k, rp.v_ref)
+        plant.step((u, u, u, u))
+        omega = plant.rotors.krpm[0] * 1000 * 2 * math.pi / 60
+        shaft = sum(plant.rotors.shaft_power)
+        elec = plant.power - naca.params.battery.avionics_power
+        assert elec == pytest.approx(4 * _electrical(rp, shaft / 4, omega), rel=1e-6)
+        effs[thrust] = shaft / elec
+    assert effs[1.0] == pytest.approx(0.47, abs=0.02)
+    assert effs[6.1] == pytest.approx(0.78, abs=0.01)
+    tr = Trimmer(naca)
+    cruise = tr.best(12.0)
+    assert cruise.lift_share > 0.9
+    tr.loads(12.0, 0.0, math.radians(cruise.pitch_deg), math.radians(cruise.roll_deg), cruise.motor_thrust)
+    shaft = sum(tr.rotors.shaft_power)
+    assert shaft / (cruise.electrical_power - naca.params.battery.avionics_power) == pytest.approx(0.69, abs=0.02)
+
+
+def test_body_drag_depends_on_the_direction_and_the_density(naca):
+    """Air along body z meets the hub's face and the batteries (0.025 m^2), across it the hub's side (0.012)."""
+    forces = {}
+    for rho in (1.17, 1.225):
+        for axis in range(3):
+            plant = Plant(naca, PlantConfig(ground=False, gravity=False, sensors=QUIET, air_density=rho))
+            plant.wings = None  # the body's drag alone
+            v = [0.0, 0.0, 0.0]
+            v[axis] = 10.0
+            plant.set_state(velocity=v)
+            plant.step((0.0, 0.0, 0.0, 0.0), armed=False)
+            forces[rho, axis] = plant.a[axis] * plant.mass
+    for rho in (1.17, 1.225):
+        assert forces[rho, 0] == pytest.approx(-0.5 * rho * 0.012 * 100.0, rel=1e-9)
+        assert forces[rho, 1] == pytest.approx(-0.5 * rho * 0.012 * 100.0, rel=1e-9)
+        assert forces[rho, 2] == pytest.approx(-0.5 * rho * 0.025 * 100.0, rel=1e-9)
+    with pytest.raises(ValueError, match="air_density"):
+        PlantConfig(air_density=float("nan"))
+
+
+def test_the_thrust_map_holds_at_its_density_and_scales_with_it(naca):
+    """Static thrust at a speed is the map's at RHO_AIR and rho / RHO_AIR of it elsewhere; hover shaft power at
+    a thrust goes as 1 / sqrt(rho) (momentum theory)."""
+    k = naca.thrust_map.krpm_for_thrust(6.0)
+    thrust, shaft = {}, {}
+    for rho in (RHO_AIR, 1.10):
+        plant = Plant(naca, PlantConfig(ground=False, gravity=False, aero=False, sensors=QUIET, air_density=rho))
+        plant.spin_up(k)
+        plant.battery.voltage = naca.params.rotor.v_ref
+        u = naca.thrust_map.command_for_krpm(k, naca.params.rotor.v_ref)
+        plant.step((u, u, u, u))
+        thrust[rho], shaft[rho] = plant.rotors.thrust[0], plant.rotors.shaft_power[0]
+    assert thrust[RHO_AIR] == pytest.approx(6.0, rel=1e-6)
+    assert thrust[1.10] == pytest.approx(6.0 * 1.10 / RHO_AIR, rel=1e-6)
+    # Same speed, less thrust: P ~ T^1.5 / sqrt(rho) ~ rho^1.5 / rho^0.5 = rho.
+    assert shaft[1.10] / shaft[RHO_AIR] == pytest.approx(1.10 / RHO_AIR, rel=1e-6)
 
 
 def test_motor_speed_is_a_first_order_lag(naca):

@@ -1,0 +1,134 @@
+"""How far the trim's power figures move with what the plant cannot know exactly (``xwing trim --sensitivity``).
+
+Each uncertain effect of docs/model.md has a low and a high value that bracket what the sources support;
+every point is trimmed with one effect at a time moved to each end (the rest at their defaults), and with all
+of them at their optimistic and at their pessimistic ends together. An effect applies to every airframe it
+concerns: the quad the X-wing is compared with flies in the same air, on the same motors, with the same hub.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from flight.airframe import RHO_AIR, Airframe, derive
+from sim.trim import Trimmer, TrimPoint
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One setting of an effect: an air density and airframe overrides ({section: {field: value}})."""
+
+    label: str
+    air_density: float = RHO_AIR
+    overrides: dict = field(default_factory=dict)
+
+    def airframe(self, base: Airframe) -> Airframe:
+        p = base.params
+        update = {}
+        for section, values in self.overrides.items():
+            part = getattr(p, section)
+            if part is None:  # e.g. wing settings on an airframe without wings
+                continue
+            update[section] = part.model_copy(update=values)
+        return derive(p.model_copy(update=update)) if update else base
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    low: Variant
+    """The end that costs less power (optimistic)."""
+    high: Variant
+    """The end that costs more (pessimistic)."""
+    why: str
+
+
+EFFECTS = (
+    Effect("air density",
+           Variant("1.225 kg/m^3", air_density=1.225), Variant("1.15 kg/m^3", air_density=1.15),
+           "ISA sea level against a warm hall at altitude (default 1.17)"),
+    Effect("axial body drag",
+           Variant("0.020 m^2", overrides={"body": {"axial_drag_area": 0.020}}),
+           Variant("0.030 m^2", overrides={"body": {"axial_drag_area": 0.030}}),
+           "C_D A of the hub's face and the batteries along body z (default 0.025)"),
+    Effect("pair interference",
+           Variant("independent", overrides={"wing": {"interference": False}}),
+           Variant("Trefftz", overrides={"wing": {"interference": True}}),
+           "the wing pairs' mutual induced drag: none (the old model) or the Trefftz-plane factor (default)"),
+    Effect("motor and ESC losses",
+           Variant("low", overrides={"rotor": {"motor_no_load_current": 0.8, "motor_resistance": 0.06,
+                                               "esc_efficiency": 0.97, "esc_fixed_power": 0.3}}),
+           Variant("high", overrides={"rotor": {"motor_no_load_current": 1.6, "motor_resistance": 0.10,
+                                                "esc_efficiency": 0.94, "esc_fixed_power": 0.8}}),
+           "no-load current 0.8-1.6 A at 10 V, winding 60-100 mOhm, ESC 97-94 % and 0.3-0.8 W (default 1.2 A, "
+           "80 mOhm, 96 %, 0.5 W)"),
+)
+
+
+def _together(end: str) -> Variant:
+    """Every effect at one end at once."""
+    rho, overrides = RHO_AIR, {}
+    for e in EFFECTS:
+        v = getattr(e, end)
+        if v.air_density != RHO_AIR:
+            rho = v.air_density
+        for section, values in v.overrides.items():
+            overrides.setdefault(section, {}).update(values)
+    return Variant("all " + ("optimistic" if end == "low" else "pessimistic"), rho, overrides)
+
+
+ALL_LOW, ALL_HIGH = _together("low"), _together("high")
+DEFAULT = Variant("default")
+
+
+@dataclass(frozen=True)
+class BandPoint:
+    """The minimum-power trim at one speed under the defaults and under each variant (None: no trim)."""
+
+    speed: float
+    default: TrimPoint | None
+    effects: dict[str, tuple[TrimPoint | None, TrimPoint | None]]
+    """Effect name -> (low end, high end)."""
+    together: tuple[TrimPoint | None, TrimPoint | None]
+    """(all optimistic, all pessimistic)."""
+    compare: dict[str, TrimPoint | None] | None = None
+    """The compared airframe under the same variants: 'default', '<effect>/low', ..., 'all/low', 'all/high'."""
+
+    def saving(self, key: str = "default") -> float | None:
+        """Power saving against the compared airframe under the same variant [%]."""
+        own = self._own(key)
+        ref = self.compare.get(key) if self.compare else None
+        if own is None or ref is None:
+            return None
+        return 100.0 * (1.0 - own.electrical_power / ref.electrical_power)
+
+    def _own(self, key: str) -> TrimPoint | None:
+        if key == "default":
+            return self.default
+        name, end = key.split("/")
+        pair = self.together if name == "all" else self.effects[name]
+        return pair[0 if end == "low" else 1]
+
+    def keys(self) -> list[str]:
+        return ["default"] + [f"{e.name}/{end}" for e in EFFECTS for end in ("low", "high")] + ["all/low", "all/high"]
+
+
+class Sensitivity:
+    """Trimmers for an airframe (and optionally a compared one) under every variant, built once."""
+
+    def __init__(self, airframe: Airframe, compare: Airframe | None = None):
+        self.variants = {"default": DEFAULT, "all/low": ALL_LOW, "all/high": ALL_HIGH}
+        for e in EFFECTS:
+            self.variants[f"{e.name}/low"] = e.low
+            self.variants[f"{e.name}/high"] = e.high
+        self.trimmers = {k: Trimmer(v.airframe(airframe), v.air_density) for k, v in self.variants.items()}
+        self.compare = ({k: Trimmer(v.airframe(compare), v.air_density) for k, v in self.variants.items()}
+                        if compare is not None else None)
+
+    def point(self, speed: float, heading_deg: float = 0.0) -> BandPoint:
+        best = {k: tr.best(speed, heading_deg) for k, tr in self.trimmers.items()}
+        ref = {k: tr.best(speed, 0.0) for k, tr in self.compare.items()} if self.compare else None
+        return BandPoint(
+            speed=speed, default=best["default"],
+            effects={e.name: (best[f"{e.name}/low"], best[f"{e.name}/high"]) for e in EFFECTS},
+            together=(best["all/low"], best["all/high"]), compare=ref)
