@@ -1,13 +1,16 @@
 """How far the trim's power figures move with what the plant cannot know exactly (``xwing trim --sensitivity``).
 
 Each uncertain effect of docs/model.md has a low and a high value that bracket what the sources support;
-every point is trimmed with one effect at a time moved to each end (the rest at their defaults), and with all
-of them at their optimistic and at their pessimistic ends together. An effect applies to every airframe it
-concerns: the quad the X-wing is compared with flies in the same air, on the same motors, with the same hub.
+every point is trimmed with one effect at a time moved to each end (the rest at their defaults), and at every
+corner of the box (each effect at one of its ends: 16 combinations), whose cheapest and dearest trims make
+the envelope. Which end costs more can change with speed (denser air lifts more but drags more). An effect
+applies to every airframe it concerns: the quad the X-wing is compared with flies in the same air, on the
+same motors, with the same hub.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 from flight.airframe import RHO_AIR, Airframe, derive
@@ -37,9 +40,7 @@ class Variant:
 class Effect:
     name: str
     low: Variant
-    """The end that costs less power (optimistic)."""
     high: Variant
-    """The end that costs more (pessimistic)."""
     why: str
 
 
@@ -65,19 +66,21 @@ EFFECTS = (
 )
 
 
-def _together(end: str) -> Variant:
-    """Every effect at one end at once."""
+def _corner(ends: tuple[str, ...]) -> Variant:
+    """Every effect at the end named for it ("low" or "high") at once."""
     rho, overrides = RHO_AIR, {}
-    for e in EFFECTS:
+    for e, end in zip(EFFECTS, ends, strict=True):
         v = getattr(e, end)
         if v.air_density != RHO_AIR:
             rho = v.air_density
         for section, values in v.overrides.items():
             overrides.setdefault(section, {}).update(values)
-    return Variant("all " + ("optimistic" if end == "low" else "pessimistic"), rho, overrides)
+    return Variant(" ".join(ends), rho, overrides)
 
 
-ALL_LOW, ALL_HIGH = _together("low"), _together("high")
+CORNERS = {"all/" + "".join(end[0] for end in ends): _corner(ends)
+           for ends in itertools.product(("low", "high"), repeat=len(EFFECTS))}
+"""Key 'all/lhlh' (the ends in EFFECTS order) -> the variant."""
 DEFAULT = Variant("default")
 
 
@@ -89,10 +92,18 @@ class BandPoint:
     default: TrimPoint | None
     effects: dict[str, tuple[TrimPoint | None, TrimPoint | None]]
     """Effect name -> (low end, high end)."""
-    together: tuple[TrimPoint | None, TrimPoint | None]
-    """(all optimistic, all pessimistic)."""
+    corners: dict[str, TrimPoint | None]
+    """CORNERS key -> trim."""
     compare: dict[str, TrimPoint | None] | None = None
-    """The compared airframe under the same variants: 'default', '<effect>/low', ..., 'all/low', 'all/high'."""
+    """The compared airframe under the same variants: 'default', '<effect>/low', ..., and the CORNERS keys."""
+
+    @property
+    def together(self) -> tuple[TrimPoint | None, TrimPoint | None]:
+        """The cheapest and the dearest corner's trim (None when some corner has no trim)."""
+        pts = list(self.corners.values())
+        if any(p is None for p in pts):
+            return None, None
+        return (min(pts, key=lambda p: p.electrical_power), max(pts, key=lambda p: p.electrical_power))
 
     def saving(self, key: str = "default") -> float | None:
         """Power saving against the compared airframe under the same variant [%]."""
@@ -105,19 +116,20 @@ class BandPoint:
     def _own(self, key: str) -> TrimPoint | None:
         if key == "default":
             return self.default
+        if key in self.corners:
+            return self.corners[key]
         name, end = key.split("/")
-        pair = self.together if name == "all" else self.effects[name]
-        return pair[0 if end == "low" else 1]
+        return self.effects[name][0 if end == "low" else 1]
 
     def keys(self) -> list[str]:
-        return ["default"] + [f"{e.name}/{end}" for e in EFFECTS for end in ("low", "high")] + ["all/low", "all/high"]
+        return ["default"] + [f"{e.name}/{end}" for e in EFFECTS for end in ("low", "high")] + list(CORNERS)
 
 
 class Sensitivity:
     """Trimmers for an airframe (and optionally a compared one) under every variant, built once."""
 
     def __init__(self, airframe: Airframe, compare: Airframe | None = None):
-        self.variants = {"default": DEFAULT, "all/low": ALL_LOW, "all/high": ALL_HIGH}
+        self.variants = {"default": DEFAULT, **CORNERS}
         for e in EFFECTS:
             self.variants[f"{e.name}/low"] = e.low
             self.variants[f"{e.name}/high"] = e.high
@@ -131,4 +143,4 @@ class Sensitivity:
         return BandPoint(
             speed=speed, default=best["default"],
             effects={e.name: (best[f"{e.name}/low"], best[f"{e.name}/high"]) for e in EFFECTS},
-            together=(best["all/low"], best["all/high"]), compare=ref)
+            corners={k: best[k] for k in CORNERS}, compare=ref)

@@ -136,7 +136,8 @@ def _trim_sensitivity(af, speeds: list[float], args: argparse.Namespace) -> int:
             entry = {"speed": bp.speed, "power": watts(bp.default),
                      "lift_share": bp.default.lift_share if bp.default else None,
                      "effects": {name: {"low": watts(lo), "high": watts(hi)} for name, (lo, hi) in bp.effects.items()},
-                     "all": {"low": watts(bp.together[0]), "high": watts(bp.together[1])}}
+                     "all": {"low": watts(bp.together[0]), "high": watts(bp.together[1])},
+                     "corners": {k: watts(v) for k, v in bp.corners.items()}}
             if bp.compare is not None:
                 entry["compare_power"] = watts(bp.compare["default"])
                 entry["saving_percent"] = {k: bp.saving(k) for k in bp.keys()}
@@ -148,10 +149,11 @@ def _trim_sensitivity(af, speeds: list[float], args: argparse.Namespace) -> int:
 
     def span(lo, hi) -> str:
         a, b = watts(lo), watts(hi)
-        return "-" if a is None or b is None else f"{a:.0f}..{b:.0f}"
+        return "-" if a is None or b is None else f"{min(a, b):.0f}..{max(a, b):.0f}"
 
-    print(f"{af.name}: power [W] of the minimum-power trim, each effect at its low and high end (the rest at "
-          "their defaults), then all of them together")
+    print(f"{af.name}: power [W] of the minimum-power trim; each effect's column: the two trims with it at its low"
+          " and its high end (the rest at the defaults), the smaller first; 'all': the cheapest and the dearest of"
+          f" the {2 ** len(EFFECTS)} corners (every effect at one end)")
     headers = ["V m/s", "lift %", "P W"] + [e.name for e in EFFECTS] + ["all"]
     if args.compare:
         headers += [f"{args.compare} W", "saving %", "saving band %"]
