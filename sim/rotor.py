@@ -24,8 +24,9 @@ Per motor and step (plain floats):
   (the datasheet's no-load current at 10 V, Omega_10 = Kv 10 V; hysteresis grows with the field's frequency,
   eddy currents with its square), the current I = (Q + P_0 / Omega) / K_t (K_t = 60 / (2 pi Kv), Q the shaft
   torque) and copper I^2 R; the ESC passes P / eta_ESC and loses a fixed switching power while the motor
-  spins. At hover this is the 0.78 the constant efficiency used to assume; at the 1 N of wing-borne cruise it
-  falls to about 0.70 (docs/model.md).
+  spins. The spin-up energy is taken back in braking (regenerative ESCs), so it is not counted. At hover
+  this is the 0.78 the constant efficiency used to assume; in the 12 m/s wing-borne cruise (1.25 N a prop)
+  0.69 (docs/model.md).
 
 Air density: the thrust map and the figure of merit hold at ``RHO_AIR`` (where they were measured); at another
 density the static thrust at a speed scales with rho / RHO_AIR and the momentum-theory terms use rho.
@@ -273,9 +274,10 @@ class Rotors:
             powers[i] = p
             q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * to_rad / dt
             if spinning:
-                # The motor's input: shaft torque plus the iron loss's torque P_0 / Omega through K_t (slowing
-                # down, the ESC brakes actively: no energy comes back), copper, then the ESC's losses.
-                q_m = (q if q > 0.0 else 0.0) + iron * sqrt(omega)
+                # The motor's input: the shaft torque plus the iron loss's torque P_0 / Omega through K_t,
+                # copper, then the ESC's losses. The spin-up torque is left out: braking, complementary-PWM
+                # ESCs return the rotor's energy (docs/model.md says what that leaves out).
+                q_m = (p / omega if omega > 1.0 else 0.0) + iron * sqrt(omega)
                 amps = q_m * inv_kt
                 currents[i] = amps
                 p_total += (q_m * omega + amps * amps * r_m) * inv_esc + esc_fixed
