@@ -158,7 +158,9 @@ def test_ag25_cruise_holds_with_the_longitudinal_feedforward_slowed(record_prope
     record_property("lift_share", ours.wing_lift_share)
     assert ours.rms_position_error < 0.02  # measured 0.5 cm
     assert ours.mean_power < 500.0 and ours.wing_lift_share > 0.3  # measured 404 W, 43 %; departed: 1344 W
-    assert unslowed.rms_position_error > 0.20  # measured 63 cm (max 1.5 m)
+    # Departed: flown on, 63 cm (max 1.5 m); with the supervisor in the loop it flips and the crash detector cuts
+    # the motors (2026-12-17: flipped 8.5 s into the reference).
+    assert "crash" in unslowed.extra or unslowed.rms_position_error > 0.20, unslowed.extra
     from sim.lab.studies import efficiency_study
 
     lap = efficiency_study(speeds=(8.0,), airframes=("xwing-ag25",))["rows"][0]
