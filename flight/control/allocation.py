@@ -3,11 +3,17 @@
 ``allocate`` is one pure function: the requested (f_T, tau_x, tau_y, tau_z), the inverse allocation
 matrix and the motor bounds in; motor thrusts and a status out. Unsaturated, it is exactly G^-1 mu.
 Saturated, priorities are (1) roll and pitch, (2) collective thrust, (3) yaw, and every thrust stays in
-[f_min, f_max]:
+[f_min, f_max]; except at the lower bound, where the collective comes first:
 1. split u = G^-1 mu into the collective part (equal thrusts), the roll/pitch part and the yaw part;
 2. if the roll/pitch spread alone exceeds f_max - f_min, scale it down to fit (roll/pitch reduced);
-3. shift the collective to the value nearest the request that keeps collective + roll/pitch in bounds;
-4. add the largest share k in [0, 1] of the yaw part that stays in bounds.
+3. if the collective asked for leaves too little room below for roll/pitch, scale roll/pitch down to the room
+   there is (none when the request is at or below f_min): raising the collective to make room, as step 4 would,
+   adds a vertical force nobody asked for. Braking a brisk climb, the collective falls towards zero; raised for
+   roll/pitch, it pushed the vehicle on up, the controller asked for less still, and a 0.3 m climb at 1 m/s
+   flew 1.6-2.3 m past its end (PX4's mixer without airmode makes the same choice);
+4. shift the collective to the value nearest the request that keeps collective + roll/pitch in bounds (at the
+   top: the collective is cut so roll/pitch keep their authority);
+5. add the largest share k in [0, 1] of the yaw part that stays in bounds.
 """
 
 from __future__ import annotations
@@ -50,6 +56,14 @@ def allocate(mu, ginv, f_min: float, f_max: float) -> AllocationResult:
         lo, hi = lo * s, hi * s
     # Collective within [f_min - lo, f_max - hi].
     c_lo, c_hi = f_min - lo, f_max - hi
+    if c < c_lo:
+        # Too little room below the collective: roll/pitch give way to it (step 3).
+        room = c - f_min if c > f_min else 0.0
+        k_rp = room / -lo if lo < 0.0 else 0.0
+        r0, r1, r2, r3 = r0 * k_rp, r1 * k_rp, r2 * k_rp, r3 * k_rp
+        s *= k_rp
+        lo, hi = lo * k_rp, hi * k_rp
+        c_lo, c_hi = f_min - lo, f_max - hi
     c = c_lo if c < c_lo else (c_hi if c > c_hi else c)
     b0, b1, b2, b3 = c + r0, c + r1, c + r2, c + r3
     k = 1.0

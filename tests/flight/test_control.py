@@ -62,6 +62,25 @@ def test_allocation_respects_bounds_and_priorities_when_saturated(naca, fT, tx, 
         assert spread > 0 or fT < f_min * per_motor.sum() or fT > f_max * per_motor.sum()
 
 
+def test_at_the_lower_bound_the_collective_comes_before_roll_and_pitch(naca):
+    """Braking a climb, the collective asked for is near zero: roll/pitch get only the room above f_min, and the
+    collective is not raised to make more (which pushed the vehicle on up: the 1 m/s climb below)."""
+    ginv = _ginv(naca)
+    G = np.array(naca.allocation_matrix())
+    f_min, f_max = 0.3, 23.0
+    r = allocate((4.0, 2.0, 0.0, 0.0), ginv, f_min, f_max)  # 1 N per motor, a 2 N m roll: needs +-1.3 N
+    mu = G @ np.array(r.thrust)
+    assert mu[0] == pytest.approx(4.0, abs=1e-6)  # the collective asked for, not more
+    assert 0.0 < r.rp_scale < 1.0 and mu[1] == pytest.approx(r.rp_scale * 2.0, abs=1e-7)
+    assert min(r.thrust) == pytest.approx(f_min, abs=1e-9)  # the room used up to the bound
+    # At or below f_min there is no room at all: no roll, every motor at f_min.
+    r0 = allocate((0.5, 1.0, 0.5, 0.0), ginv, f_min, f_max)
+    assert r0.rp_scale == 0.0 and r0.thrust == pytest.approx((f_min,) * 4)
+    # At the top the collective still gives way to roll/pitch.
+    top = allocate((90.0, 2.0, 0.0, 0.0), ginv, f_min, f_max)
+    assert top.rp_scale == 1.0 and (G @ np.array(top.thrust))[0] < 90.0
+
+
 def test_tilt_raises_yaw_authority_by_the_lever_factor(naca):
     p = load_airframe("xwing-naca0015")
     flat = derive(p.model_copy(update={"geometry": p.geometry.model_copy(update={"motor_tilt_deg": 0.0})}))
