@@ -24,6 +24,7 @@ def test_trim_json_hover_and_cruise():
     assert cruise["best"]["energy_per_metre"] == pytest.approx(cruise["best"]["electrical_power"] / 12.0)
 
 
+@pytest.mark.slow
 def test_trim_sensitivity_brackets_the_default_with_every_effect():
     """docs/efficiency.md's bands: each effect at its low and high end moves the power to either side of the
     default (or leaves it: the +-45 deg X has no pair interference), all of them together further."""
