@@ -22,6 +22,7 @@ import { $, button, iframe, input, select } from "./dom.js";
  * @typedef {import("./types/wire").VehicleSummary} VehicleSummary
  * @typedef {import("./types/wire").VehicleDetail} VehicleDetail
  * @typedef {import("./types/wire").Airframe} Airframe
+ * @typedef {import("./types/wire").TrimCurve} TrimCurve
  * @typedef {State | Telemetry | Status | VehicleEvent} StreamMessage what the vehicle stream sends
  * @typedef {{ wall?: number; level?: string; topic?: string; text?: string }} LogLine an event log line: a
  *   vehicle's Event, or the console's own
@@ -37,6 +38,8 @@ const EVENTS_PERIOD_MS = 5000;
 const LIMITS_PERIOD_MS = 10_000;
 const RENDER_PERIOD_MS = 200;
 const STALE_MS = 3000;
+/** Share of the weight on the wings from which the vehicle is called wing-borne (gcs/trim_curves.py's too). */
+const WING_BORNE = 0.7;
 const BACKOFF_MIN_MS = 500;
 const BACKOFF_MAX_MS = 10_000;
 const MAX_EVENTS = 300;
@@ -64,6 +67,8 @@ const app = {
   telemetry: null,
   /** @type {ConsoleLimits | null} the selected vehicle's (GET /api/vehicles/{id}/limits); null: not yet known */
   limits: null,
+  /** @type {TrimCurve | null} the selected vehicle's airframe's (GET /api/airframes/{name}/trim); null: not yet known */
+  trim: null,
   /** @type {number | null} smoothed [s] */
   latency: null,
   lastFrameMs: 0,
@@ -239,6 +244,7 @@ function selectVehicle(vid) {
   select("vehicle-select").value = vid || "";
   app.status = app.state = app.telemetry = null;
   app.limits = null;
+  app.trim = null;
   app.latency = null;
   app.energy = newEnergy();
   plots.clear();
@@ -276,6 +282,49 @@ async function loadLimits(vid, quiet = false) {
   } catch (err) {
     if (!quiet && !(err instanceof ApiError && err.status === 404)) refused("limits", err);
   }
+}
+
+/**
+ * The trim's power against speed for the vehicle's airframe, drawn beside the measured power.
+ * @param {string} vid
+ * @param {string} airframe
+ */
+async function loadTrim(vid, airframe) {
+  try {
+    /** @type {TrimCurve} */
+    const curve = await get(`/api/airframes/${encodeURIComponent(airframe)}/trim`);
+    if (vid === app.vid) app.trim = curve;
+  } catch (err) {
+    if (!(err instanceof ApiError && err.status === 404)) refused("trim", err);
+  }
+}
+
+/**
+ * The trim at a speed, linear between the curve's points; null outside it or where no trim exists.
+ * @param {number} speed [m/s]
+ * @returns {{ power: number; branch: string } | null}
+ */
+function trimAt(speed) {
+  const pts = app.trim ? app.trim.points : null;
+  if (!pts || !(speed >= 0)) return null;
+  const i = Math.floor(speed);
+  const a = pts[i];
+  const b = pts[Math.min(i + 1, pts.length - 1)];
+  if (!a || !b || i >= pts.length) return null;
+  const f = speed - i;
+  // Across a change of branch the power jumps: no line through the gap, the nearer point's.
+  if (a.branch !== b.branch) return f < 0.5 ? { power: a.power, branch: a.branch } : { power: b.power, branch: b.branch };
+  return { power: a.power + f * (b.power - a.power), branch: a.branch };
+}
+
+/**
+ * The branch the vehicle is on, from what it measures: hover, quad-like, or wing-borne from 70 % lift.
+ * @param {Telemetry} tel
+ * @param {number} speed horizontal [m/s]
+ */
+function branchOf(tel, speed) {
+  if (tel.wing_lift_share == null) return speed < 1 ? "hover" : "quad-like";
+  return tel.wing_lift_share >= WING_BORNE ? "wing-borne" : speed < 1 ? "hover" : "quad-like";
 }
 
 // ---- the live stream ----------------------------------------------------------------------------
@@ -360,6 +409,8 @@ function dispatch(msg) {
 
 /** @param {readonly number[]} v */
 const norm = (v) => Math.hypot(v[0], v[1], v[2]);
+/** The selected vehicle's horizontal speed [m/s] (its estimate; the trim's airspeed in still air). */
+const hspeed = () => (app.state ? Math.hypot(app.state.velocity[0], app.state.velocity[1]) : 0);
 
 /** @param {State} st */
 function onState(st) {
@@ -390,7 +441,8 @@ function onTelemetry(tel) {
   const x = tel.wall * 1000;
   plots.add("thrust", x, tel.motor_thrust);
   plots.add("battery", x, [tel.battery_voltage, tel.battery_current]);
-  plots.add("power", x, [tel.power]);
+  const trim = trimAt(hspeed());
+  plots.add("power", x, [tel.power, trim ? trim.power : null]);
   plots.add("epm", x, [en.armed ? en.epm : null]);
   plots.add("lift", x, [tel.wing_lift_share == null ? null : 100 * tel.wing_lift_share]);
   plots.add("indi", x, [norm(tel.indi_residual)]);
@@ -418,6 +470,7 @@ function onStatus(st) {
     }
     // Another airframe (another battery), or the first status: ask for its limits again.
     if (prev && app.vid) loadLimits(app.vid);
+    if (app.vid) loadTrim(app.vid, st.airframe);
   }
 }
 
@@ -483,6 +536,9 @@ function renderStatus() {
     }
     const r = norm(tel.indi_residual);
     setCell("st-indi", `${r.toFixed(2)} N m`, bandLevel(r, lim && lim.indi_residual));
+    const speed = hspeed();
+    const trim = trimAt(speed);
+    setCell("st-branch", `${branchOf(tel, speed)}${trim ? ` · trim ${trim.power.toFixed(0)} W (${trim.branch})` : ""}`, "");
   }
   if (app.latency != null) ageCell("st-latency", app.latency, LATENCY_BAND);
 }

@@ -49,7 +49,7 @@ export const SPECS = [
   { id: "speed", title: "speed [m/s]", traces: [{ name: "|v|" }, { name: "|v ref|", dash: "dot" }] },
   { id: "thrust", title: "motor thrust [N]", traces: [{ name: "1" }, { name: "2" }, { name: "3" }, { name: "4" }] },
   { id: "battery", title: "battery [V | A]", traces: [{ name: "V" }, { name: "A", y2: true }] },
-  { id: "power", title: "electrical power [W]", traces: [{ name: "P" }] },
+  { id: "power", title: "electrical power [W]", traces: [{ name: "P" }, { name: "trim at this speed", dash: "dot" }] },
   { id: "epm", title: `energy per metre since arming [J/m] (from ${EPM_MIN_DISTANCE} m flown)`, traces: [{ name: "J/m" }] },
   { id: "lift", title: "wing lift share [%] (none: not estimated)", traces: [{ name: "lift" }] },
   { id: "indi", title: "INDI residual |r| [N m]", traces: [{ name: "|r|" }] },

@@ -126,6 +126,25 @@ class Airframe(BaseModel):
     max_thrust_per_motor: float = Field(description="[N]")
 
 
+class TrimPoint(BaseModel):
+    """The minimum-power steady level flight at one speed (the plant's own trim, at the default air density)."""
+
+    speed: float = Field(description="airspeed [m/s]")
+    power: float = Field(description="battery power, avionics included [W]")
+    lift_share: float = Field(description="the wings' vertical force over the weight [-]")
+    tilt_deg: float = Field(description="angle of the thrust axis from the vertical [deg]")
+    branch: Literal["hover", "quad-like", "wing-borne"] = Field(
+        description="wing-borne from a lift share of 0.7 (the console's branch cell uses the same threshold)")
+
+
+class TrimCurve(BaseModel):
+    """The trim's power against speed for an airframe: what the console draws beside the measured power."""
+
+    airframe: str
+    air_density: float = Field(description="[kg/m^3]")
+    points: list[TrimPoint | None] = Field(description="0, 1, ... 16 m/s; null where no steady level flight exists")
+
+
 class Builtin(BaseModel):
     """A built-in trajectory: its first doc line and its parameters' defaults."""
 
@@ -293,5 +312,5 @@ class ReplaySummary(BaseModel):
 
 RECEIVED = (Health, WhoAmI, VehicleSummary, VehicleDetail, Airframe, Builtin, ParamsSchema, ParamsValues,
             PlanResponse, UploadReply, ControlReply, ReleaseReply, SourceReply, HeartbeatReply, LogEntry,
-            ReplayData, ReplaySummary)
+            ReplayData, ReplaySummary, TrimCurve)
 """The REST answers, for gcs/webtypes.py."""

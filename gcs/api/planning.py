@@ -9,7 +9,7 @@ from flight.airframe import get_airframe
 from gcs import mission
 from gcs.api.deps import GcsDep, Role
 from gcs.api.errors import BODY_ERRORS, documented, refuse
-from gcs.api.models import Airframe, Builtin, PlanResponse
+from gcs.api.models import Airframe, Builtin, PlanResponse, TrimCurve
 from gcs.auth import OPERATOR
 from gcs.plan_workers import PlanCrashed, PlanRefused
 from gcs.server import Gcs, excerpt
@@ -48,6 +48,17 @@ def airframes() -> list[dict]:
                     "cells": af.params.battery.cells,
                     "max_thrust_per_motor": af.thrust_map.max_thrust(af.params.rotor.v_ref)})
     return out
+
+
+@router.get("/api/airframes/{name}/trim", response_model=TrimCurve, responses=documented(404))
+def airframe_trim(name: str) -> dict:
+    """The trim's power, lift share and tilt against speed, 0-16 m/s (docs/efficiency.md; gcs/trim_curves.py)."""
+    from gcs.trim_curves import curves
+
+    curve = curves().get(name)
+    if curve is None:
+        refuse(404, "not_found", f"no airframe '{excerpt(name, 64)}'; known: {', '.join(mission.AIRFRAMES)}")
+    return curve
 
 
 @router.get("/api/builtins", response_model=dict[str, Builtin])

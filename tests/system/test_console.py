@@ -254,10 +254,22 @@ def arm_by_holding_the_button(page: Page, rig: GcsRig) -> None:
     shot(page, "03-armed")
 
 
-def take_off(page: Page) -> None:
-    """Take-off ends in hold."""
+def take_off(page: Page, rig: GcsRig) -> None:
+    """Take-off ends in hold; hovering, the branch cell says so beside the trim's hover power, and the power plot
+    draws that trim power beside the measured one, which agrees with it within 5 %."""
     page.click("#btn-takeoff")
     wait_mode(page, "hold", 20)
+    with rig.http() as c:
+        hover = c.get("/api/airframes/xwing-naca0015/trim").json()["points"][0]["power"]
+    expect(page.locator("#st-branch")).to_contain_text("hover · trim", timeout=5_000)
+    cell = page.locator("#st-branch").inner_text()
+    shown = re.search(r"trim (\d+) W \(hover\)", cell)
+    assert shown and abs(float(shown.group(1)) - hover) <= 0.05 * hover, (cell, hover)
+    time.sleep(1.0)
+    trim_line = [y for y in trace(page, "power-1")["y"][-10:] if y is not None]
+    measured = [y for y in trace(page, "power-0")["y"][-10:] if y is not None]
+    assert trim_line and all(abs(y - hover) <= 0.05 * hover for y in trim_line), (trim_line, hover)
+    assert measured and abs(float(np.mean(measured)) - hover) <= 0.05 * hover, (measured, hover)
     shot(page, "04-hold")
 
 
@@ -363,7 +375,7 @@ def test_console_flies_the_mission(rig, browser):
         open_as_operator(page, rig)
         refuse_start_while_disarmed(page)
         arm_by_holding_the_button(page, rig)
-        take_off(page)
+        take_off(page, rig)
         check_the_circle_plan(page)
         t_start = upload_and_start(page)
         check_the_live_plots_keep_up(page)
