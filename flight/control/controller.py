@@ -41,7 +41,11 @@ import numpy as np
 from flight.airframe import GRAVITY, Airframe
 from flight.control.allocation import allocate
 from flight.control.params import ControllerParams
+from flight.control.wingmodel import WingModel
 from flight.traj.trajectory import FlatReference
+
+W_UP, W_ACROSS, W_ALONG = 1.0, 1.0, 0.3
+"""The guidance's weights of the force error: vertical, across the path, along it."""
 
 
 class ControlOutput(NamedTuple):
@@ -151,6 +155,10 @@ class Controller:
         self._slow = bool(self._a_lat or self._a_lon)
         self.use_indi = p.variant in ("indi", "indi-noaero")
         self.use_aero = p.variant in ("indi", "ndi-aero")
+        self.wing = None
+        """The controller's wing model, when ``wing_guidance`` asks for the incremental guidance."""
+        if p.wing_guidance and self.use_aero and airframe.has_wings:
+            self.wing = WingModel(airframe)
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
         self._gains = Gains.of(p)
@@ -169,6 +177,7 @@ class Controller:
         self.omega_ff_prev = None
         self._flip = False
         self._path_f = None  # slow-filtered aero acceleration in the path frame (across, along, up)
+        self._z_f = None  # filtered thrust axis (world), the guidance's base
 
     def _slowed(self, aex, aey, aez, vdx, vdy, adx, ady):
         """The aero feedforward in fast, straight-ish flight: each component in the path frame through its own
@@ -218,6 +227,82 @@ class Controller:
         kd = w * (fd - d)
         ke = w * (fe - e)
         return aex + kd * lx + ke * ly, aey + kd * ly - ke * lx, aez + w * (fz - aez)
+
+    def _guide(self, acx, acy, acz, R, acc_f, thrust_f, v, vdx, vdy):
+        """Incremental guidance (INDI's outer loop, as Smeur et al. fly tailsitters): the thrust axis and the
+        collective that change the measured specific force by what the outer loop asks, through the wing
+        model's derivatives G = d(specific force)/d(collective, rotation about body x, about body y):
+
+            u = argmin |W (G u - (a_c - f_meas))|^2 + d^2 |u_att|^2,   z_cmd = z_f (+) relax u_att,
+            f_cmd = f_f + u_T (within its bounds; at a bound the attitude alone does what it can)
+
+        with f_meas the filtered accelerometer in the world frame, z_f and f_f the thrust axis and collective
+        through the same filter, W the path frame's weights (vertical and across the path 1, along it 0.3:
+        an X-wing trades speed before height), d = ``guidance_damping``. The measured force carries what the
+        model misses (the static map's error in axial inflow cancels: the same map measures and commands)."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        m = self.mass
+        b = self.a_acc
+        zx, zy, zz = r02, r12, r22
+        zf = self._z_f
+        if zf is None:
+            zf = (zx, zy, zz)
+        zf = (zf[0] + b * (zx - zf[0]), zf[1] + b * (zy - zf[1]), zf[2] + b * (zz - zf[2]))
+        self._z_f = zf
+        ax_, ay_, az_ = acc_f
+        fm = np.array([r00 * ax_ + r01 * ay_ + r02 * az_, r10 * ax_ + r11 * ay_ + r12 * az_,
+                       r20 * ax_ + r21 * ay_ + r22 * az_])
+        df = np.array([acx, acy, acz]) - fm
+        vx, vy, vz = v
+        wing = self.wing
+        Rm = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
+
+        def aero(Rx):
+            vb = Rx.T @ np.array([vx, vy, vz])
+            return Rx @ np.array(wing.force(*vb)) / m
+
+        a0 = aero(Rm)
+        h = 0.01
+        ch, sh = math.cos(h), math.sin(h)
+        rot_x = np.array([[1, 0, 0], [0, ch, -sh], [0, sh, ch]])
+        rot_y = np.array([[ch, 0, sh], [0, 1, 0], [-sh, 0, ch]])
+        t = thrust_f / m
+        ex, ey = Rm[:, 0], Rm[:, 1]
+        G = np.column_stack([Rm[:, 2] / m, -t * ey + (aero(Rm @ rot_x) - a0) / h,
+                             t * ex + (aero(Rm @ rot_y) - a0) / h])
+        # Path frame weights: up, across, along.
+        vh = math.hypot(vdx, vdy)
+        if vh > 0.5:
+            along = np.array([vdx / vh, vdy / vh, 0.0])
+        else:
+            along = np.array([zx, zy, 0.0]) / max(math.hypot(zx, zy), 1e-6) if math.hypot(zx, zy) > 1e-3 \
+                else np.array([1.0, 0.0, 0.0])
+        up = np.array([0.0, 0.0, 1.0])
+        across = np.cross(up, along)
+        W = np.diag([W_UP, W_ACROSS, W_ALONG]) @ np.vstack([up, across, along])
+        A = W @ G
+        y = W @ df
+        damp = np.diag([1e-4, self.p.guidance_damping ** 2, self.p.guidance_damping ** 2])
+        u = np.linalg.solve(A.T @ A + damp, A.T @ y)
+        t_lo, t_hi = 4.0 * self.f_min, 4.0 * self.f_max
+        f = thrust_f + u[0]
+        if f < t_lo or f > t_hi:
+            f = t_lo if f < t_lo else t_hi
+            A2 = A[:, 1:]
+            y2 = y - A[:, 0] * (f - thrust_f)
+            u2 = np.linalg.solve(A2.T @ A2 + damp[1:, 1:], A2.T @ y2)
+            u = np.array([f - thrust_f, u2[0], u2[1]])
+        dx, dy = self.p.guidance_relax * u[1], self.p.guidance_relax * u[2]
+        lim = 0.5
+        n = math.hypot(dx, dy)
+        if n > lim:
+            dx, dy = dx * lim / n, dy * lim / n
+        zc = np.array(zf) - dx * ey + dy * ex
+        cmin = math.cos(math.radians(self.p.tilt_max_deg))
+        if zc[2] < cmin:
+            zc[2] = cmin
+        zc /= np.linalg.norm(zc)
+        return float(zc[0]), float(zc[1]), float(zc[2]), f
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
@@ -317,21 +402,29 @@ class Controller:
             k = aero_accel_limit / n_ae
             aex, aey, aez = aex * k, aey * k, aez * k
         aero_active = self.use_aero and h > aero_min_height
-        if aero_active:
+        guided = aero_active and self.wing is not None
+        if guided:
+            zdx, zdy, zdz, f_coll = self._guide(acx, acy, acz, (r00, r01, r02, r10, r11, r12, r20, r21, r22),
+                                                (afx, afy, afz), taz, est_v, vdx, vdy)
+            n_ac = sqrt(acx * acx + acy * acy + acz * acz)
+        elif aero_active:
             # The health output keeps the estimate as measured; the feedforward is slowed in fast flight.
             ffx, ffy, ffz = self._slowed(aex, aey, aez, vdx, vdy, adx, ady) if self._slow else (aex, aey, aez)
             acx -= ffx
             acy -= ffy
             acz -= ffz
-        # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal).
-        if acz < 0.1 * GRAVITY:
-            acz = 0.1 * GRAVITY
-        hor = sqrt(acx * acx + acy * acy)
-        if hor > acz * self.tan_tilt_max:
-            k = acz * self.tan_tilt_max / hor
-            acx, acy = acx * k, acy * k
-        n_ac = sqrt(acx * acx + acy * acy + acz * acz)
-        zdx, zdy, zdz = acx / n_ac, acy / n_ac, acz / n_ac
+        if not guided:
+            # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal). The floor
+            # of 0.1 g also keeps the thrust axis from the wing-borne attitudes (the AG25 cruises with 0.4 %
+            # of g from its rotors): only the guidance flies those.
+            if acz < 0.1 * GRAVITY:
+                acz = 0.1 * GRAVITY
+            hor = sqrt(acx * acx + acy * acy)
+            if hor > acz * self.tan_tilt_max:
+                k = acz * self.tan_tilt_max / hor
+                acx, acy = acx * k, acy * k
+            n_ac = sqrt(acx * acx + acy * acy + acz * acz)
+            zdx, zdy, zdz = acx / n_ac, acy / n_ac, acz / n_ac
         # ---- heading (6.4): coordinated turn from the reference velocity, else the reference yaw.
         vxy = sqrt(vdx * vdx + vdy * vdy)
         follow = heading_from_velocity and vxy > heading_speed
@@ -358,8 +451,9 @@ class Controller:
         xdx, xdy, xdz = ydy * zdz - ydz * zdy, ydz * zdx - ydx * zdz, ydx * zdy - ydy * zdx
         n_x = sqrt(xdx * xdx + xdy * xdy + xdz * xdz)
         xdx, xdy, xdz = xdx / n_x, xdy / n_x, xdz / n_x
-        # Collective by projection (6.5).
-        f_coll = m * (acx * r02 + acy * r12 + acz * r22)
+        if not guided:
+            # Collective by projection (6.5).
+            f_coll = m * (acx * r02 + acy * r12 + acz * r22)
         # ---- attitude error q_e = q^-1 (x) q_d (6.6-6.8).
         dw, dx_, dy_, dz_ = _mat_to_quat(xdx, ydx, zdx, xdy, ydy, zdy, xdz, ydz, zdz)
         ew = qw * dw + qx * dx_ + qy * dy_ + qz * dz_

@@ -71,6 +71,17 @@ class ControllerParams(BaseModel):
                     "in full 1 g below it) [m/s^2]",
     )
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
+    wing_guidance: bool = Field(
+        False, description=("incremental guidance through the controller's wing model in place of the aero"
+                            " feedforward 6.3: holds the wing-borne branch; no transition to it yet"
+                            " (docs/controller.md)"),
+    )
+    guidance_relax: float = Field(
+        0.5, gt=0.0, le=1.0, description="share of the guidance's attitude step taken per tick [-]"
+    )
+    guidance_damping: float = Field(
+        0.5, ge=0.0, le=10.0, description="cost of an attitude step in the guidance's least squares [m/s^2 per rad]"
+    )
     # Actuators.
     thrust_min: float = Field(0.3, ge=0.0, le=10.0, description="lowest motor thrust in flight [N]")
     thrust_max_fraction: float = Field(1.0, ge=0.3, le=1.0, description="usable share of max thrust [-]")

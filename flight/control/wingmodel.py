@@ -1,0 +1,104 @@
+"""The controller's own model of the wings: what the incremental guidance needs to know about them.
+
+Deliberately simpler than the plant's (sim/aero.py): one point per wing at mid span, no body rates, a linear
+lift curve with the finite-span slope up to the stall and a flat plate beyond, parabolic drag, no Reynolds
+number, no pair interference. The guidance uses only its derivatives (how the air's force changes when the
+thrust axis tilts): the accelerometer measures the force itself, so what this model gets wrong in level
+becomes a residual the increments correct, not an error that stays.
+
+Section constants are the thesis's XFLR5 figures at Re 2e5 (table 8.1, section 5.1.3): lift slope near zero
+angle, zero-angle lift, maximum lift and minimum drag.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from flight.airframe import RHO_AIR, Airframe
+
+
+class Section(NamedTuple):
+    lift_slope: float
+    """dCL/dalpha of the 2D section near zero angle [1/rad]."""
+    cl0: float
+    """CL at zero angle (camber) [-]."""
+    cl_max: float
+    cd0: float
+
+
+SECTIONS = {
+    "naca0015": Section(5.7, 0.0, 1.05, 0.010),
+    "ag25": Section(5.73, 0.33, 1.27, 0.008),
+}
+CD90 = 1.2
+"""Broadside drag coefficient of a finite flat plate of aspect ratio ~5 [-] (Hoerner; the plant uses Viterna's
+1.11 + 0.018 AR)."""
+STALL_DECAY = 0.1
+"""Angle over which the lift falls from its maximum towards the flat plate's past the stall [rad]."""
+
+
+class WingModel:
+    """Force of the four wings, body frame, for a body-frame air velocity (the vehicle's velocity through the
+    air, in still air its velocity)."""
+
+    def __init__(self, airframe: Airframe, air_density: float = RHO_AIR):
+        wp = airframe.params.wing
+        if wp is None or wp.airfoil not in SECTIONS:
+            raise ValueError(f"airframe '{airframe.name}' has no wing the controller models")
+        g = airframe.params.geometry
+        sec = SECTIONS[wp.airfoil]
+        span = 2.0 * (g.hub_radius + g.wing_length)
+        ar = span * span / (2.0 * g.wing_length * g.chord)
+        k = 1.0 / (math.pi * wp.oswald * ar)
+        self.lift_slope = sec.lift_slope / (1.0 + sec.lift_slope * k)
+        """Finite-span lift slope (lifting line) [1/rad]."""
+        self.cl0 = sec.cl0 * self.lift_slope / sec.lift_slope
+        self.cl_max = sec.cl_max  # reached at the section's stall angle plus the induced angle
+        self.cd0 = sec.cd0
+        self.k_induced = k
+        self.alpha_stall = (self.cl_max - self.cl0) / self.lift_slope
+        """Angle of attack where the modelled lift peaks [rad]."""
+        self.alpha_stall_neg = (-self.cl_max - self.cl0) / self.lift_slope
+        self.half_rho_s = 0.5 * air_density * g.chord * g.wing_length
+        # Each wing's upper side faces body -x (up in wing-borne flight along +x): (n'_x, n'_y) = sigma n.
+        self.normals = tuple((s * m.normal[0], s * m.normal[1])
+                             for m in airframe.motors for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),))
+
+    def coefficients(self, alpha: float) -> tuple[float, float]:
+        """(CL, CD) at an angle of attack [rad], over the full range."""
+        s, c = math.sin(alpha), math.cos(alpha)
+        fp_cl, fp_cd = CD90 * s * c, self.cd0 + CD90 * s * s
+        lo, hi = self.alpha_stall_neg, self.alpha_stall
+        if lo <= alpha <= hi:
+            cl = self.cl0 + self.lift_slope * alpha
+            return cl, self.cd0 + self.k_induced * cl * cl
+        edge = hi if alpha > hi else lo
+        cl_e = self.cl0 + self.lift_slope * edge
+        cd_e = self.cd0 + self.k_induced * cl_e * cl_e
+        se, ce = math.sin(edge), math.cos(edge)
+        w = math.exp(-abs(alpha - edge) / STALL_DECAY)
+        return fp_cl + w * (cl_e - CD90 * se * ce), fp_cd + w * (cd_e - self.cd0 - CD90 * se * se)
+
+    def force(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+        """The wings' force, body frame [N], for the body's velocity through the air (vx, vy, vz) [m/s]."""
+        fx = fy = fz = 0.0
+        hs = self.half_rho_s
+        for nx, ny in self.normals:
+            vn = nx * vx + ny * vy  # along the upper-side normal
+            vc = vz  # along the chord (leading edge up the thrust axis)
+            v2 = vn * vn + vc * vc
+            if v2 < 1e-6:
+                continue
+            cl, cd = self.coefficients(math.atan2(-vn, vc))
+            k = hs * math.sqrt(v2)
+            f_chord = -k * (cl * vn + cd * vc)
+            f_normal = k * (cl * vc - cd * vn)
+            fx += f_normal * nx
+            fy += f_normal * ny
+            fz += f_chord
+        return fx, fy, fz
+
+    def alpha_max(self, vx: float, vy: float, vz: float) -> float:
+        """The largest angle of attack of the four wings for this air velocity (body frame) [rad]."""
+        return max(math.atan2(-(nx * vx + ny * vy), vz) for nx, ny in self.normals)

@@ -1,0 +1,47 @@
+"""The wing-borne branch held in closed loop (issue 16's first flight result): the controller's incremental guidance
+through its own wing model (flight/control/wingmodel.py, ``wing_guidance``) against the plant, started at the
+trim (sim/lab/trimhold.py). The thesis's aero feedforward 6.3 departs from the same start."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from flight.airframe import get_airframe
+from flight.control.wingmodel import WingModel
+from sim.aero import Wings
+from sim.lab.trimhold import hold
+
+
+@pytest.mark.parametrize(("airframe", "speed"), [("xwing-naca0015", 12.0), ("xwing-naca0015", 14.0),
+                                                 ("xwing-ag25", 10.0), ("xwing-ag25", 12.0)])
+def test_the_guidance_holds_the_wing_borne_branch_at_the_trims_power(airframe, speed, record_property):
+    r = hold(airframe, speed, {"wing_guidance": True}, seconds=4.0)
+    record_property("rms_cm", round(100 * r.rms_error, 3))
+    record_property("power_w", round(r.mean_power, 1))
+    assert r.rms_error < 0.01 and r.max_error < 0.02  # measured 0.4-0.5 mm RMS, noise and vibration on
+    assert r.mean_power == pytest.approx(r.trim_power, rel=0.05)  # measured within 0.01 %
+    assert r.lift_share > 0.9 and abs(r.mean_tilt_deg - r.trim_tilt_deg) < 1.0
+
+
+def test_the_thesis_feedforward_departs_from_the_same_start():
+    """With 6.3 (the default) the thrust axis is commanded from the force the air makes, whose direction the
+    attitude itself sets, and the 0.1 g floor on the rotors' vertical share keeps it from the wing-borne attitude."""
+    r = hold("xwing-naca0015", 14.0, {}, seconds=4.0)
+    assert r.rms_error > 0.5 and r.lift_share < 0.8  # measured 50 m RMS, tumbling
+
+
+def test_the_controllers_wing_model_is_near_the_plants_in_attached_flow():
+    """Its derivatives drive the guidance; its level is the measured force's business: within 20 % of the
+    plant's strip model where the wing-borne branch flies (wings at 3-12 deg)."""
+    for name in ("xwing-naca0015", "xwing-ag25"):
+        af = get_airframe(name)
+        model, plant = WingModel(af), Wings(af)
+        for deg in (76.0, 80.0, 86.0):
+            th = math.radians(deg)
+            vb = (12.0 * math.cos(th), 0.0, 12.0 * math.sin(th))
+            up_m = -model.force(*vb)[0] * math.sin(th) + model.force(*vb)[2] * math.cos(th)
+            fx, _, fz, *_ = plant.forces(*vb, 0.0, 0.0, 0.0)
+            up_p = -fx * math.sin(th) + fz * math.cos(th)
+            assert up_m == pytest.approx(up_p, rel=0.2), (name, deg, up_m, up_p)
