@@ -157,8 +157,15 @@ class Controller:
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.wing = None
         """The controller's wing model, when ``wing_guidance`` asks for the incremental guidance."""
+        self._wing_tilt = None
         if p.wing_guidance and self.use_aero and airframe.has_wings:
             self.wing = WingModel(airframe)
+            # The model's wing-borne level-flight tilt against speed (0.5 m/s steps), None below its branch.
+            tab = []
+            for i in range(0, 61):
+                roots = self.wing.level_tilts(0.5 * i, self.mass)
+                tab.append(roots[-1] if roots and roots[-1] > math.radians(60.0) else None)
+            self._wing_tilt = tab
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
         self._gains = Gains.of(p)
@@ -283,7 +290,22 @@ class Controller:
         A = W @ G
         y = W @ df
         damp = np.diag([1e-4, self.p.guidance_damping ** 2, self.p.guidance_damping ** 2])
-        u = np.linalg.solve(A.T @ A + damp, A.T @ y)
+        prior = np.zeros(3)
+        pw = np.zeros((3, 3))
+        tab = self._wing_tilt
+        if tab is not None and vh > 0.5:
+            # Where the model has a wing-borne branch at the reference's speed, the attitude step is pulled
+            # towards its tilt (``guidance_branch_weight``): the guidance alone stays on whichever branch it is
+            # on, and at the quad-like branch's fold its pitch column loses rank.
+            i = int(vh / 0.5)
+            th_ref = tab[i] if i < len(tab) else tab[-1]
+            if th_ref is not None:
+                # Always on where the branch exists: released near it (from 8 to 3 deg off), the 14 and 16 m/s
+                # cruises fell off the branch again. The price: the model's tilt is 1-2 deg off the plant's,
+                # and the position loop holds the difference as a steady error of a few centimetres.
+                prior[2] = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
+                pw[2, 2] = self.p.guidance_branch_weight ** 2
+        u = np.linalg.solve(A.T @ A + damp + pw, A.T @ y + pw @ prior)
         t_lo, t_hi = 4.0 * self.f_min, 4.0 * self.f_max
         f = thrust_f + u[0]
         if f < t_lo or f > t_hi:

@@ -79,6 +79,11 @@ class ControllerParams(BaseModel):
     guidance_relax: float = Field(
         0.5, gt=0.0, le=1.0, description="share of the guidance's attitude step taken per tick [-]"
     )
+    guidance_branch_weight: float = Field(
+        30.0, ge=0.0, le=1000.0,
+        description=("pull of the guidance's pitch step towards the wing model's wing-borne tilt where that branch"
+                     " exists [m/s^2 per rad]; 0: none"),
+    )
     guidance_damping: float = Field(
         0.5, ge=0.0, le=10.0, description="cost of an attitude step in the guidance's least squares [m/s^2 per rad]"
     )

@@ -102,3 +102,33 @@ class WingModel:
     def alpha_max(self, vx: float, vy: float, vz: float) -> float:
         """The largest angle of attack of the four wings for this air velocity (body frame) [rad]."""
         return max(math.atan2(-(nx * vx + ny * vy), vz) for nx, ny in self.normals)
+
+    def level_tilts(self, speed: float, mass: float, gravity: float = 9.81) -> list[float]:
+        """Thrust-axis tilts [rad] at which the model balances level flight at ``speed`` (thrust along the axis,
+        flying between the front arms): the roots, low to high; the highest is the wing-borne branch."""
+        roots = []
+        prev = None
+        for i in range(0, 179):
+            th = math.radians(0.5 * i)
+            g = self._perp(th, speed, mass, gravity)
+            if prev is not None and (g > 0.0) != (prev[1] > 0.0):
+                lo, hi, glo = prev[0], th, prev[1]
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    gm = self._perp(mid, speed, mass, gravity)
+                    if (gm > 0.0) == (glo > 0.0):
+                        lo, glo = mid, gm
+                    else:
+                        hi = mid
+                roots.append(0.5 * (lo + hi))
+            prev = (th, g)
+        return roots
+
+    def _perp(self, th: float, speed: float, mass: float, gravity: float) -> float:
+        """Force across the thrust axis (wings and weight) at tilt ``th`` in level flight along world x [N]."""
+        s, c = math.sin(th), math.cos(th)
+        # Body: z = (s, 0, c) world, x = (c, 0, -s); the air velocity in the body: (speed c, 0, speed s).
+        fx, _, fz = self.force(speed * c, 0.0, speed * s)
+        wx, wz = fx * c + fz * s, -fx * s + fz * c  # world
+        # Across the axis: along body x = (c, 0, -s).
+        return wx * c - (wz - mass * gravity) * s

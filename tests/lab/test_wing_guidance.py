@@ -17,7 +17,9 @@ from sim.lab.trimhold import hold
 @pytest.mark.parametrize(("airframe", "speed"), [("xwing-naca0015", 12.0), ("xwing-naca0015", 14.0),
                                                  ("xwing-ag25", 10.0), ("xwing-ag25", 12.0)])
 def test_the_guidance_holds_the_wing_borne_branch_at_the_trims_power(airframe, speed, record_property):
-    r = hold(airframe, speed, {"wing_guidance": True}, seconds=4.0)
+    # The guidance alone (no pull towards the model's tilt, which would hold its 1-2 deg of difference to the
+    # plant's as a steady position error of 1-8 cm).
+    r = hold(airframe, speed, {"wing_guidance": True, "guidance_branch_weight": 0.0}, seconds=4.0)
     record_property("rms_cm", round(100 * r.rms_error, 3))
     record_property("power_w", round(r.mean_power, 1))
     assert r.rms_error < 0.01 and r.max_error < 0.02  # measured 0.4-0.5 mm RMS, noise and vibration on
@@ -30,6 +32,21 @@ def test_the_thesis_feedforward_departs_from_the_same_start():
     attitude itself sets, and the 0.1 g floor on the rotors' vertical share keeps it from the wing-borne attitude."""
     r = hold("xwing-naca0015", 14.0, {}, seconds=4.0)
     assert r.rms_error > 0.5 and r.lift_share < 0.8  # measured 50 m RMS, tumbling
+
+
+@pytest.mark.slow
+def test_a_wing_borne_cruise_flown_from_hover_through_the_transition(record_property):
+    """The whole mission in lockstep (autopilot, estimator, supervisor): take off, accelerate along the quad-like
+    branch, pitch over onto the wing-borne one where the model says it exists (the guidance pulled towards its
+    tilt), cruise 40 m at 14 m/s, slow down and stop. Measured over the constant-speed part."""
+    from sim.lab.experiment import ExperimentSpec, run
+
+    r = run(ExperimentSpec(name="cruise", speed=14.0, distance=40.0, params={"wing_guidance": True}))
+    record_property("rms_cm", round(100 * r.rms_position_error, 2))
+    record_property("power_w", round(r.mean_power, 1))
+    assert r.extra.get("crash") is None and r.extra.get("left_tracking") is None, r.extra
+    assert r.rms_position_error < 0.10  # measured 7.7 cm (the model's tilt held against the plant's)
+    assert r.wing_lift_share > 0.9 and r.mean_power < 1.1 * 230.3  # measured 96 %, 230 W: the trim's
 
 
 def test_the_controllers_wing_model_is_near_the_plants_in_attached_flow():
