@@ -36,6 +36,8 @@ MU_AIR = 1.7404e-5
 sea-level density; the kinematic viscosity at another density is MU_AIR / rho."""
 NU_AIR = MU_AIR / RHO_AIR
 """Kinematic viscosity of air at the default density [m^2/s]."""
+AIR_DENSITY_LIMITS = (0.5, 1.5)
+"""Air densities the simulator accepts [kg/m^3] (PlantConfig, ``--air-density``)."""
 
 # Betaflight Quad X: (name, sign of body x, sign of body y, spin) for motors 1..4.
 # spin +1: clockwise seen from above (the prop's reaction torque on the body is +z).
@@ -260,6 +262,12 @@ class Motor:
     spin: float
     """+1 clockwise seen from above (reaction torque +z), -1 counter-clockwise."""
 
+    @property
+    def upper_side(self) -> float:
+        """sigma: +1 when the wing's upper (suction) side is its +normal side. That side faces body -x, up when
+        the vehicle pitches forward to fly along +x, so a cambered section's lift helps in cruise."""
+        return 1.0 if self.normal[0] <= 0.0 else -1.0
+
 
 @dataclass(frozen=True)
 class Airframe:
@@ -319,6 +327,13 @@ class Airframe:
             tau = _cross(p, t)
             cols.append((t[2], tau[0] + k * t[0], tau[1] + k * t[1], tau[2] + k * t[2]))
         return tuple(tuple(c[r] for c in cols) for r in range(4))
+
+
+def wing_aspect_ratio(airframe: Airframe) -> float:
+    """Aspect ratio of a pair of opposite wings: tip-to-tip span squared over their area [-]."""
+    g = airframe.params.geometry
+    span = 2.0 * (g.hub_radius + g.wing_length)
+    return span * span / (2.0 * g.wing_length * g.chord)
 
 
 def _cross(a: Vec3, b: Vec3) -> Vec3:

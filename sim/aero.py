@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from flight.airframe import MU_AIR, RHO_AIR, Airframe
+from flight.airframe import MU_AIR, RHO_AIR, Airframe, wing_aspect_ratio
 from sim.polars import polar_lookup
 
 TWO_PI = 2.0 * math.pi
@@ -57,13 +57,6 @@ def pair_interference(dihedral_deg: float) -> float:
     return 1.0 + d12 / d11
 
 
-def wing_aspect_ratio(airframe: Airframe) -> float:
-    """Aspect ratio of a pair of opposite wings: tip-to-tip span squared over their area [-]."""
-    g = airframe.params.geometry
-    span = 2.0 * (g.hub_radius + g.wing_length)
-    return span * span / (2.0 * g.wing_length * g.chord)
-
-
 class Wings:
     """The four wings (or the quad's arms) of an airframe; :meth:`forces` is the per-step entry."""
 
@@ -93,11 +86,8 @@ class Wings:
         self.lookup = polar_lookup(wp.airfoil, ar, wp.oswald / self.interference)
         # Each wing's upper (suction) side faces body -x: up when the vehicle pitches forward to fly along
         # +x. sigma = +1 when that side is the +n side; a cambered section's lift then helps in cruise.
-        self.arms = tuple(
-            (m.arm[0], m.arm[1], s * m.normal[0], s * m.normal[1], s)
-            for m in airframe.motors
-            for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),)
-        )
+        self.arms = tuple((m.arm[0], m.arm[1], m.upper_side * m.normal[0], m.upper_side * m.normal[1], m.upper_side)
+                          for m in airframe.motors)
         self.mid = len(self.radii) // 2
         # The compiled kernel's inputs (arrays of float64) and its per-wing output of the last call.
         self._tables = self.lookup.tables  # shared by every Wings of this section, read only

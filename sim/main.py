@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from flight.airframe import RHO_AIR
+from flight.airframe import AIR_DENSITY_LIMITS, RHO_AIR, RHO_SEA_LEVEL
 from flight.cli_common import EXIT_OK, UsageError
 from flight.process import LinkSettings, add_link_arguments, settings_from_args
 
@@ -21,7 +21,7 @@ class SimSettings(LinkSettings):
     seed: int = 0
     noise: Literal["on", "off"] = "on"
     battery_soc: float = Field(1.0, ge=0.0, le=1.0, allow_inf_nan=False)
-    air_density: float = Field(RHO_AIR, ge=0.5, le=1.5, allow_inf_nan=False)
+    air_density: float = Field(RHO_AIR, ge=AIR_DENSITY_LIMITS[0], le=AIR_DENSITY_LIMITS[1], allow_inf_nan=False)
     """Air density of the simulated hall [kg/m^3] (the thrust map holds at RHO_AIR; docs/model.md)."""
     sync_wait: float = Field(0.010, ge=0.0, le=0.1, allow_inf_nan=False)
     """Armed, with no new motor command for a period: wait up to this long [s] for it, pausing the plant."""
@@ -37,7 +37,8 @@ def build_parser(command: str = "sim") -> argparse.ArgumentParser:
     p.add_argument("--noise", choices=["on", "off"], default="on")
     p.add_argument("--battery-soc", type=float, default=1.0, help="initial state of charge 0..1")
     p.add_argument("--air-density", type=float, default=RHO_AIR,
-                   help=f"air density of the simulated hall [kg/m^3] (default {RHO_AIR:g}; ISA sea level 1.225)")
+                   help=f"air density of the simulated hall [kg/m^3] (default {RHO_AIR:g}; ISA sea level"
+                        f" {RHO_SEA_LEVEL:g})")
     p.add_argument("--sync-wait", type=float, default=0.010,
                    help="armed, with no new motor command for a period: wait up to this long [s] for it, "
                         "pausing the plant (a starved host slows the simulation instead of the controller "

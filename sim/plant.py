@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from flight.airframe import GRAVITY, RHO_AIR, Airframe
+from flight.airframe import AIR_DENSITY_LIMITS, GRAVITY, RHO_AIR, Airframe
 from flight.rotation import quat_to_matrix, quat_yaw
 from sim.aero import Wings
 from sim.battery import Battery
@@ -58,8 +58,9 @@ class PlantConfig:
             raise ValueError(f"dt must be in [1e-5, 0.02] s (got {self.dt})")
         if not (0.0 <= self.battery_soc <= 1.0):
             raise ValueError(f"battery_soc must be in [0, 1] (got {self.battery_soc})")
-        if not (math.isfinite(self.air_density) and 0.5 <= self.air_density <= 1.5):
-            raise ValueError(f"air_density must be in [0.5, 1.5] kg/m^3 (got {self.air_density})")
+        lo, hi = AIR_DENSITY_LIMITS
+        if not (math.isfinite(self.air_density) and lo <= self.air_density <= hi):
+            raise ValueError(f"air_density must be in [{lo:g}, {hi:g}] kg/m^3 (got {self.air_density})")
         if not (1.0 <= self.esc_rate <= 2000.0):
             raise ValueError(f"esc_rate must be in [1, 2000] Hz (got {self.esc_rate})")
         ratio = 1.0 / (self.dt * self.imu_rate) if self.imu_rate > 0 else 0.0

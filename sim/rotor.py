@@ -272,12 +272,13 @@ class Rotors:
                 vind[i] = 0.0
                 p = k_prof * t_static * sqrt(t_static)
             powers[i] = p
-            q = (p / omega if omega > 1.0 else 0.0) + i_r * (k - k_old) * to_rad / dt
+            q_shaft = p / omega if omega > 1.0 else 0.0
+            q = q_shaft + i_r * (k - k_old) * to_rad / dt
             if spinning:
                 # The motor's input: the shaft torque plus the iron loss's torque P_0 / Omega through K_t,
                 # copper, then the ESC's losses. The spin-up torque is left out: braking, complementary-PWM
                 # ESCs return the rotor's energy (docs/model.md says what that leaves out).
-                q_m = (p / omega if omega > 1.0 else 0.0) + iron * sqrt(omega)
+                q_m = q_shaft + iron * sqrt(omega)
                 amps = q_m * inv_kt
                 currents[i] = amps
                 p_total += (q_m * omega + amps * amps * r_m) * inv_esc + esc_fixed

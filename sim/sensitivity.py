@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass, field
 
-from flight.airframe import RHO_AIR, Airframe, derive
+from flight.airframe import RHO_AIR, RHO_SEA_LEVEL, Airframe, derive
 from sim.trim import Trimmer, TrimPoint
 
 
@@ -46,7 +46,7 @@ class Effect:
 
 EFFECTS = (
     Effect("air density",
-           Variant("1.225 kg/m^3", air_density=1.225), Variant("1.15 kg/m^3", air_density=1.15),
+           Variant(f"{RHO_SEA_LEVEL:g} kg/m^3", air_density=RHO_SEA_LEVEL), Variant("1.15 kg/m^3", air_density=1.15),
            "ISA sea level against a warm hall at altitude (default 1.17)"),
     Effect("axial body drag",
            Variant("0.020 m^2", overrides={"body": {"axial_drag_area": 0.020}}),

@@ -308,9 +308,10 @@ function trimAt(speed) {
   const pts = app.trim ? app.trim.points : null;
   if (!pts || !(speed >= 0)) return null;
   const i = Math.floor(speed);
+  if (i >= pts.length) return null;
   const a = pts[i];
   const b = pts[Math.min(i + 1, pts.length - 1)];
-  if (!a || !b || i >= pts.length) return null;
+  if (!a || !b) return null;
   const f = speed - i;
   // Across a change of branch the power jumps: no line through the gap, the nearer point's.
   if (a.branch !== b.branch) return f < 0.5 ? { power: a.power, branch: a.branch } : { power: b.power, branch: b.branch };
@@ -323,8 +324,8 @@ function trimAt(speed) {
  * @param {number} speed horizontal [m/s]
  */
 function branchOf(tel, speed) {
-  if (tel.wing_lift_share == null) return speed < 1 ? "hover" : "quad-like";
-  return tel.wing_lift_share >= WING_BORNE ? "wing-borne" : speed < 1 ? "hover" : "quad-like";
+  if (tel.wing_lift_share != null && tel.wing_lift_share >= WING_BORNE) return "wing-borne";
+  return speed < 1 ? "hover" : "quad-like";
 }
 
 // ---- the live stream ----------------------------------------------------------------------------

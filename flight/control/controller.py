@@ -279,11 +279,13 @@ class Controller:
                              t * ex + (aero(Rm @ rot_y) - a0) / h])
         # Path frame weights: up, across, along.
         vh = math.hypot(vdx, vdy)
+        zh = math.hypot(zx, zy)
         if vh > 0.5:
             along = np.array([vdx / vh, vdy / vh, 0.0])
+        elif zh > 1e-3:  # no path yet: the way the thrust axis leans
+            along = np.array([zx / zh, zy / zh, 0.0])
         else:
-            along = np.array([zx, zy, 0.0]) / max(math.hypot(zx, zy), 1e-6) if math.hypot(zx, zy) > 1e-3 \
-                else np.array([1.0, 0.0, 0.0])
+            along = np.array([1.0, 0.0, 0.0])
         up = np.array([0.0, 0.0, 1.0])
         across = np.cross(up, along)
         W = np.diag([W_UP, W_ACROSS, W_ALONG]) @ np.vstack([up, across, along])
@@ -429,13 +431,13 @@ class Controller:
             zdx, zdy, zdz, f_coll = self._guide(acx, acy, acz, (r00, r01, r02, r10, r11, r12, r20, r21, r22),
                                                 (afx, afy, afz), taz, est_v, vdx, vdy)
             n_ac = sqrt(acx * acx + acy * acy + acz * acz)
-        elif aero_active:
-            # The health output keeps the estimate as measured; the feedforward is slowed in fast flight.
-            ffx, ffy, ffz = self._slowed(aex, aey, aez, vdx, vdy, adx, ady) if self._slow else (aex, aey, aez)
-            acx -= ffx
-            acy -= ffy
-            acz -= ffz
-        if not guided:
+        else:
+            if aero_active:
+                # The health output keeps the estimate as measured; the feedforward is slowed in fast flight.
+                ffx, ffy, ffz = self._slowed(aex, aey, aez, vdx, vdy, adx, ady) if self._slow else (aex, aey, aez)
+                acx -= ffx
+                acy -= ffy
+                acz -= ffz
             # Tilt limit on the commanded acceleration (keep the vertical, shorten the horizontal). The floor
             # of 0.1 g also keeps the thrust axis from the wing-borne attitudes (the AG25 cruises with 0.4 %
             # of g from its rotors): only the guidance flies those.

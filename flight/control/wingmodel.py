@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from flight.airframe import RHO_AIR, Airframe
+from flight.airframe import GRAVITY, RHO_AIR, Airframe, wing_aspect_ratio
 
 
 class Section(NamedTuple):
@@ -48,9 +48,7 @@ class WingModel:
             raise ValueError(f"airframe '{airframe.name}' has no wing the controller models")
         g = airframe.params.geometry
         sec = SECTIONS[wp.airfoil]
-        span = 2.0 * (g.hub_radius + g.wing_length)
-        ar = span * span / (2.0 * g.wing_length * g.chord)
-        k = 1.0 / (math.pi * wp.oswald * ar)
+        k = 1.0 / (math.pi * wp.oswald * wing_aspect_ratio(airframe))
         self.lift_slope = sec.lift_slope / (1.0 + sec.lift_slope * k)
         """Finite-span lift slope (lifting line) [1/rad]."""
         self.cl0 = sec.cl0 * self.lift_slope / sec.lift_slope
@@ -62,8 +60,7 @@ class WingModel:
         self.alpha_stall_neg = (-self.cl_max - self.cl0) / self.lift_slope
         self.half_rho_s = 0.5 * air_density * g.chord * g.wing_length
         # Each wing's upper side faces body -x (up in wing-borne flight along +x): (n'_x, n'_y) = sigma n.
-        self.normals = tuple((s * m.normal[0], s * m.normal[1])
-                             for m in airframe.motors for s in ((1.0 if m.normal[0] <= 0.0 else -1.0),))
+        self.normals = tuple((m.upper_side * m.normal[0], m.upper_side * m.normal[1]) for m in airframe.motors)
 
     def coefficients(self, alpha: float) -> tuple[float, float]:
         """(CL, CD) at an angle of attack [rad], over the full range."""
@@ -99,11 +96,7 @@ class WingModel:
             fz += f_chord
         return fx, fy, fz
 
-    def alpha_max(self, vx: float, vy: float, vz: float) -> float:
-        """The largest angle of attack of the four wings for this air velocity (body frame) [rad]."""
-        return max(math.atan2(-(nx * vx + ny * vy), vz) for nx, ny in self.normals)
-
-    def level_tilts(self, speed: float, mass: float, gravity: float = 9.81) -> list[float]:
+    def level_tilts(self, speed: float, mass: float, gravity: float = GRAVITY) -> list[float]:
         """Thrust-axis tilts [rad] at which the model balances level flight at ``speed`` (thrust along the axis,
         flying between the front arms): the roots, low to high; the highest is the wing-borne branch."""
         roots = []

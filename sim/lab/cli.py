@@ -8,20 +8,25 @@ import json
 import math
 import sys
 
-from flight.airframe import DEFAULT_AIRFRAME, RHO_AIR, available_airframes
+from flight.airframe import AIR_DENSITY_LIMITS, DEFAULT_AIRFRAME, RHO_AIR, RHO_SEA_LEVEL, available_airframes
 from flight.cli_common import EXIT_NO_RESULT, EXIT_OK, UsageError, airframe_arg, floats, parse_range, table
 from flight.control.params import VARIANTS
 
 COMMANDS = ("trim", "aero", "experiment", "experiments")
-DENSITY_LIMITS = (0.5, 1.5)
-"""Air densities the plant accepts [kg/m^3] (PlantConfig)."""
 
 
 def density_arg(value: float) -> float:
     """``--air-density``, checked against the plant's limits."""
-    lo, hi = DENSITY_LIMITS
+    lo, hi = AIR_DENSITY_LIMITS
     if not (math.isfinite(value) and lo <= value <= hi):
         raise UsageError(f"--air-density: {value:g} is outside the limit [{lo:g}, {hi:g}] kg/m^3")
+    return value
+
+
+def heading_arg(value: float) -> float:
+    """``--heading`` [deg]."""
+    if not (math.isfinite(value) and abs(value) <= 360.0):
+        raise UsageError(f"--heading: {value:g} is outside the limit [-360, 360]")
     return value
 
 
@@ -45,9 +50,7 @@ def cmd_trim(args: argparse.Namespace) -> int:
             raise UsageError("--heading-sweep needs a single --speed")
         jobs = [(speeds[0], h) for h in headings]
     else:
-        if not (math.isfinite(args.heading) and abs(args.heading) <= 360.0):
-            raise UsageError(f"--heading: {args.heading:g} is outside the limit [-360, 360]")
-        jobs = [(v, args.heading) for v in speeds]
+        jobs = [(v, heading_arg(args.heading)) for v in speeds]
     results = []
     progress = len(jobs) > 8 and not args.json and sys.stderr.isatty()
     for n, (v, h) in enumerate(jobs, start=1):
@@ -114,8 +117,7 @@ def cmd_trim(args: argparse.Namespace) -> int:
 def _trim_sensitivity(af, speeds: list[float], args: argparse.Namespace) -> int:
     from sim.sensitivity import EFFECTS, Sensitivity
 
-    if not (math.isfinite(args.heading) and abs(args.heading) <= 360.0):
-        raise UsageError(f"--heading: {args.heading:g} is outside the limit [-360, 360]")
+    heading = heading_arg(args.heading)
     sens = Sensitivity(af, airframe_arg(args.compare) if args.compare else None)
     progress = not args.json and sys.stderr.isatty()
     points = []
@@ -123,7 +125,7 @@ def _trim_sensitivity(af, speeds: list[float], args: argparse.Namespace) -> int:
         if progress:
             print(f"\rtrim {n}/{len(speeds)} ({len(sens.variants)} variants each)", end="", file=sys.stderr,
                   flush=True)
-        points.append(sens.point(v, args.heading))
+        points.append(sens.point(v, heading))
     if progress:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
 
@@ -325,7 +327,7 @@ def _trim_parser() -> argparse.ArgumentParser:
     t.add_argument("--sensitivity", action="store_true",
                    help="each uncertain effect of the plant at its low and high value (docs/efficiency.md)")
     t.add_argument("--air-density", type=float, default=RHO_AIR,
-                   help=f"air density [kg/m^3] (default {RHO_AIR:g}, a flight hall; ISA sea level 1.225)")
+                   help=f"air density [kg/m^3] (default {RHO_AIR:g}, a flight hall; ISA sea level {RHO_SEA_LEVEL:g})")
     t.add_argument("--json", action="store_true", help="machine-readable output")
     t.set_defaults(func=cmd_trim)
     return t

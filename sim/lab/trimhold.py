@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from flight.airframe import GRAVITY, get_airframe
 from flight.control.controller import Controller
 from flight.control.params import controller_params
-from flight.rotation import quat_to_matrix
+from flight.rotation import matrix_to_quat, quat_to_matrix
 from flight.traj.trajectory import FlatReference
 from sim.plant import Plant, PlantConfig
 from sim.sensors import SensorParams
@@ -45,11 +45,6 @@ class HoldResult:
     mean_tilt_deg: float
 
 
-def _quat(R) -> tuple[float, float, float, float]:
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    return (w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w))
-
-
 def hold(airframe: str, speed: float, params: dict | None = None, seconds: float = 6.0, seed: int = 0,
          noise: bool = True) -> HoldResult:
     af = get_airframe(airframe)
@@ -62,7 +57,7 @@ def hold(airframe: str, speed: float, params: dict | None = None, seconds: float
     sensors = SensorParams() if noise else SensorParams(noise=False)
     plant = Plant(af, PlantConfig(seed=seed, ground=False, sensors=sensors))
     plant.set_state(position=(0.0, 0.0, ALTITUDE), velocity=(speed, 0.0, 0.0),
-                    q_wxyz=_quat(Trimmer.attitude(pitch, roll, 0.0)))
+                    q_wxyz=matrix_to_quat(Trimmer.attitude(pitch, roll, 0.0)))
     plant.rotors.krpm[:] = trimmer.rotors.krpm
     plant.rotors.v_induced[:] = trimmer.rotors.v_induced
     ctrl = Controller(af, controller_params(**(params or {})))
