@@ -14,6 +14,12 @@ Saturated, priorities are (1) roll and pitch, (2) collective thrust, (3) yaw, an
 4. shift the collective to the value nearest the request that keeps collective + roll/pitch in bounds (at the
    top: the collective is cut so roll/pitch keep their authority);
 5. add the largest share k in [0, 1] of the yaw part that stays in bounds.
+
+With ``airmode`` step 3 is skipped: roll and pitch keep their priority at the lower bound too, the collective
+raised to make room (as PX4's airmode). The controller asks for it where the wings carry the vehicle: the
+collective falls to the floor there whenever the guidance wants less forward force, and without roll/pitch
+authority the wings' own pitching moment swung the NACA X-wing at 12 m/s from 76 to 110 deg of tilt, and
+the AG25 over on its back, within 0.5 s.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ class AllocationResult(NamedTuple):
     """Share of the requested yaw torque delivered."""
 
 
-def allocate(mu, ginv, f_min: float, f_max: float) -> AllocationResult:
+def allocate(mu, ginv, f_min: float, f_max: float, airmode: bool = False) -> AllocationResult:
     """mu = (f_T, tau_x, tau_y, tau_z) [N, N m]; ginv: 4x4 rows (motor) x cols (mu component)."""
     fT, tx, ty, tz = mu
     g0, g1, g2, g3 = ginv
@@ -56,7 +62,7 @@ def allocate(mu, ginv, f_min: float, f_max: float) -> AllocationResult:
         lo, hi = lo * s, hi * s
     # Collective within [f_min - lo, f_max - hi].
     c_lo, c_hi = f_min - lo, f_max - hi
-    if c < c_lo:
+    if c < c_lo and not airmode:
         # Too little room below the collective: roll/pitch give way to it (step 3).
         room = c - f_min if c > f_min else 0.0
         k_rp = room / -lo if lo < 0.0 else 0.0

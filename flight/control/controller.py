@@ -46,6 +46,14 @@ from flight.traj.trajectory import FlatReference
 
 W_UP, W_ACROSS, W_ALONG = 1.0, 1.0, 0.3
 """The guidance's weights of the force error: vertical, across the path, along it."""
+COS_AIRMODE_TILT = math.cos(math.radians(30.0))
+"""The guidance flies with the allocator's airmode beyond 30 deg of tilt (flight/control/allocation.py)."""
+PITCH_OVER_RATE = 5.0
+"""[deg/s] of planned tilt rate at which the guidance's pull doubles."""
+GUIDANCE_TILT_MARGIN = 3.0
+"""[deg] beyond the model's tilt for the reference that the guidance may tilt."""
+FADE_LO, FADE_HI = math.radians(45.0), math.radians(60.0)
+"""The guidance's pull towards the model's tilt fades in over these reference tilts."""
 
 
 class ControlOutput(NamedTuple):
@@ -157,15 +165,8 @@ class Controller:
         self.use_aero = p.variant in ("indi", "ndi-aero")
         self.wing = None
         """The controller's wing model, when ``wing_guidance`` asks for the incremental guidance."""
-        self._wing_tilt = None
         if p.wing_guidance and self.use_aero and airframe.has_wings:
             self.wing = WingModel(airframe)
-            # The model's wing-borne level-flight tilt against speed (0.5 m/s steps), None below its branch.
-            tab = []
-            for i in range(0, 61):
-                roots = self.wing.level_tilts(0.5 * i, self.mass)
-                tab.append(roots[-1] if roots and roots[-1] > math.radians(60.0) else None)
-            self._wing_tilt = tab
         self.cos_degen = math.cos(math.radians(p.degeneracy_deg))
         self.tan_tilt_max = math.tan(math.radians(p.tilt_max_deg))
         self._gains = Gains.of(p)
@@ -185,6 +186,9 @@ class Controller:
         self._flip = False
         self._path_f = None  # slow-filtered aero acceleration in the path frame (across, along, up)
         self._z_f = None  # filtered thrust axis (world), the guidance's base
+        self._th_ref = None  # the wing model's tilt for the reference, continued tick to tick
+        self._tilt_prev = None  # the last tick's planned tilt
+        self._tilt_rate = 0.0  # its rate [rad/s], the guidance's rate feedforward
 
     def _slowed(self, aex, aey, aez, vdx, vdy, adx, ady):
         """The aero feedforward in fast, straight-ish flight: each component in the path frame through its own
@@ -235,7 +239,26 @@ class Controller:
         ke = w * (fe - e)
         return aex + kd * lx + ke * ly, aey + kd * ly - ke * lx, aez + w * (fz - aez)
 
-    def _guide(self, acx, acy, acz, R, acc_f, thrust_f, v, vdx, vdy):
+    def _reference_tilt(self, vh, vdx, vdy, adx, ady, adz):
+        """The wing model's thrust-axis tilt for the reference's speed and path acceleration, continued from the
+        previous tick's along its branch (flight/traj/transition.py plans a reference whose branch never
+        folds); where it does fold (a reference not planned through the model), the root nearest the last."""
+        if vh < 0.5:
+            self._th_ref = None
+            return None
+        along = (adx * vdx + ady * vdy) / vh
+        prev = self._th_ref
+        th = None if prev is None else self.wing.tilt_near(prev, vh, self.mass, along, adz)
+        if th is None:
+            roots = self.wing.level_tilts(vh, self.mass, along=along, up=adz)
+            if not roots:
+                self._th_ref = None
+                return None
+            th = roots[0] if prev is None else min(roots, key=lambda r: abs(r - prev))
+        self._th_ref = th
+        return th
+
+    def _guide(self, acx, acy, acz, R, acc_f, thrust_f, v, vdx, vdy, adx, ady, adz, tilt_ref):
         """Incremental guidance (INDI's outer loop, as Smeur et al. fly tailsitters): the thrust axis and the
         collective that change the measured specific force by what the outer loop asks, through the wing
         model's derivatives G = d(specific force)/d(collective, rotation about body x, about body y):
@@ -294,19 +317,26 @@ class Controller:
         damp = np.diag([1e-4, self.p.guidance_damping ** 2, self.p.guidance_damping ** 2])
         prior = np.zeros(3)
         pw = np.zeros((3, 3))
-        tab = self._wing_tilt
-        if tab is not None and vh > 0.5:
-            # Where the model has a wing-borne branch at the reference's speed, the attitude step is pulled
-            # towards its tilt (``guidance_branch_weight``): the guidance alone stays on whichever branch it is
-            # on, and at the quad-like branch's fold its pitch column loses rank.
-            i = int(vh / 0.5)
-            th_ref = tab[i] if i < len(tab) else tab[-1]
-            if th_ref is not None:
-                # Always on where the branch exists: released near it (from 8 to 3 deg off), the 14 and 16 m/s
-                # cruises fell off the branch again. The price: the model's tilt is 1-2 deg off the plant's,
-                # and the position loop holds the difference as a steady error of a few centimetres.
+        th_ref = tilt_ref if tilt_ref == tilt_ref else self._reference_tilt(vh, vdx, vdy, adx, ady, adz)
+        if th_ref is not None:
+            # The attitude step is pulled towards the model's tilt for the reference's speed and acceleration
+            # (``guidance_branch_weight``, faded in from 30 to 50 deg of tilt, where the stalled wings make the
+            # model's level least trustworthy): the guidance alone stays on whichever branch it is on, and
+            # at the quad-like branch's fold its pitch column loses rank.
+            # The price: the model's tilt is 1-2 deg off the plant's, and the position loop holds the
+            # difference as a steady error of a few centimetres.
+            fade = (th_ref - FADE_LO) / (FADE_HI - FADE_LO)
+            fade = 0.0 if fade < 0.0 else (1.0 if fade > 1.0 else fade)
+            # While the plan swings the tilt across the stalled angles (a pitch-over), the plan's tilt leads:
+            # the pull grows with the planned tilt rate (x2 at 5 deg/s, x5 at 10 deg/s).
+            rate = 0.0
+            if tilt_ref == tilt_ref and self._tilt_prev is not None:
+                rate = math.degrees(tilt_ref - self._tilt_prev) / self.dt
+            self._tilt_prev = tilt_ref if tilt_ref == tilt_ref else None
+            self._tilt_rate = math.radians(rate)
+            if fade > 0.0:
                 prior[2] = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
-                pw[2, 2] = self.p.guidance_branch_weight ** 2
+                pw[2, 2] = fade * self.p.guidance_branch_weight ** 2 * (1.0 + (rate / PITCH_OVER_RATE) ** 2)
         u = np.linalg.solve(A.T @ A + damp + pw, A.T @ y + pw @ prior)
         t_lo, t_hi = 4.0 * self.f_min, 4.0 * self.f_max
         f = thrust_f + u[0]
@@ -314,7 +344,8 @@ class Controller:
             f = t_lo if f < t_lo else t_hi
             A2 = A[:, 1:]
             y2 = y - A[:, 0] * (f - thrust_f)
-            u2 = np.linalg.solve(A2.T @ A2 + damp[1:, 1:], A2.T @ y2)
+            # The pull stays: at the floor, the force error alone would swing the tilt off the plan.
+            u2 = np.linalg.solve(A2.T @ A2 + damp[1:, 1:] + pw[1:, 1:], A2.T @ y2 + pw[1:, 1:] @ prior[1:])
             u = np.array([f - thrust_f, u2[0], u2[1]])
         dx, dy = self.p.guidance_relax * u[1], self.p.guidance_relax * u[2]
         lim = 0.5
@@ -322,7 +353,13 @@ class Controller:
         if n > lim:
             dx, dy = dx * lim / n, dy * lim / n
         zc = np.array(zf) - dx * ey + dy * ex
-        cmin = math.cos(math.radians(self.p.tilt_max_deg))
+        # The tilt limit: the controller's own, or the model's tilt for the reference plus GUIDANCE_TILT_MARGIN
+        # where that is more (up to ``guidance_tilt_max_deg``): past the wing-borne tilt the wings unload and
+        # the speed runs away.
+        lim_deg = self.p.tilt_max_deg
+        if th_ref is not None:
+            lim_deg = max(lim_deg, min(self.p.guidance_tilt_max_deg, math.degrees(th_ref) + GUIDANCE_TILT_MARGIN))
+        cmin = math.cos(math.radians(lim_deg))
         if zc[2] < cmin:
             zc[2] = cmin
         zc /= np.linalg.norm(zc)
@@ -429,7 +466,7 @@ class Controller:
         guided = aero_active and self.wing is not None
         if guided:
             zdx, zdy, zdz, f_coll = self._guide(acx, acy, acz, (r00, r01, r02, r10, r11, r12, r20, r21, r22),
-                                                (afx, afy, afz), taz, est_v, vdx, vdy)
+                                                (afx, afy, afz), taz, est_v, vdx, vdy, adx, ady, adz, ref.tilt)
             n_ac = sqrt(acx * acx + acy * acy + acz * acz)
         else:
             if aero_active:
@@ -493,7 +530,23 @@ class Controller:
         wax, way, waz = sc * katt_xy * t1, sc * katt_xy * t2, sc * katt_z * t3
         # ---- feedforward rates from the reference jerk and yaw rate, in the desired frame, then body.
         wffx = wffy = wffz = 0.0
-        if rate_ff:
+        if rate_ff and guided:
+            # The jerk's rates assume the rotors alone accelerate the vehicle; where the wings do, the plan's
+            # own tilt rate is the feedforward (about the horizontal axis across the path), with the heading's.
+            owx = owy = owz = 0.0
+            tr = self._tilt_rate
+            if tr and vxy > 0.5:
+                owx, owy = -tr * vdy / vxy, tr * vdx / vxy
+            if follow:
+                psi_dot = (vdx * ady - vdy * adx) / (vxy * vxy)
+            else:
+                psi_dot = ref.yaw_rate
+            o3 = psi_dot * zdz
+            owx, owy, owz = owx + o3 * zdx, owy + o3 * zdy, owz + o3 * zdz
+            wffx = r00 * owx + r10 * owy + r20 * owz
+            wffy = r01 * owx + r11 * owy + r21 * owz
+            wffz = r02 * owx + r12 * owy + r22 * owz
+        elif rate_ff:
             jx, jy, jz = ref.jerk
             fm = n_ac
             dj = jx * zdx + jy * zdy + jz * zdz
@@ -544,7 +597,9 @@ class Controller:
                tau1 - (j10 * wds0 + j11 * wds1 + j12 * wds2) - (ws2 * jws0 - ws0 * jws2),
                tau2 - (j20 * wds0 + j21 * wds1 + j22 * wds2) - (ws0 * jws1 - ws1 * jws0))
         # ---- allocation and the thrust map.
-        alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max)
+        # Where the wings carry it (guided, thrust axis past AIRMODE_TILT), attitude before the collective.
+        alloc = allocate((f_coll, tx, ty, tz), self.ginv, self.f_min, self.f_max,
+                         guided and r22 < COS_AIRMODE_TILT)
         v = voltage if voltage > 1.0 else self.tm.v_ref
         th = alloc.thrust
         # Thrust -> speed (inverse of the static map, 6.17) -> command at the measured voltage, clipped.

@@ -73,16 +73,20 @@ class ControllerParams(BaseModel):
     tilt_max_deg: float = Field(85.0, ge=10.0, le=89.0, description="commanded tilt limit [deg]")
     wing_guidance: bool = Field(
         False, description=("incremental guidance through the controller's wing model in place of the aero"
-                            " feedforward 6.3: holds the wing-borne branch; no transition to it yet"
+                            " feedforward 6.3: flies the wing-borne branch and the transitions planned to it"
                             " (docs/controller.md)"),
+    )
+    guidance_tilt_max_deg: float = Field(
+        89.0, ge=10.0, le=89.0,
+        description="the guidance's tilt limit [deg] (the AG25 cruises at 87 deg at 14 m/s)",
     )
     guidance_relax: float = Field(
         0.5, gt=0.0, le=1.0, description="share of the guidance's attitude step taken per tick [-]"
     )
     guidance_branch_weight: float = Field(
         30.0, ge=0.0, le=1000.0,
-        description=("pull of the guidance's pitch step towards the wing model's wing-borne tilt where that branch"
-                     " exists [m/s^2 per rad]; 0: none"),
+        description=("pull of the guidance's pitch step towards the wing model's tilt for the reference (the"
+                     " planned one where the trajectory has it) [m/s^2 per rad]; 0: none"),
     )
     guidance_damping: float = Field(
         0.5, ge=0.0, le=10.0, description="cost of an attitude step in the guidance's least squares [m/s^2 per rad]"

@@ -34,8 +34,10 @@ SECTIONS = {
 CD90 = 1.2
 """Broadside drag coefficient of a finite flat plate of aspect ratio ~5 [-] (Hoerner; the plant uses Viterna's
 1.11 + 0.018 AR)."""
-STALL_DECAY = 0.1
-"""Angle over which the lift falls from its maximum towards the flat plate's past the stall [rad]."""
+STALL_BLEND = math.radians(18.0)
+"""Angle past the stall over which the coefficients blend smoothly into the flat plate's [rad]: a thin
+section's lift falls gradually after the stall and meets the flat plate's near 30-35 deg (Hoerner; the same
+picture as the blend in sim/polars.py, which starts from XFLR5's tables instead of a straight line)."""
 
 
 class WingModel:
@@ -59,6 +61,10 @@ class WingModel:
         """Angle of attack where the modelled lift peaks [rad]."""
         self.alpha_stall_neg = (-self.cl_max - self.cl0) / self.lift_slope
         self.half_rho_s = 0.5 * air_density * g.chord * g.wing_length
+        b = airframe.params.body
+        self.body_side = 0.5 * air_density * b.drag_area
+        self.body_axial = 0.5 * air_density * b.axial_drag_area
+        """1/2 rho C_D A of the body across and along its z axis [kg/m] (the plant's split, sim/plant.py)."""
         # Each wing's upper side faces body -x (up in wing-borne flight along +x): (n'_x, n'_y) = sigma n.
         self.normals = tuple((m.upper_side * m.normal[0], m.upper_side * m.normal[1]) for m in airframe.motors)
 
@@ -73,13 +79,17 @@ class WingModel:
         edge = hi if alpha > hi else lo
         cl_e = self.cl0 + self.lift_slope * edge
         cd_e = self.cd0 + self.k_induced * cl_e * cl_e
-        se, ce = math.sin(edge), math.cos(edge)
-        w = math.exp(-abs(alpha - edge) / STALL_DECAY)
-        return fp_cl + w * (cl_e - CD90 * se * ce), fp_cd + w * (cd_e - self.cd0 - CD90 * se * se)
+        x = abs(alpha - edge) / STALL_BLEND
+        if x >= 1.0:
+            return fp_cl, fp_cd
+        w = 1.0 - x * x * (3.0 - 2.0 * x)  # smoothstep from the stall's coefficients to the flat plate's
+        return fp_cl + w * (cl_e - fp_cl), fp_cd + w * (cd_e - fp_cd)
 
     def force(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
-        """The wings' force, body frame [N], for the body's velocity through the air (vx, vy, vz) [m/s]."""
-        fx = fy = fz = 0.0
+        """The air's force on wings and body, body frame [N], for the body's velocity through the air
+        (vx, vy, vz) [m/s]."""
+        q = math.sqrt(vx * vx + vy * vy + vz * vz)
+        fx, fy, fz = -self.body_side * q * vx, -self.body_side * q * vy, -self.body_axial * q * vz
         hs = self.half_rho_s
         for nx, ny in self.normals:
             vn = nx * vx + ny * vy  # along the upper-side normal
@@ -96,19 +106,22 @@ class WingModel:
             fz += f_chord
         return fx, fy, fz
 
-    def level_tilts(self, speed: float, mass: float, gravity: float = GRAVITY) -> list[float]:
-        """Thrust-axis tilts [rad] at which the model balances level flight at ``speed`` (thrust along the axis,
-        flying between the front arms): the roots, low to high; the highest is the wing-borne branch."""
+    def level_tilts(self, speed: float, mass: float, gravity: float = GRAVITY, along: float = 0.0,
+                    up: float = 0.0) -> list[float]:
+        """Thrust-axis tilts [rad] at which the model flies straight along its path at ``speed`` with the path
+        acceleration (``along``, ``up``) [m/s^2] (thrust along the axis, flying between the front arms): every
+        root, low to high. Level and steady (the defaults): the lowest is the quad-like branch, the highest
+        (where it is above 60 deg) the wing-borne one."""
         roots = []
         prev = None
         for i in range(0, 179):
             th = math.radians(0.5 * i)
-            g = self._perp(th, speed, mass, gravity)
+            g = self.across(th, speed, mass, gravity, along, up)
             if prev is not None and (g > 0.0) != (prev[1] > 0.0):
                 lo, hi, glo = prev[0], th, prev[1]
                 for _ in range(30):
                     mid = 0.5 * (lo + hi)
-                    gm = self._perp(mid, speed, mass, gravity)
+                    gm = self.across(mid, speed, mass, gravity, along, up)
                     if (gm > 0.0) == (glo > 0.0):
                         lo, glo = mid, gm
                     else:
@@ -117,11 +130,47 @@ class WingModel:
             prev = (th, g)
         return roots
 
-    def _perp(self, th: float, speed: float, mass: float, gravity: float) -> float:
-        """Force across the thrust axis (wings and weight) at tilt ``th`` in level flight along world x [N]."""
+    def tilt_near(self, tilt: float, speed: float, mass: float, along: float = 0.0, up: float = 0.0,
+                  gravity: float = GRAVITY) -> float | None:
+        """The root of :meth:`across` nearest ``tilt`` [rad] by secant steps (the continuation of a branch
+        from one reference sample to the next), or None where it left 0.2 rad of ``tilt`` or did not
+        converge (a fold: the branch ended)."""
+        x0, x1 = tilt, tilt + 0.005
+        g0 = self.across(x0, speed, mass, gravity, along, up)
+        for _ in range(6):
+            g1 = self.across(x1, speed, mass, gravity, along, up)
+            if g1 == g0:
+                break
+            x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
+            if abs(x2 - tilt) > 0.2:
+                return None
+            if abs(x2 - x1) < 1e-5:
+                return x2
+            x0, g0, x1 = x1, g1, x2
+        return None
+
+    def along_accel(self, tilt: float, speed: float, mass: float, up: float = 0.0,
+                    gravity: float = GRAVITY) -> float:
+        """The acceleration along the path [m/s^2] that tilt ``tilt`` [rad] gives at ``speed`` with vertical
+        acceleration ``up`` (the thrust sets the balance along the axis, this one the balance across it)."""
+        return (self.across(tilt, speed, mass, gravity, 0.0, up)) / (mass * math.cos(tilt))
+
+    def thrust_for(self, tilt: float, speed: float, mass: float, along: float = 0.0, up: float = 0.0,
+                   gravity: float = GRAVITY) -> float:
+        """The collective thrust [N] that balances the forces along the thrust axis at tilt ``tilt`` flying along
+        world x at ``speed`` with acceleration (``along``, 0, ``up``) (negative: the wings alone lift too much)."""
+        s, c = math.sin(tilt), math.cos(tilt)
+        fx, _, fz = self.force(speed * c, 0.0, speed * s)
+        wx, wz = fx * c + fz * s, -fx * s + fz * c
+        return mass * (along * s + (up + gravity) * c) - (wx * s + wz * c)
+
+    def across(self, th: float, speed: float, mass: float, gravity: float = GRAVITY, along: float = 0.0,
+               up: float = 0.0) -> float:
+        """Force across the thrust axis that air and weight leave unbalanced at tilt ``th`` [rad], flying along
+        world x at ``speed`` with acceleration (``along``, 0, ``up``) [N]: zero where the tilt flies it."""
         s, c = math.sin(th), math.cos(th)
         # Body: z = (s, 0, c) world, x = (c, 0, -s); the air velocity in the body: (speed c, 0, speed s).
         fx, _, fz = self.force(speed * c, 0.0, speed * s)
         wx, wz = fx * c + fz * s, -fx * s + fz * c  # world
         # Across the axis: along body x = (c, 0, -s).
-        return wx * c - (wz - mass * gravity) * s
+        return (wx - mass * along) * c - (wz - mass * gravity - mass * up) * s

@@ -209,12 +209,21 @@ def line(start=(0.0, 0.0, 1.0), end=(5.0, 0.0, 1.0), v_max: float = 2.0, a_max: 
 
 
 def cruise(speed: float = 8.0, distance: float = 40.0, accel: float = 2.0, altitude: float = 2.0,
-           start=(0.0, 0.0), yaw: str = "follow") -> Trajectory:
-    """Accelerate along +x, hold ``speed`` for ``distance`` metres, stop: steady flight as in a large hall."""
+           start=(0.0, 0.0), yaw: str = "follow", wing_model=None) -> Trajectory:
+    """Accelerate along +x, hold ``speed`` for ``distance`` metres, stop: steady flight as in a large hall.
+
+    With ``wing_model`` (a (WingModel, mass) pair) and a speed where that model has a wing-borne branch, the
+    transitions to and from it are planned through the model (flight/traj/transition.py)."""
     _check("speed", speed, 0.2, 30.0)
     _check("distance", distance, 0.5, 10000.0)
     _check("accel", accel, 0.2, 20.0)
     _check("altitude", altitude, 0.1, 500.0)
+    if wing_model is not None:
+        from flight.traj import transition
+
+        model, mass = wing_model
+        if transition.wing_borne_tilt(model, mass, speed) is not None:
+            return transition.wing_cruise(model, mass, speed, distance, altitude, start, accel, yaw)
     x0 = np.array([start[0], start[1], altitude], float)
     # Quintic speed ramps: covering speed * T / 2 each, peak acceleration 1.875 speed / T.
     T_ramp = 1.875 * speed / accel

@@ -47,6 +47,9 @@ class FlatReference(NamedTuple):
     """Heading [rad]."""
     yaw_rate: float
     """[rad/s]."""
+    tilt: float = math.nan
+    """The planner's thrust-axis tilt from the vertical where it planned one (a wing-borne transition through
+    the wing model, flight/traj/transition.py) [rad]; NaN elsewhere."""
 
 
 @dataclass(frozen=True)
@@ -62,10 +65,16 @@ class Trajectory:
     position: Piecewise
     yaw: Piecewise | FollowYaw
     metadata: dict = field(default_factory=dict)
+    tilt: Piecewise | None = None
+    """The planned thrust-axis tilt [rad], one axis on the position's segments (wing-borne transitions)."""
 
     def __post_init__(self):
         if self.position.axes != 3:
             raise ValueError("trajectory position must have 3 axes")
+        if self.tilt is not None and (
+            self.tilt.axes != 1 or not np.allclose(self.tilt.durations, self.position.durations, rtol=1e-12)
+        ):
+            raise ValueError("tilt polynomial must be one axis on the position's segments")
         if isinstance(self.yaw, Piecewise) and (
             self.yaw.axes != 1 or not np.allclose(self.yaw.durations, self.position.durations, rtol=1e-12)
         ):
@@ -121,7 +130,7 @@ class Trajectory:
         if self._combined is not None:
             v = self._combined.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z, yaw), flat
             return FlatReference(t, (v[0], v[1], v[2]), (v[4], v[5], v[6]), (v[8], v[9], v[10]),
-                                 (v[12], v[13], v[14]), (v[16], v[17], v[18]), v[3], v[7])
+                                 (v[12], v[13], v[14]), (v[16], v[17], v[18]), v[3], v[7], self._tilt_at(t))
         else:
             v = self.position.eval_flat(t, 4)  # (p, v, a, j, s) x (x, y, z), flat
             vx, vy = v[3], v[4]
@@ -139,7 +148,10 @@ class Trajectory:
                 yaw = math.atan2(vy, vx)
                 rate = (vx * ay - vy * ax) / sp2 if sp2 > 1e-12 else 0.0
         return FlatReference(t, (v[0], v[1], v[2]), (vx, vy, v[5]), (ax, ay, v[8]), (v[9], v[10], v[11]),
-                             (v[12], v[13], v[14]), yaw, rate)
+                             (v[12], v[13], v[14]), yaw, rate, self._tilt_at(t))
+
+    def _tilt_at(self, t: float) -> float:
+        return math.nan if self.tilt is None else self.tilt.eval_flat(t, 0)[0]
 
     # ---- wire format ----------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -151,6 +163,8 @@ class Trajectory:
             "position": {"order": self.position.order, "coefficients": self.position.coeffs.tolist()},
             "metadata": self.metadata,
         }
+        if self.tilt is not None:
+            d["tilt"] = {"order": self.tilt.order, "coefficients": self.tilt.coeffs[:, :, 0].tolist()}
         if isinstance(self.yaw, Piecewise):
             d["yaw"] = {"mode": "polynomial", "order": self.yaw.order,
                         "coefficients": self.yaw.coeffs[:, :, 0].tolist()}
@@ -174,7 +188,8 @@ class Trajectory:
             yaw: Piecewise | FollowYaw = Piecewise(np.array(f.durations), np.array(f.yaw.coefficients)[:, :, None])
         else:
             yaw = FollowYaw(f.yaw.threshold, tuple(tuple(h) for h in f.yaw.holds))  # type: ignore[misc]
-        return cls(pos, yaw, dict(f.metadata))
+        tilt = None if f.tilt is None else Piecewise(np.array(f.durations), np.array(f.tilt.coefficients)[:, :, None])
+        return cls(pos, yaw, dict(f.metadata), tilt)
 
     @classmethod
     def from_json(cls, text: str, source: str = "trajectory") -> Trajectory:
@@ -214,6 +229,13 @@ class FollowYawModel(_Model):
     )
 
 
+class TiltModel(_Model):
+    order: int = Field(3, ge=0, le=15)
+    coefficients: list[list[float]] = Field(
+        ..., description="[segment][power of tau], the planned thrust-axis tilt from the vertical, radians"
+    )
+
+
 class TrajectoryFile(_Model):
     """Wire and file format of a planned trajectory (ENU, SI units, radians)."""
 
@@ -223,6 +245,7 @@ class TrajectoryFile(_Model):
     durations: list[PositiveDuration] = Field(..., min_length=1, max_length=100000)
     position: PositionModel
     yaw: PolyYawModel | FollowYawModel = Field(..., discriminator="mode")
+    tilt: TiltModel | None = Field(None, description="planned thrust-axis tilt (wing-borne transitions), optional")
     metadata: dict = Field(default_factory=dict)
 
     @model_validator(mode="after")
@@ -236,6 +259,10 @@ class TrajectoryFile(_Model):
             my = self.yaw.order + 1
             if len(self.yaw.coefficients) != n or any(len(seg) != my for seg in self.yaw.coefficients):
                 raise ValueError(f"yaw.coefficients must be [{n} segments][{my} powers]")
+        if self.tilt is not None:
+            mt = self.tilt.order + 1
+            if len(self.tilt.coefficients) != n or any(len(seg) != mt for seg in self.tilt.coefficients):
+                raise ValueError(f"tilt.coefficients must be [{n} segments][{mt} powers]")
         return self
 
 

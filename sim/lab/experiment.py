@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 from flight.airframe import GRAVITY, RHO_AIR, get_airframe
 from flight.control.params import VARIANTS, controller_params
+from flight.control.wingmodel import WingModel
 from flight.schemas import Mode
 from flight.supervisor import SupervisorParams
 from flight.traj import builtins
@@ -125,7 +126,13 @@ def _trajectory(spec: ExperimentSpec):
     elif n == "lemniscate":
         tr = builtins.lemniscate(size=spec.size, speed=spec.speed, laps=spec.laps, altitude=1.5, yaw=spec.yaw)
     elif n == "cruise":
-        tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0, yaw=spec.yaw)
+        wing = None
+        af = get_airframe(spec.airframe)
+        if spec.params.get("wing_guidance") and af.has_wings:
+            # The controller's own wing model plans the transitions (flight/traj/transition.py).
+            wing = (WingModel(af), af.mass)
+        tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0, yaw=spec.yaw,
+                             accel=2.5 if wing else 2.0, wing_model=wing)
         w = tr.metadata["cruise_window"]
         return tr, (w[0], w[1]), "the constant-speed part"
     else:
