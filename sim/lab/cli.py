@@ -259,6 +259,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         ("INDI residual RMS", f"{r.indi_residual_rms:.3f} N m"),
         ("sim / wall seconds", f"{r.sim_seconds:.1f} / {r.wall_seconds:.2f} ({r.realtime_factor:.1f}x real time)"),
     ]
+    if r.extra.get("whole_max_error") is not None:
+        rows.insert(3, ("whole run: max error", f"{100 * r.extra['whole_max_error']:.1f} cm, altitude "
+                                                f"{100 * r.extra['whole_max_altitude_error']:.1f} cm"))
+    tr = r.extra.get("transition")
+    if tr:
+        rows.insert(4, ("transitions", f"{tr['up_distance']:.1f} m up, {tr['down_distance']:.1f} m down"))
     if r.name == "gust":
         rec = r.extra.get("recovered_after")
         rows.insert(2, ("max deviation after the gust", f"{100 * r.extra['max_deviation']:.1f} cm"))

@@ -24,6 +24,7 @@ from flight.schemas import Mode
 from flight.supervisor import SupervisorParams
 from flight.traj import builtins
 from flight.traj.minsnap import PlanError
+from flight.traj.transition import TransitionError
 from sim.lab.mission import LockstepMission, MissionError
 from sim.wind import Gust, WindParams
 
@@ -132,7 +133,7 @@ def _trajectory(spec: ExperimentSpec):
             # The controller's own wing model plans the transitions (flight/traj/transition.py).
             wing = (WingModel(af), af.mass)
         tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0, yaw=spec.yaw,
-                             accel=2.5 if wing else 2.0, wing_model=wing)
+                             accel=3.5 if wing else 2.0, wing_model=wing)
         w = tr.metadata["cruise_window"]
         return tr, (w[0], w[1]), "the constant-speed part"
     else:
@@ -147,7 +148,7 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
     _validate(spec)
     try:
         traj, window, note = _trajectory(spec)
-    except PlanError as err:
+    except (PlanError, TransitionError) as err:
         raise ExperimentError(str(err)) from None
     gusts = ()
     if spec.name == "gust" and spec.gust > 0:
@@ -155,7 +156,10 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
     elif spec.name == "hover" and spec.gust > 0:
         gusts = (Gust(GUST_T, 2.0, (0.0, spec.gust, 0.0)),)
     wind = WindParams(constant=spec.wind, turbulence=spec.turbulence, turbulence_time=0.5)
-    return fly(spec, traj, window, note, wind=wind, gusts=gusts)
+    res = fly(spec, traj, window, note, wind=wind, gusts=gusts)
+    if "transition" in traj.metadata:
+        res.extra["transition"] = traj.metadata["transition"]
+    return res
 
 
 def _validate(spec: ExperimentSpec) -> None:
@@ -278,7 +282,8 @@ class _Meter:
         self.span: tuple[float, float] | None = None
         self.last_p = None
         self.recovered: float | None = None
-        self.extra: dict = {"max_deviation": 0.0, "recovered_after": None}
+        self.extra: dict = {"max_deviation": 0.0, "recovered_after": None, "whole_max_error": 0.0,
+                            "whole_max_altitude_error": 0.0}
 
     def flipped(self, tr: float) -> None:
         if "flipped_t" not in self.extra:
@@ -292,6 +297,11 @@ class _Meter:
         ex, ey, ez = pt[0] - rp[0], pt[1] - rp[1], pt[2] - rp[2]
         e2 = ex * ex + ey * ey + ez * ez
         self.final_e2 = e2
+        extra = self.extra  # over the whole reference, outside the window too (a transition's worst)
+        if e2 > extra["whole_max_error"] ** 2:
+            extra["whole_max_error"] = math.sqrt(e2)
+        if abs(ez) > extra["whole_max_altitude_error"]:
+            extra["whole_max_altitude_error"] = abs(ez)
         if self.gust and tr >= GUST_T:
             self._recovery(tr, math.sqrt(e2))
         w0, w1 = self.window
