@@ -493,9 +493,21 @@ class Controller:
             xcx, xcy, xcz = vdx / vxy, vdy / vxy, 0.0
         else:
             xcx, xcy, xcz = math.cos(ref.yaw), math.sin(ref.yaw), 0.0
-        if abs(zdx * xcx + zdy * xcy + zdz * xcz) > self.cos_degen:
-            xcx, xcy, xcz = 0.0, 0.0, -1.0
-        ydx, ydy, ydz = zdy * xcz - zdz * xcy, zdz * xcx - zdx * xcz, zdx * xcy - zdy * xcx
+        if guided:
+            # Tilted towards the heading, z_d x x_c shrinks as cos(tilt) and its direction swings with every
+            # sideways lean; past 85 deg the thesis's fallback (x_c straight down) switched in and out and the
+            # heading command swung +-50 deg. Where the thrust axis leans forward the span is also up x z_d
+            # (horizontal, across the lean), weighted by the forward lean squared so that hover and sideways
+            # leans keep the thesis's construction.
+            fwd = zdx * xcx + zdy * xcy + zdz * xcz
+            k = fwd * fwd if fwd > 0.0 else 0.0
+            ydx = zdy * xcz - zdz * xcy - k * zdy
+            ydy = zdz * xcx - zdx * xcz + k * zdx
+            ydz = zdx * xcy - zdy * xcx
+        else:
+            if abs(zdx * xcx + zdy * xcy + zdz * xcz) > self.cos_degen:
+                xcx, xcy, xcz = 0.0, 0.0, -1.0
+            ydx, ydy, ydz = zdy * xcz - zdz * xcy, zdz * xcx - zdx * xcz, zdx * xcy - zdy * xcx
         n_y = sqrt(ydx * ydx + ydy * ydy + ydz * ydz)
         ydx, ydy, ydz = ydx / n_y, ydy / n_y, ydz / n_y
         # y flip (6.4): take -y_d when y_d points against the body's y axis. With hysteresis: near a

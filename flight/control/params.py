@@ -81,7 +81,9 @@ class ControllerParams(BaseModel):
         description="the guidance's tilt limit [deg] (the AG25 cruises at 87 deg at 14 m/s)",
     )
     guidance_relax: float = Field(
-        0.5, gt=0.0, le=1.0, description="share of the guidance's attitude step taken per tick [-]"
+        0.3, gt=0.0, le=1.0,
+        description=("share of the guidance's attitude step taken per tick [-] (0.1: the pitch-over departs;"
+                     " 0.5: the AG25 braking at 12 m/s oscillates at 3 Hz)"),
     )
     guidance_branch_weight: float = Field(
         30.0, ge=0.0, le=1000.0,
