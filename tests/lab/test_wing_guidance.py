@@ -1,6 +1,7 @@
-"""The wing-borne branch held in closed loop (issue 16's first flight result): the controller's incremental guidance
-through its own wing model (flight/control/wingmodel.py, ``wing_guidance``) against the plant, started at the
-trim (sim/lab/trimhold.py). The thesis's aero feedforward 6.3 departs from the same start."""
+"""The wing-borne branch in closed loop (issue 16): the controller's incremental guidance through its own wing model
+(flight/control/wingmodel.py, ``wing_guidance``) against the plant, held from the trim (sim/lab/trimhold.py) and
+flown from hover through the planned transitions (flight/traj/transition.py). The thesis's aero feedforward 6.3
+departs from the same start."""
 
 from __future__ import annotations
 
@@ -34,19 +35,46 @@ def test_the_thesis_feedforward_departs_from_the_same_start():
     assert r.rms_error > 0.5 and r.lift_share < 0.8  # measured 50 m RMS, tumbling
 
 
+TRIM_POWER = {("xwing-naca0015", 14.0): 230.3, ("xwing-ag25", 10.0): 115.0, ("xwing-ag25", 12.0): 147.0,
+              ("xwing-ag25", 14.0): 199.2}
+"""The plant's minimum-power trims [W] (``xwing trim``; docs/efficiency.md)."""
+
+
 @pytest.mark.slow
-def test_a_wing_borne_cruise_flown_from_hover_through_the_transition(record_property):
-    """The whole mission in lockstep (autopilot, estimator, supervisor): take off, accelerate along the quad-like
-    branch, pitch over onto the wing-borne one where the model says it exists (the guidance pulled towards its
-    tilt), cruise 40 m at 14 m/s, slow down and stop. Measured over the constant-speed part."""
+@pytest.mark.parametrize(("airframe", "speed"), list(TRIM_POWER))
+def test_a_wing_borne_cruise_flown_from_hover_through_planned_transitions(airframe, speed, record_property):
+    """The whole mission in lockstep (autopilot, estimator, supervisor, noise): take off, the planned transition
+    (flight/traj/transition.py) onto the wing-borne branch, 40 m of cruise, the planned transition back, hover.
+    Issue 16's straight-cruise must-show over the constant-speed part, and its transition bounds over the whole
+    run. NACA X-wing at 12 m/s is not here: it flies wing-borne at 190 W but 12-27 cm RMS, and one seed of four
+    departs (docs/controller.md)."""
     from sim.lab.experiment import ExperimentSpec, run
 
-    r = run(ExperimentSpec(name="cruise", speed=14.0, distance=40.0, params={"wing_guidance": True}))
+    r = run(ExperimentSpec(name="cruise", airframe=airframe, speed=speed, distance=40.0,
+                           params={"wing_guidance": True}))
+    e = r.extra
     record_property("rms_cm", round(100 * r.rms_position_error, 2))
     record_property("power_w", round(r.mean_power, 1))
-    assert r.extra.get("crash") is None and r.extra.get("left_tracking") is None, r.extra
-    assert r.rms_position_error < 0.10  # measured 7.7 cm (the model's tilt held against the plant's)
-    assert r.wing_lift_share > 0.9 and r.mean_power < 1.1 * 230.3  # measured 96 %, 230 W: the trim's
+    record_property("whole_max_cm", round(100 * e["whole_max_error"], 1))
+    assert e.get("crash") is None and e.get("left_tracking") is None, e
+    # measured (seeds 0-3): NACA 14 4.9-5.0 cm; AG25 10/12/14 2.3 / 0.5 / 0.6 cm
+    assert r.rms_position_error <= (0.052 if airframe == "xwing-naca0015" else 0.03)
+    assert r.wing_lift_share >= 0.85  # measured 96-98 %
+    assert r.mean_power == pytest.approx(TRIM_POWER[airframe, speed], rel=0.05)  # measured within 1 %
+    # measured 11 cm and 4-5 cm (AG25), 19-21 cm and 12-15 cm (NACA 14 m/s)
+    assert e["whole_max_error"] <= 0.30 and e["whole_max_altitude_error"] <= 0.20
+
+
+@pytest.mark.slow
+def test_the_wing_borne_ag25_spends_under_half_the_quads_energy_per_metre_at_12_m_s():
+    from sim.lab.experiment import ExperimentSpec, run
+
+    wing = run(ExperimentSpec(name="cruise", airframe="xwing-ag25", speed=12.0, distance=40.0,
+                              params={"wing_guidance": True}))
+    quad = run(ExperimentSpec(name="cruise", airframe="quad", speed=12.0, distance=40.0))
+    assert wing.extra.get("crash") is None and quad.extra.get("crash") is None
+    ratio = wing.energy_per_metre / quad.energy_per_metre
+    assert ratio <= 0.5  # measured 12.3 / 28.6 J/m = 0.43
 
 
 def test_the_controllers_wing_model_is_near_the_plants_in_attached_flow():
