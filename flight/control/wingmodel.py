@@ -40,6 +40,24 @@ section's lift falls gradually after the stall and meets the flat plate's near 3
 picture as the blend in sim/polars.py, which starts from XFLR5's tables instead of a straight line)."""
 
 
+def secant_root(f, x: float, reach: float, tol: float, iters: int) -> float | None:
+    """A root of ``f`` by secant steps from ``x`` (and x + 0.005): None where a step leaves ``reach`` of ``x``,
+    the slope vanishes or ``iters`` steps do not bring it within ``tol``."""
+    x0, x1 = x, x + 0.005
+    g0 = f(x0)
+    for _ in range(iters):
+        g1 = f(x1)
+        if g1 == g0:
+            return None
+        x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
+        if abs(x2 - x) > reach:
+            return None
+        if abs(x2 - x1) < tol:
+            return x2
+        x0, g0, x1 = x1, g1, x2
+    return None
+
+
 class WingModel:
     """Force of the four wings, body frame, for a body-frame air velocity (the vehicle's velocity through the
     air, in still air its velocity)."""
@@ -135,19 +153,7 @@ class WingModel:
         """The root of :meth:`across` nearest ``tilt`` [rad] by secant steps (the continuation of a branch
         from one reference sample to the next), or None where it left 0.2 rad of ``tilt`` or did not
         converge (a fold: the branch ended)."""
-        x0, x1 = tilt, tilt + 0.005
-        g0 = self.across(x0, speed, mass, gravity, along, up)
-        for _ in range(6):
-            g1 = self.across(x1, speed, mass, gravity, along, up)
-            if g1 == g0:
-                break
-            x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
-            if abs(x2 - tilt) > 0.2:
-                return None
-            if abs(x2 - x1) < 1e-5:
-                return x2
-            x0, g0, x1 = x1, g1, x2
-        return None
+        return secant_root(lambda th: self.across(th, speed, mass, gravity, along, up), tilt, 0.2, 1e-5, 6)
 
     def along_accel(self, tilt: float, speed: float, mass: float, up: float = 0.0,
                     gravity: float = GRAVITY) -> float:
@@ -155,13 +161,20 @@ class WingModel:
         acceleration ``up`` (the thrust sets the balance along the axis, this one the balance across it)."""
         return (self.across(tilt, speed, mass, gravity, 0.0, up)) / (mass * math.cos(tilt))
 
+    def level_force(self, tilt: float, speed: float) -> tuple[float, float]:
+        """The air's force (world x, z) [N] flying along world x at ``speed`` with the thrust axis tilted
+        ``tilt`` [rad] forward."""
+        s, c = math.sin(tilt), math.cos(tilt)
+        # Body: z = (s, 0, c) world, x = (c, 0, -s); the air velocity in the body: (speed c, 0, speed s).
+        fx, _, fz = self.force(speed * c, 0.0, speed * s)
+        return fx * c + fz * s, -fx * s + fz * c
+
     def thrust_for(self, tilt: float, speed: float, mass: float, along: float = 0.0, up: float = 0.0,
                    gravity: float = GRAVITY) -> float:
         """The collective thrust [N] that balances the forces along the thrust axis at tilt ``tilt`` flying along
         world x at ``speed`` with acceleration (``along``, 0, ``up``) (negative: the wings alone lift too much)."""
         s, c = math.sin(tilt), math.cos(tilt)
-        fx, _, fz = self.force(speed * c, 0.0, speed * s)
-        wx, wz = fx * c + fz * s, -fx * s + fz * c
+        wx, wz = self.level_force(tilt, speed)
         return mass * (along * s + (up + gravity) * c) - (wx * s + wz * c)
 
     def across(self, th: float, speed: float, mass: float, gravity: float = GRAVITY, along: float = 0.0,
@@ -169,8 +182,6 @@ class WingModel:
         """Force across the thrust axis that air and weight leave unbalanced at tilt ``th`` [rad], flying along
         world x at ``speed`` with acceleration (``along``, 0, ``up``) [N]: zero where the tilt flies it."""
         s, c = math.sin(th), math.cos(th)
-        # Body: z = (s, 0, c) world, x = (c, 0, -s); the air velocity in the body: (speed c, 0, speed s).
-        fx, _, fz = self.force(speed * c, 0.0, speed * s)
-        wx, wz = fx * c + fz * s, -fx * s + fz * c  # world
+        wx, wz = self.level_force(th, speed)
         # Across the axis: along body x = (c, 0, -s).
         return (wx - mass * along) * c - (wz - mass * gravity - mass * up) * s

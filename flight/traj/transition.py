@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.airframe import GRAVITY
-from flight.control.wingmodel import WingModel
+from flight.control.wingmodel import WingModel, secant_root
 from flight.traj.poly import Piecewise
 
 WING_BRANCH_MIN_TILT = math.radians(60.0)
@@ -77,25 +77,11 @@ def wing_borne_tilt(model: WingModel, mass: float, speed: float) -> float | None
 
 
 def _tilt_for_thrust(model: WingModel, mass: float, speed: float, thrust: float, tilt: float) -> float | None:
-    """The tilt near ``tilt`` at which collective ``thrust`` and the air hold the height at ``speed`` (secant)."""
+    """The tilt near ``tilt`` at which collective ``thrust`` and the air hold the height at ``speed``."""
     def vertical(th):
-        s, c = math.sin(th), math.cos(th)
-        fx, _, fz = model.force(speed * c, 0.0, speed * s)
-        return thrust * c - fx * s + fz * c - mass * GRAVITY
+        return thrust * math.cos(th) + model.level_force(th, speed)[1] - mass * GRAVITY
 
-    x0, x1 = tilt, tilt + 0.005
-    g0 = vertical(x0)
-    for _ in range(8):
-        g1 = vertical(x1)
-        if g1 == g0:
-            return None
-        x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
-        if abs(x2 - tilt) > 0.3:
-            return None
-        if abs(x2 - x1) < 1e-6:
-            return x2
-        x0, g0, x1 = x1, g1, x2
-    return None
+    return secant_root(vertical, tilt, 0.3, 1e-6, 8)
 
 
 def pitch_over_speed(model: WingModel, mass: float, gap_deg: float = PITCH_OVER_GAP_DEG) -> float:
@@ -129,8 +115,9 @@ def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = 
 
     Accelerating: the tilt filter from rest, the quad-like branch at ``accel`` [m/s^2], over onto the
     wing-borne branch at :func:`pitch_over_speed`; once the tilt has settled there, a quintic speed ramp to the
-    cruise. Decelerating: a quintic on the wing-borne branch down to where it still exists ``fold_margin``
-    [m/s] slower at ``-accel``, then the tilt filter back to the quad-like branch and to rest, the asked
+    cruise. Decelerating: braking on the wing-borne branch (:meth:`_Filter.brake`) down to where it still
+    exists ``fold_margin`` [m/s] slower at ``-accel``, then the tilt filter back to the quad-like branch and to
+    rest, the asked
     deceleration ``settle_rate`` [1/s] times the speed near the end. ``tilt_hz``: the tilt filter's natural
     frequency [Hz] (a pitch-over takes about 1.5 / tilt_hz seconds). ``thrust_min``: the least collective the
     plan asks [N]; where level flight at the tilt would need less (the wings past their trim angle lift more
@@ -199,10 +186,8 @@ class _Filter:
         thrust = model.thrust_for(th, v, m, along, up)
         if thrust >= self.t_min:
             return along, up, thrust
-        s, c = math.sin(th), math.cos(th)
-        fx, _, fz = model.force(v * c, 0.0, v * s)
-        wx, wz = fx * c + fz * s, -fx * s + fz * c
-        return (self.t_min * s + wx) / m, (self.t_min * c + wz) / m - GRAVITY, self.t_min
+        wx, wz = model.level_force(th, v)
+        return (self.t_min * math.sin(th) + wx) / m, (self.t_min * math.cos(th) + wz) / m - GRAVITY, self.t_min
 
     def run(self, v, th, thd, decelerate, switch_speed=0.0):
         """The tilt through the critically damped filter towards the branch's root at the asked acceleration;
@@ -279,9 +264,7 @@ class _Filter:
             th_b = _tilt_for_thrust(model, mass, v, t_b, x)
             a_b = -self.accel
             if th_b is not None:
-                s_, c_ = math.sin(th_b), math.cos(th_b)
-                fx, _, fz = model.force(v * c_, 0.0, v * s_)
-                a_b = max(a_b, (t_b * s_ + fx * c_ + fz * s_) / mass)
+                a_b = max(a_b, (t_b * math.sin(th_b) + model.level_force(th_b, v)[0]) / mass)
             a += (a_b - a) * dt / lag
             x2 = model.tilt_near(x, v, mass, along=a)
             if x2 is None:
