@@ -317,11 +317,18 @@ class Controller:
         damp = np.diag([1e-4, self.p.guidance_damping ** 2, self.p.guidance_damping ** 2])
         prior = np.zeros(3)
         pw = np.zeros((3, 3))
-        th_ref = tilt_ref if tilt_ref == tilt_ref else self._reference_tilt(vh, vdx, vdy, adx, ady, adz)
+        planned = tilt_ref == tilt_ref  # not NaN: the trajectory carries the planner's tilt
+        # Its rate, tick to tick: the pull's scale and the rate feedforward (0 without a planned tilt).
+        rate = 0.0
+        if planned and self._tilt_prev is not None:
+            rate = math.degrees(tilt_ref - self._tilt_prev) / self.dt
+        self._tilt_prev = tilt_ref if planned else None
+        self._tilt_rate = math.radians(rate)
+        th_ref = tilt_ref if planned else self._reference_tilt(vh, vdx, vdy, adx, ady, adz)
         if th_ref is not None:
             # The attitude step is pulled towards the model's tilt for the reference's speed and acceleration
-            # (``guidance_branch_weight``, faded in from 30 to 50 deg of tilt, where the stalled wings make the
-            # model's level least trustworthy): the guidance alone stays on whichever branch it is on, and
+            # (``guidance_branch_weight``, faded in over FADE_LO..FADE_HI of tilt, where the stalled wings make
+            # the model's level least trustworthy): the guidance alone stays on whichever branch it is on, and
             # at the quad-like branch's fold its pitch column loses rank.
             # The price: the model's tilt is 1-2 deg off the plant's, and the position loop holds the
             # difference as a steady error of a few centimetres.
@@ -329,11 +336,6 @@ class Controller:
             fade = 0.0 if fade < 0.0 else (1.0 if fade > 1.0 else fade)
             # While the plan swings the tilt across the stalled angles (a pitch-over), the plan's tilt leads:
             # the pull grows with the planned tilt rate (x2 at 5 deg/s, x5 at 10 deg/s).
-            rate = 0.0
-            if tilt_ref == tilt_ref and self._tilt_prev is not None:
-                rate = math.degrees(tilt_ref - self._tilt_prev) / self.dt
-            self._tilt_prev = tilt_ref if tilt_ref == tilt_ref else None
-            self._tilt_rate = math.radians(rate)
             if fade > 0.0:
                 prior[2] = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
                 pw[2, 2] = fade * self.p.guidance_branch_weight ** 2 * (1.0 + (rate / PITCH_OVER_RATE) ** 2)
@@ -542,38 +544,33 @@ class Controller:
         wax, way, waz = sc * katt_xy * t1, sc * katt_xy * t2, sc * katt_z * t3
         # ---- feedforward rates from the reference jerk and yaw rate, in the desired frame, then body.
         wffx = wffy = wffz = 0.0
-        if rate_ff and guided:
-            # The jerk's rates assume the rotors alone accelerate the vehicle; where the wings do, the plan's
-            # own tilt rate is the feedforward (about the horizontal axis across the path), with the heading's.
-            owx = owy = owz = 0.0
-            tr = self._tilt_rate
-            if tr and vxy > 0.5:
-                owx, owy = -tr * vdy / vxy, tr * vdx / vxy
-            if follow:
-                psi_dot = (vdx * ady - vdy * adx) / (vxy * vxy)
-            else:
-                psi_dot = ref.yaw_rate
-            o3 = psi_dot * zdz
-            owx, owy, owz = owx + o3 * zdx, owy + o3 * zdy, owz + o3 * zdz
-            wffx = r00 * owx + r10 * owy + r20 * owz
-            wffy = r01 * owx + r11 * owy + r21 * owz
-            wffz = r02 * owx + r12 * owy + r22 * owz
-        elif rate_ff:
-            jx, jy, jz = ref.jerk
-            fm = n_ac
-            dj = jx * zdx + jy * zdy + jz * zdz
-            hx, hy, hz = (jx - dj * zdx) / fm, (jy - dj * zdy) / fm, (jz - dj * zdz) / fm
-            o1 = -(hx * ydx + hy * ydy + hz * ydz)
-            o2 = hx * xdx + hy * xdy + hz * xdz
+        if rate_ff:
             if follow:  # heading follows the velocity: its rate, from a and v
                 psi_dot = (vdx * ady - vdy * adx) / (vxy * vxy)
             else:
                 psi_dot = ref.yaw_rate
             o3 = psi_dot * zdz
-            # Desired frame -> world -> body.
-            owx = o1 * xdx + o2 * ydx + o3 * zdx
-            owy = o1 * xdy + o2 * ydy + o3 * zdy
-            owz = o1 * xdz + o2 * ydz + o3 * zdz
+            if guided:
+                # The jerk's rates assume the rotors alone accelerate the vehicle; where the wings do, the plan's
+                # own tilt rate is the feedforward (about the horizontal axis across the path), with the
+                # heading's.
+                owx = owy = 0.0
+                tr = self._tilt_rate
+                if tr and vxy > 0.5:
+                    owx, owy = -tr * vdy / vxy, tr * vdx / vxy
+                owx, owy, owz = owx + o3 * zdx, owy + o3 * zdy, o3 * zdz
+            else:
+                jx, jy, jz = ref.jerk
+                fm = n_ac
+                dj = jx * zdx + jy * zdy + jz * zdz
+                hx, hy, hz = (jx - dj * zdx) / fm, (jy - dj * zdy) / fm, (jz - dj * zdz) / fm
+                o1 = -(hx * ydx + hy * ydy + hz * ydz)
+                o2 = hx * xdx + hy * xdy + hz * xdz
+                # Desired frame -> world.
+                owx = o1 * xdx + o2 * ydx + o3 * zdx
+                owy = o1 * xdy + o2 * ydy + o3 * zdy
+                owz = o1 * xdz + o2 * ydz + o3 * zdz
+            # World -> body.
             wffx = r00 * owx + r10 * owy + r20 * owz
             wffy = r01 * owx + r11 * owy + r21 * owz
             wffz = r02 * owx + r12 * owy + r22 * owz

@@ -8,12 +8,14 @@ branch expects, and the vehicle gains or loses speed and height while it does.
 
 Here the transition is planned in the tilt instead. The thrust axis follows a target through a critically
 damped second-order filter (so it is smooth, with a bounded rate), and the path acceleration is whatever the
-wing model says that tilt gives at the present speed with the altitude held (:meth:`WingModel.along_accel`);
-integrating it gives the speed and the position. Every sample is then a level flight condition the model can
-fly at that instant, through the stalled angles too. The target is the quad-like branch at the requested
-acceleration until the wing-borne branch exists (with margin), then that branch at an acceleration that
-fades as the cruise speed nears; the way back is the mirror (the wing-borne branch decelerating until it is
-near its fold, then the quad-like one down to rest).
+wing model says that tilt gives at the present speed with the height held (:meth:`WingModel.along_accel`);
+integrating it gives the speed and the position. Every sample is then a flight condition the model can fly at
+that instant, through the stalled angles too. Where holding the height would need less than the least
+collective (the stalled wings lift more than the weight), the vehicle climbs on that collective and the height
+is brought back after. The target is the quad-like branch at the requested acceleration until
+:func:`pitch_over_speed`, then the wing-borne branch; a quintic ramp reaches the cruise. The way back brakes on
+the wing-borne branch as hard as the least collective allows, to near its fold, then the filter takes the
+quad-like branch down to rest.
 
 The result is sampled on a 0.1 s grid and turned into septic Hermite segments (position to jerk continuous at
 every knot), so it is a Trajectory like every other.
@@ -31,8 +33,11 @@ from flight.control.wingmodel import WingModel, secant_root
 from flight.traj.poly import Piecewise
 
 WING_BRANCH_MIN_TILT = math.radians(60.0)
-PITCH_OVER_GAP_DEG = 15.0
 """A level root above this tilt is the wing-borne branch."""
+PITCH_OVER_GAP_DEG = 15.0
+"""The pitch-over waits until the wing-borne root lies this far above the middle one [deg]."""
+ACCEL = 3.5
+"""The path acceleration asked of the quad-like branch, and the cap on braking [m/s^2]."""
 
 
 class TransitionError(ValueError):
@@ -108,7 +113,7 @@ def wing_borne_speed(model: WingModel, mass: float) -> float:
     raise TransitionError("the wing model has no wing-borne branch below 40 m/s")
 
 
-def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = False, accel: float = 3.5,
+def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = False, accel: float = ACCEL,
          settle_rate: float = 1.5, tilt_hz: float = 2.0, fold_margin: float = 1.0, thrust_min: float = 1.5,
          dt: float = 0.01, max_time: float = 60.0) -> Profile:
     """Hover to ``cruise_speed`` (or, with ``decelerate``, from it back to rest) on a straight path.
@@ -133,7 +138,7 @@ def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = 
         n = len(f.t)
         for stretch in (1.0, 1.5, 2.0, 3.0, 4.0):
             try:
-                f.ramp(a_end, j_end, cruise_speed, 0.0, min_time=stretch * 2.0 / HEIGHT_RATE)
+                f.ramp(a_end, j_end, cruise_speed, min_time=stretch * 2.0 / HEIGHT_RATE)
                 break
             except TransitionError:
                 f.truncate(n)
@@ -182,7 +187,7 @@ class _Filter:
         """(along, up, thrust) at tilt ``th`` and speed ``v``: the height's asked ``up`` where the collective it
         needs is at least the planner's least, else the least collective and what it gives."""
         m, model = self.mass, self.model
-        along = model.across(th, v, m, up=up) / (m * math.cos(th))
+        along = model.along_accel(th, v, m, up)
         thrust = model.thrust_for(th, v, m, along, up)
         if thrust >= self.t_min:
             return along, up, thrust
@@ -280,19 +285,20 @@ class _Filter:
         for lst in (self.t, self.v, self.z, self.vz, self.th, self.thrust):
             del lst[n:]
 
-    def ramp(self, a0, j0, v1, a_end, accel=None, min_time=0.5):
-        """A quintic speed ramp from the last sample (a0, j0) to (v1, a_end, 0), level, as short as keeps |a|
-        within max(accel, |a0|, |a_end|), the tilt continued along the wing-borne branch (which must exist
-        throughout, at no less than the planner's least collective)."""
+    def ramp(self, a0, j0, v1, min_time=0.5):
+        """A quintic speed ramp from the last sample (a0, j0) to steady flight at v1, no shorter than
+        ``min_time`` and as short as keeps |a| within max(accel, |a0|), the tilt continued along the wing-borne
+        branch (which must exist throughout, at no less than the planner's least collective), the pitch-over's
+        height brought back on the way."""
         model, mass, dt = self.model, self.mass, self.dt
         v0, th0, t0 = self.v[-1], self.th[-1], self.t[-1]
-        a_cap = max(self.accel if accel is None else accel, abs(a0), abs(a_end)) + 1e-6
+        a_cap = max(self.accel, abs(a0)) + 1e-6
         T = max(min_time, 1.875 * abs(v1 - v0) / a_cap)
         M = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
                       [1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5], [0, 0, 2, 6, 12, 20]], float)
         for _ in range(200):
             # v(tau) = sum c_k tau^k, tau = t / T: value, first and second derivative at both ends.
-            c = np.linalg.solve(M, [v0, a0 * T, j0 * T * T, v1, a_end * T, 0.0])
+            c = np.linalg.solve(M, [v0, a0 * T, j0 * T * T, v1, 0.0, 0.0])
             tau = np.linspace(0.0, 1.0, max(2, int(round(T / dt)) + 1))
             v = np.polyval(c[::-1], tau)
             a = np.polyval(np.polyder(c[::-1]), tau) / T
@@ -375,7 +381,7 @@ def knots(profile: Profile, step: float = 0.1) -> np.ndarray:
 
 
 def wing_cruise(model: WingModel, mass: float, speed: float, distance: float, altitude: float = 2.0,
-                start=(0.0, 0.0), accel: float = 3.5, yaw: str = "follow"):
+                start=(0.0, 0.0), accel: float = ACCEL, yaw: str = "follow"):
     """Hover, the planned transition onto the wing-borne branch, ``distance`` metres at ``speed`` along +x, the
     planned transition back, hover: a Trajectory with the planned tilt, ``cruise_window`` and both
     transitions in its metadata."""

@@ -22,9 +22,8 @@ from flight.control.params import VARIANTS, controller_params
 from flight.control.wingmodel import WingModel
 from flight.schemas import Mode
 from flight.supervisor import SupervisorParams
-from flight.traj import builtins
+from flight.traj import builtins, transition
 from flight.traj.minsnap import PlanError
-from flight.traj.transition import TransitionError
 from sim.lab.mission import LockstepMission, MissionError
 from sim.wind import Gust, WindParams
 
@@ -133,7 +132,7 @@ def _trajectory(spec: ExperimentSpec):
             # The controller's own wing model plans the transitions (flight/traj/transition.py).
             wing = (WingModel(af), af.mass)
         tr = builtins.cruise(speed=spec.speed, distance=spec.distance, altitude=2.0, yaw=spec.yaw,
-                             accel=3.5 if wing else 2.0, wing_model=wing)
+                             accel=transition.ACCEL if wing else 2.0, wing_model=wing)
         w = tr.metadata["cruise_window"]
         return tr, (w[0], w[1]), "the constant-speed part"
     else:
@@ -148,7 +147,7 @@ def run(spec: ExperimentSpec) -> ExperimentResult:
     _validate(spec)
     try:
         traj, window, note = _trajectory(spec)
-    except (PlanError, TransitionError) as err:
+    except (PlanError, transition.TransitionError) as err:
         raise ExperimentError(str(err)) from None
     gusts = ()
     if spec.name == "gust" and spec.gust > 0:
