@@ -182,9 +182,12 @@ def wait_3d_rendered(page: Page, name: str, timeout: float = 90.0) -> tuple[int,
         # A page screenshot clipped to the frame: an element screenshot (and playwright's scrolling) first waits
         # for the element to stand still over two animation frames, which a page busy with software WebGL on a
         # slow machine took longer than a minute to grant (CI, 2026-12-16) though the frame never moves.
-        frame.evaluate("el => el.scrollIntoView({block: 'center'})")
-        box = frame.bounding_box()
-        assert box is not None, "the 3D view's frame has no box (hidden?)"
+        # The box comes from the same evaluation as the scroll: playwright's bounding_box waited 30 s on the
+        # same busy page and timed out (CI, 2026-12-17); one evaluation is one turn of the page's main thread.
+        box = frame.evaluate("""el => { el.scrollIntoView({block: "center"}); const r = el.getBoundingClientRect();
+                                      return {x: r.x, y: r.y, width: r.width, height: r.height}; }""",
+                             timeout=60_000)
+        assert box["width"] > 0 and box["height"] > 0, f"the 3D view's frame has no box (hidden?): {box}"
         png = page.screenshot(clip=box, timeout=60_000)
         px = decode_png(png)
         h, w, _ = px.shape

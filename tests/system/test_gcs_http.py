@@ -541,4 +541,8 @@ def test_plans_run_in_worker_processes_and_the_loop_stays_responsive(rig):
     print(f"two plans at once {done}: /api/health meanwhile {len(health)} probes, p50 "
           f"{pct(health, 0.5) * 1e3:.1f} ms, p99 {pct(health, 0.99) * 1e3:.1f} ms, max {max(health) * 1e3:.1f} ms")
     assert all(code == 200 for code, _ in done) and min(dt for _, dt in done) > 0.3 and len(health) >= 20
-    assert pct(health, 0.99) < 0.05
+    # A plan run on the event loop would hold every probe for its whole length (>= 0.3 s, asserted above); in
+    # the workers no probe waits a quarter of the shorter plan. Relative, not absolute: on CI's slow machine the
+    # p99 was 72 ms against 975 ms plans (2026-12-17).
+    plan_dt = min(dt for _, dt in done)
+    assert max(health) < 0.25 * plan_dt, (max(health), plan_dt)
