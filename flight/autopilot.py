@@ -39,6 +39,11 @@ HOLD_DECEL = 3.0
 START_DISTANCE_MAX = 0.5
 """A trajectory starts only this close to its first point [m]."""
 ZERO = (0.0, 0.0, 0.0, 0.0)
+SUPERVISE_PERIOD = 0.01
+"""The supervisor's period [s], as PX4's commander (COMMANDER_MONITORING_INTERVAL, 10 ms). Run at every 500 Hz
+sample it took a sixth of the flight process's CPU; what must act within a tick does not wait for it: a
+non-finite controller output sends zero commands in its own tick, the inbox (commands, mocap) is served every
+tick, and the impact detector sees the largest specific force since the last pass."""
 
 
 class Builder(Protocol):
@@ -106,6 +111,9 @@ class Autopilot:
         self.current = 0.0
         self.fc_armed = False
         self.last_accel = (0.0, 0.0, GRAVITY)
+        self._peak_force_sq = 0.0
+        """The largest squared specific force since the supervisor's last pass [m^2/s^4]."""
+        self._next_supervise = -math.inf
         self._arm_sent_t = -math.inf
         # References (FC clock).
         self.trajectory: Trajectory | None = None
@@ -200,6 +208,10 @@ class Autopilot:
         est = self.est
         est.predict(t_fc, gyro, accel)
         self.last_accel = accel
+        ax, ay, az = accel
+        f2 = ax * ax + ay * ay + az * az
+        if f2 > self._peak_force_sq:
+            self._peak_force_sq = f2
         if newest:
             self.supervise(t)
         action = self.sup.action()
@@ -219,17 +231,21 @@ class Autopilot:
         return Tick(None, None, None)
 
     def supervise(self, t: float) -> None:
-        """Once per newest sample (or idle period): the inbox, a finished reference, then the supervisor; a
-        mode change stops the motors first when it must."""
+        """Once per newest sample (or idle period): the inbox and a finished reference; then, every
+        SUPERVISE_PERIOD, the supervisor (a mode change stops the motors first when it must)."""
         inbox = self.inbox
         while inbox:
             inbox.popleft()()
         self._swap_reference(t)
-        self._update_mode(t)
+        if t >= self._next_supervise:
+            # A little short of the period, so a 500 Hz stream passes every 5th sample, not every 6th.
+            self._next_supervise = t + SUPERVISE_PERIOD - 2e-4
+            self._update_mode(t)
 
     def _update_mode(self, t: float) -> None:
         before = self.sup.mode
         mode = self.sup.update(t, self.inputs(t))
+        self._peak_force_sq = 0.0
         if mode != before:
             if mode in (Mode.KILLED, Mode.DISARMED):
                 self._stop_motors()
@@ -383,6 +399,7 @@ class Autopilot:
         o = self.last_out
         flying = o is not None and o.valid and self.sup.action() == Action.FLY
         tilt, tilt_error, force = attitude_signals(est.q, o.q_cmd if flying else None, self.last_accel)
+        force = max(force, math.sqrt(self._peak_force_sq))  # an impact's spike between two passes
         return SupervisorInputs(
             fc_heartbeat_t=self.fc_hb_t, imu_t=self.imu_t, rpm_t=self.rpm_t,
             estimate_valid=est.initialised and self.mocap_t is not None,

@@ -10,10 +10,14 @@ import time
 
 import pytest
 
+from flight.autopilot import SUPERVISE_PERIOD
 from flight.supervisor import Mode, SupervisorParams
 from flight.traj import builtins
 from flight.traj.feasibility import Geofence
 from sim.lab.mission import LockstepMission
+
+LATE = SUPERVISE_PERIOD + 0.004
+"""How late a failsafe may act after its timeout: one supervisor period and two 500 Hz ticks [s]."""
 
 
 @pytest.fixture
@@ -47,9 +51,9 @@ def test_gcs_heartbeat_loss_holds_within_half_a_second_then_lands_after_5_s(miss
     m.gcs_lost = True
     last_beat = m.ap.gcs_t
     assert m.until(lambda: m.mode == Mode.FAILSAFE_HOLD, 2.0)
-    assert m.first(Mode.FAILSAFE_HOLD) - last_beat <= 0.5 + 0.005  # the 0.5 s timeout, one tick
+    assert m.first(Mode.FAILSAFE_HOLD) - last_beat <= 0.5 + LATE  # the 0.5 s timeout
     assert m.until(lambda: m.mode == Mode.FAILSAFE_LAND, 7.0)
-    assert m.first(Mode.FAILSAFE_LAND) - last_beat == pytest.approx(5.5, abs=0.01)
+    assert m.first(Mode.FAILSAFE_LAND) - last_beat == pytest.approx(5.5 + LATE / 2, abs=LATE / 2)
 
 
 def test_gcs_back_before_the_landing_stays_in_hold(mission):
@@ -68,7 +72,7 @@ def test_mocap_loss_lands_blind_and_disarms_on_the_floor(mission):
     last = m.ap.mocap_t
     m.mocap_lost = True
     assert m.until(lambda: m.mode == Mode.FAILSAFE_LAND, 1.0)
-    assert 0.25 <= m.first(Mode.FAILSAFE_LAND) - last <= 0.25 + 0.01  # the 250 ms estimate timeout
+    assert 0.25 <= m.first(Mode.FAILSAFE_LAND) - last <= 0.25 + LATE  # the 250 ms estimate timeout
     assert m.until(lambda: m.mode == Mode.DISARMED, 20.0), m.events[-3:]
     assert m.on_ground()
     assert math.hypot(m.plant.p[0], m.plant.p[1]) < 1.0  # a blind descent on the IMU drifts, but not far
