@@ -8,6 +8,9 @@
 2. Lockstep closed loop: the 3 g circle experiment (plant at 1 kHz, estimator and controller at 500 Hz,
    noise, delays and metrics on), reported as a real-time factor (median of at least three runs), beside
    rotorpy's own closed loop (its Multirotor + SE3Control at 1 kHz over a circle of the same duration).
+3. Wing-borne tick: ``Controller.update`` with ``wing_guidance`` timed tick by tick while it holds the AG25's
+   12 m/s trim in closed loop (sim/lab/trimhold.py, noise on), median and p99, beside the same hold with the
+   thesis's feedforward 6.3 (the default controller; it leaves the trim, but its tick is the quad's cost).
 """
 
 from __future__ import annotations
@@ -62,6 +65,29 @@ def lockstep_factor() -> float:
     return run(ExperimentSpec(name="circle", controller="indi", accel_g=3.0, radius=2.5, laps=3)).realtime_factor
 
 
+def wing_tick_us(params: dict, seconds: float = 3.0) -> tuple[float, float]:
+    """(median, p99) of Controller.update [us] over a closed-loop hold of the AG25's 12 m/s trim."""
+    from flight.control.controller import Controller
+    from sim.lab.trimhold import hold
+
+    times = []
+    upd = Controller.update
+
+    def timed(self, *a, **k):
+        t0 = time.perf_counter()
+        out = upd(self, *a, **k)
+        times.append(time.perf_counter() - t0)
+        return out
+
+    Controller.update = timed
+    try:
+        hold("xwing-ag25", 12.0, params, seconds=seconds)
+    finally:
+        Controller.update = upd
+    times.sort()
+    return 1e6 * times[len(times) // 2], 1e6 * times[int(0.99 * (len(times) - 1))]
+
+
 def rotorpy_loop_factor(sim_seconds: float = 3.0) -> float | None:
     try:
         import numpy as np
@@ -102,6 +128,12 @@ def main(argv=None) -> int:
     res = {"controller_us_median": statistics.median(ours), "controller_target_us": 20.0,
            "lockstep_realtime_factor_median": statistics.median(lock), "lockstep_realtime_factor_best": max(lock),
            "lockstep_target": 20.0}
+    wing = [wing_tick_us({"wing_guidance": True}) for _ in range(args.repeats)]
+    quad = [wing_tick_us({}) for _ in range(args.repeats)]
+    res["wing_guidance_tick_us_median"] = statistics.median(w[0] for w in wing)
+    res["wing_guidance_tick_us_p99"] = statistics.median(w[1] for w in wing)
+    res["feedforward_tick_us_median"] = statistics.median(q[0] for q in quad)
+    res["feedforward_tick_us_p99"] = statistics.median(q[1] for q in quad)
     if peer:
         res["rotorpy_se3_us_median"] = statistics.median(peer)
         res["controller_ratio"] = res["rotorpy_se3_us_median"] / res["controller_us_median"]
@@ -111,6 +143,10 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
+    print(f"wing-borne tick (AG25 12 m/s hold): wing_guidance {res['wing_guidance_tick_us_median']:.0f} us "
+          f"median, {res['wing_guidance_tick_us_p99']:.0f} us p99; 6.3 {res['feedforward_tick_us_median']:.0f} / "
+          f"{res['feedforward_tick_us_p99']:.0f} us: "
+          f"{res['wing_guidance_tick_us_median'] / res['feedforward_tick_us_median']:.1f}x the quad's tick")
     print(f"xwing controller step:       {res['controller_us_median']:.1f} us (target <= 20 us, estimator excluded)")
     if peer:
         print(f"rotorpy SE3Control.update:   {res['rotorpy_se3_us_median']:.1f} us")

@@ -131,6 +131,19 @@ def _mat_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):
     return (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
 
 
+
+def _dot3(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _solve_sym3(a, b, c, d, e, f, r0, r1, r2):
+    """The solution of [[a, b, c], [b, d, e], [c, e, f]] u = r (symmetric, positive definite) by its adjugate."""
+    k11, k12, k13 = d * f - e * e, c * e - b * f, b * e - c * d
+    k22, k23, k33 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * k11 + b * k12 + c * k13
+    return ((k11 * r0 + k12 * r1 + k13 * r2) / det, (k12 * r0 + k22 * r1 + k23 * r2) / det,
+            (k13 * r0 + k23 * r1 + k33 * r2) / det)
+
 class Controller:
     FLIP_HYSTERESIS = 0.2
     """|cos| of the angle past 90 deg by which the other y_d must be better before the flip changes."""
@@ -239,10 +252,13 @@ class Controller:
         ke = w * (fe - e)
         return aex + kd * lx + ke * ly, aey + kd * ly - ke * lx, aez + w * (fz - aez)
 
-    def _reference_tilt(self, vh, vdx, vdy, adx, ady, adz):
+    def _reference_tilt(self, vh, vdx, vdy, adx, ady, adz, z_up):
         """The wing model's thrust-axis tilt for the reference's speed and path acceleration, continued from the
         previous tick's along its branch (flight/traj/transition.py plans a reference whose branch never
-        folds); where it does fold (a reference not planned through the model), the root nearest the last."""
+        folds). With none to continue (the first tick at speed, or a fold of a reference not planned through
+        the model): the root nearest the vehicle's own tilt (``z_up``, the thrust axis's vertical component),
+        or none this tick. A few secant steps at most, never a scan in the loop (WingModel.level_tilts' 179
+        points took tens of milliseconds)."""
         if vh < 0.5:
             self._th_ref = None
             return None
@@ -250,11 +266,7 @@ class Controller:
         prev = self._th_ref
         th = None if prev is None else self.wing.tilt_near(prev, vh, self.mass, along, adz)
         if th is None:
-            roots = self.wing.level_tilts(vh, self.mass, along=along, up=adz)
-            if not roots:
-                self._th_ref = None
-                return None
-            th = roots[0] if prev is None else min(roots, key=lambda r: abs(r - prev))
+            th = self.wing.tilt_near(math.acos(max(-1.0, min(1.0, z_up))), vh, self.mass, along, adz)
         self._th_ref = th
         return th
 
@@ -269,7 +281,10 @@ class Controller:
         with f_meas the filtered accelerometer in the world frame, z_f and f_f the thrust axis and collective
         through the same filter, W the path frame's weights (vertical and across the path 1, along it 0.3:
         an X-wing trades speed before height), d = ``guidance_damping``. The measured force carries what the
-        model misses (the static map's error in axial inflow cancels: the same map measures and commands)."""
+        model misses (the static map's error in axial inflow cancels: the same map measures and commands).
+
+        Plain floats, 3x3 by hand: numpy on these sizes cost 711 us a tick on the slow machine (array
+        creation dominates), more than the whole quad controller."""
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
         m = self.mass
         b = self.a_acc
@@ -280,43 +295,53 @@ class Controller:
         zf = (zf[0] + b * (zx - zf[0]), zf[1] + b * (zy - zf[1]), zf[2] + b * (zz - zf[2]))
         self._z_f = zf
         ax_, ay_, az_ = acc_f
-        fm = np.array([r00 * ax_ + r01 * ay_ + r02 * az_, r10 * ax_ + r11 * ay_ + r12 * az_,
-                       r20 * ax_ + r21 * ay_ + r22 * az_])
-        df = np.array([acx, acy, acz]) - fm
+        # The force error in the world frame: what the outer loop asks minus the measured specific force.
+        dfx = acx - (r00 * ax_ + r01 * ay_ + r02 * az_)
+        dfy = acy - (r10 * ax_ + r11 * ay_ + r12 * az_)
+        dfz = acz - (r20 * ax_ + r21 * ay_ + r22 * az_)
         vx, vy, vz = v
-        wing = self.wing
-        Rm = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]])
+        force = self.wing.force
+        ex, ey, ez = (r00, r10, r20), (r01, r11, r21), (r02, r12, r22)  # the body axes in the world
 
-        def aero(Rx):
-            vb = Rx.T @ np.array([vx, vy, vz])
-            return Rx @ np.array(wing.force(*vb)) / m
+        def aero(cx, cy, cz):
+            """The model's aero acceleration (world) with the body axes cx, cy, cz (world)."""
+            f0, f1, f2 = force(cx[0] * vx + cx[1] * vy + cx[2] * vz, cy[0] * vx + cy[1] * vy + cy[2] * vz,
+                               cz[0] * vx + cz[1] * vy + cz[2] * vz)
+            return ((cx[0] * f0 + cy[0] * f1 + cz[0] * f2) / m, (cx[1] * f0 + cy[1] * f1 + cz[1] * f2) / m,
+                    (cx[2] * f0 + cy[2] * f1 + cz[2] * f2) / m)
 
-        a0 = aero(Rm)
+        def turned(a, bb, c, s):
+            return (c * a[0] + s * bb[0], c * a[1] + s * bb[1], c * a[2] + s * bb[2])
+
+        a0 = aero(ex, ey, ez)
         h = 0.01
         ch, sh = math.cos(h), math.sin(h)
-        rot_x = np.array([[1, 0, 0], [0, ch, -sh], [0, sh, ch]])
-        rot_y = np.array([[ch, 0, sh], [0, 1, 0], [-sh, 0, ch]])
+        # The body turned by h about its x axis (y, z rotate), then about its y axis (z, x rotate).
+        a_x = aero(ex, turned(ey, ez, ch, sh), turned(ez, ey, ch, -sh))
+        a_y = aero(turned(ex, ez, ch, -sh), ey, turned(ez, ex, ch, sh))
         t = thrust_f / m
-        ex, ey = Rm[:, 0], Rm[:, 1]
-        G = np.column_stack([Rm[:, 2] / m, -t * ey + (aero(Rm @ rot_x) - a0) / h,
-                             t * ex + (aero(Rm @ rot_y) - a0) / h])
-        # Path frame weights: up, across, along.
+        g0 = (ez[0] / m, ez[1] / m, ez[2] / m)
+        g1 = tuple(-t * ey[i] + (a_x[i] - a0[i]) / h for i in range(3))
+        g2 = tuple(t * ex[i] + (a_y[i] - a0[i]) / h for i in range(3))
+        # Path frame: up, across, along (the rows of W before their weights).
         vh = math.hypot(vdx, vdy)
         zh = math.hypot(zx, zy)
         if vh > 0.5:
-            along = np.array([vdx / vh, vdy / vh, 0.0])
+            lx, ly = vdx / vh, vdy / vh
         elif zh > 1e-3:  # no path yet: the way the thrust axis leans
-            along = np.array([zx / zh, zy / zh, 0.0])
+            lx, ly = zx / zh, zy / zh
         else:
-            along = np.array([1.0, 0.0, 0.0])
-        up = np.array([0.0, 0.0, 1.0])
-        across = np.cross(up, along)
-        W = np.diag([W_UP, W_ACROSS, W_ALONG]) @ np.vstack([up, across, along])
-        A = W @ G
-        y = W @ df
-        damp = np.diag([1e-4, self.p.guidance_damping ** 2, self.p.guidance_damping ** 2])
-        prior = np.zeros(3)
-        pw = np.zeros((3, 3))
+            lx, ly = 1.0, 0.0
+        # A = W G (row i: the weighted path axis i; column j: G's column j), y = W df.
+        A = ((W_UP * g0[2], W_UP * g1[2], W_UP * g2[2]),
+             (W_ACROSS * (lx * g0[1] - ly * g0[0]), W_ACROSS * (lx * g1[1] - ly * g1[0]),
+              W_ACROSS * (lx * g2[1] - ly * g2[0])),
+             (W_ALONG * (lx * g0[0] + ly * g0[1]), W_ALONG * (lx * g1[0] + ly * g1[1]),
+              W_ALONG * (lx * g2[0] + ly * g2[1])))
+        y = (W_UP * dfz, W_ACROSS * (lx * dfy - ly * dfx), W_ALONG * (lx * dfx + ly * dfy))
+        d2 = self.p.guidance_damping ** 2
+        prior = 0.0
+        pw = 0.0
         planned = tilt_ref == tilt_ref  # not NaN: the trajectory carries the planner's tilt
         # Its rate, tick to tick: the pull's scale and the rate feedforward (0 without a planned tilt).
         rate = 0.0
@@ -324,7 +349,7 @@ class Controller:
             rate = math.degrees(tilt_ref - self._tilt_prev) / self.dt
         self._tilt_prev = tilt_ref if planned else None
         self._tilt_rate = math.radians(rate)
-        th_ref = tilt_ref if planned else self._reference_tilt(vh, vdx, vdy, adx, ady, adz)
+        th_ref = tilt_ref if planned else self._reference_tilt(vh, vdx, vdy, adx, ady, adz, zf[2])
         if th_ref is not None:
             # The attitude step is pulled towards the model's tilt for the reference's speed and acceleration
             # (``guidance_branch_weight``, faded in over FADE_LO..FADE_HI of tilt, where the stalled wings make
@@ -337,24 +362,31 @@ class Controller:
             # While the plan swings the tilt across the stalled angles (a pitch-over), the plan's tilt leads:
             # the pull grows with the planned tilt rate (x2 at 5 deg/s, x5 at 10 deg/s).
             if fade > 0.0:
-                prior[2] = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
-                pw[2, 2] = fade * self.p.guidance_branch_weight ** 2 * (1.0 + (rate / PITCH_OVER_RATE) ** 2)
-        u = np.linalg.solve(A.T @ A + damp + pw, A.T @ y + pw @ prior)
+                prior = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
+                pw = fade * self.p.guidance_branch_weight ** 2 * (1.0 + (rate / PITCH_OVER_RATE) ** 2)
+        # The normal equations (A^T A + damping + pull) u = A^T y + pull prior, symmetric.
+        c0, c1, c2 = (A[0][0], A[1][0], A[2][0]), (A[0][1], A[1][1], A[2][1]), (A[0][2], A[1][2], A[2][2])
+        m11, m12, m22 = _dot3(c1, c1) + d2, _dot3(c1, c2), _dot3(c2, c2) + d2 + pw
+        b1, b2 = _dot3(c1, y), _dot3(c2, y) + pw * prior
+        u0, u1, u2 = _solve_sym3(_dot3(c0, c0) + 1e-4, _dot3(c0, c1), _dot3(c0, c2), m11, m12, m22,
+                                 _dot3(c0, y), b1, b2)
         t_lo, t_hi = 4.0 * self.f_min, 4.0 * self.f_max
-        f = thrust_f + u[0]
+        f = thrust_f + u0
         if f < t_lo or f > t_hi:
             f = t_lo if f < t_lo else t_hi
-            A2 = A[:, 1:]
-            y2 = y - A[:, 0] * (f - thrust_f)
             # The pull stays: at the floor, the force error alone would swing the tilt off the plan.
-            u2 = np.linalg.solve(A2.T @ A2 + damp[1:, 1:] + pw[1:, 1:], A2.T @ y2 + pw[1:, 1:] @ prior[1:])
-            u = np.array([f - thrust_f, u2[0], u2[1]])
-        dx, dy = self.p.guidance_relax * u[1], self.p.guidance_relax * u[2]
+            k = f - thrust_f
+            b1 -= k * _dot3(c1, c0)
+            b2 -= k * _dot3(c2, c0)
+            det = m11 * m22 - m12 * m12
+            u1, u2 = (m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det
+        dx, dy = self.p.guidance_relax * u1, self.p.guidance_relax * u2
         lim = 0.5
         n = math.hypot(dx, dy)
         if n > lim:
             dx, dy = dx * lim / n, dy * lim / n
-        zc = np.array(zf) - dx * ey + dy * ex
+        zc0, zc1, zc2 = (zf[0] - dx * ey[0] + dy * ex[0], zf[1] - dx * ey[1] + dy * ex[1],
+                         zf[2] - dx * ey[2] + dy * ex[2])
         # The tilt limit: the controller's own, or the model's tilt for the reference plus GUIDANCE_TILT_MARGIN
         # where that is more (up to ``guidance_tilt_max_deg``): past the wing-borne tilt the wings unload and
         # the speed runs away.
@@ -362,10 +394,10 @@ class Controller:
         if th_ref is not None:
             lim_deg = max(lim_deg, min(self.p.guidance_tilt_max_deg, math.degrees(th_ref) + GUIDANCE_TILT_MARGIN))
         cmin = math.cos(math.radians(lim_deg))
-        if zc[2] < cmin:
-            zc[2] = cmin
-        zc /= np.linalg.norm(zc)
-        return float(zc[0]), float(zc[1]), float(zc[2]), f
+        if zc2 < cmin:
+            zc2 = cmin
+        n = math.sqrt(zc0 * zc0 + zc1 * zc1 + zc2 * zc2)
+        return zc0 / n, zc1 / n, zc2 / n, f
 
     # ---- the tick -------------------------------------------------------------------------------
     def update(self, est_p, est_v, est_q, gyro, accel, motor_krpm, voltage: float, ref: FlatReference,
