@@ -1,14 +1,16 @@
 """CPU of the real-time processes hovering, today's code beside an older revision's, in one run.
 
-    python bench/bench_cpu.py [--baseline REV] [--seconds S] [--no-3d] [--json]
+    python bench/bench_cpu.py [--baseline REV] [--seconds S] [--rounds N] [--no-3d] [--json]
 
 For each of the two trees (this checkout, and REV checked out in a temporary git worktree; default
 ``fef845c``, the code before issue 14's real-time work): a real ``xwing up --vehicles 1`` (gcs with its 3D
 scene unless --no-3d, sim,
 flight processes) in a fresh home, arm and take off over REST, wait for ``hold`` and 3 s more, then each
 process's CPU time over S seconds (default 20) from /proc, as a share of one core. No viewer, no browser. The
-two trees run one after the other on the same machine, so the ratio is the figure (absolute shares wander with
-the machine). Issue 14's target: each process at most 1/3 of the baseline's share.
+two trees run one after the other on the same machine, N rounds of the pair (default 2: now, baseline, now,
+baseline), and the figure is each process's ratio of the medians (absolute shares wander with the machine by a
+fifth from one minute to the next; a single pair's ratio moved 0.89 -> 0.94 with nothing changed). Issue 14's
+target: each process at most 1/3 of the baseline's share.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import os
 import shutil
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -115,11 +118,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", default="fef845c", help="git revision to compare with (default fef845c)")
     ap.add_argument("--seconds", type=float, default=20.0, help="measuring window hovering [s] (default 20)")
+    ap.add_argument("--rounds", type=int, default=2, help="pairs of runs, alternating (default 2)")
     ap.add_argument("--no-3d", action="store_true", help="the gcs without its viser 3D scene")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     if not args.seconds > 0:
         print("bench_cpu: --seconds must be > 0", file=sys.stderr)
+        return 2
+    if args.rounds < 1:
+        print("bench_cpu: --rounds must be >= 1", file=sys.stderr)
         return 2
     worktree = Path(tempfile.mkdtemp(prefix="xwing-baseline-")) / "tree"
     made = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(worktree), args.baseline],
@@ -128,23 +135,32 @@ def main() -> int:
         print(f"bench_cpu: cannot check out {args.baseline}: {made.stderr.strip()}", file=sys.stderr)
         return 2
     try:
-        print(f"hovering {args.seconds:g} s each: this checkout, then {args.baseline} ...", file=sys.stderr)
-        now = hover_cpu(REPO, args.seconds, not args.no_3d)
-        before = hover_cpu(worktree, args.seconds, not args.no_3d)
+        nows, befores = [], []
+        for k in range(args.rounds):
+            print(f"round {k + 1}/{args.rounds}: hovering {args.seconds:g} s each, this checkout, then "
+                  f"{args.baseline} ...", file=sys.stderr)
+            nows.append(hover_cpu(REPO, args.seconds, not args.no_3d))
+            befores.append(hover_cpu(worktree, args.seconds, not args.no_3d))
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(worktree)], capture_output=True)
-    rows = {k: {"now": now["shares"][k], "baseline": before["shares"][k],
-                "ratio": now["shares"][k] / before["shares"][k] if before["shares"][k] > 0 else float("nan")}
+    def median(runs, k):
+        return statistics.median(r["shares"][k] for r in runs)
+
+    rows = {k: {"now": median(nows, k), "baseline": median(befores, k),
+                "ratio": median(nows, k) / median(befores, k) if median(befores, k) > 0 else float("nan"),
+                "now_runs": [r["shares"][k] for r in nows], "baseline_runs": [r["shares"][k] for r in befores]}
             for k in ("gcs", "sim", "flight")}
+    now, before = nows[-1], befores[-1]
     if args.json:
         print(json.dumps({"baseline": args.baseline, "processes": rows,
                           "mode_at_end": {"now": now["mode_at_end"], "baseline": before["mode_at_end"]}}, indent=2))
         return 0
     print(f"CPU share of one core hovering, no viewer, 3D scene {'off' if args.no_3d else 'on'} "
-          f"({args.seconds:g} s each, same run):")
+          f"({args.seconds:g} s each, median of {args.rounds} alternating rounds, same run):")
     print(f"{'process':<8} {'now':>8} {args.baseline:>10} {'ratio':>7}   target <= 0.33")
     for k, r in rows.items():
-        print(f"{k:<8} {100 * r['now']:7.1f}% {100 * r['baseline']:9.1f}% {r['ratio']:7.2f}")
+        runs = " ".join(f"{100 * a:.1f}/{100 * b:.1f}" for a, b in zip(r["now_runs"], r["baseline_runs"], strict=True))
+        print(f"{k:<8} {100 * r['now']:7.1f}% {100 * r['baseline']:9.1f}% {r['ratio']:7.2f}   rounds {runs}")
     print(f"mode at the end: now {now['mode_at_end']}, {args.baseline} {before['mode_at_end']}")
     return 0
 
