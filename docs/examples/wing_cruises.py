@@ -34,6 +34,7 @@ def line(airframe, speed, seed, r) -> str:
     return (f"{airframe:15s} {speed:4.0f} m/s seed {seed}: RMS {100 * r['rms_position_error']:6.1f} cm, "
             f"{r['mean_power']:4.0f} W, lift {100 * r['wing_lift_share']:3.0f} %, {r['energy_per_metre'] or 0:5.1f} J/m"
             f" | whole run {100 * e['whole_max_error']:6.1f} cm, altitude {100 * e['whole_max_altitude_error']:5.1f} cm"
+            f" (from the line {100 * e.get('whole_max_height_deviation', 0.0):5.1f} cm)"
             f" | up {tr.get('up_distance', 0):3.0f} m, down {tr.get('down_distance', 0):3.0f} m {end}")
 
 

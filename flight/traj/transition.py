@@ -38,6 +38,29 @@ PITCH_OVER_GAP_DEG = 15.0
 """The pitch-over waits until the wing-borne root lies this far above the middle one [deg]."""
 ACCEL = 3.5
 """The path acceleration asked of the quad-like branch, and the cap on braking [m/s^2]."""
+TILT_HZ = 3.0
+"""The tilt filter's natural frequency [Hz]: a pitch-over or a pitch-back takes about 1.5 / TILT_HZ seconds
+(at 2 Hz the NACA X-wing's way up to 14 m/s took 77 m, at 3 Hz 60 m; the AG25's worst error on its way back
+from 14 m/s fell from 75 to 12 cm in one seed of four)."""
+TILT_HZ_NEAR_START = 2.0
+"""The tilt filter's frequency for a cruise less than START_MARGIN above the pitch-over speed [Hz]: there the
+wing-borne branch has just begun and the pitch-over comes back down to the cruise; at 3 Hz three seeds of four
+of the NACA X-wing at 12 m/s departed, at 2 Hz one."""
+START_MARGIN = 1.0
+"""[m/s], see TILT_HZ_NEAR_START."""
+BRAKE_ACCEL = 3.5
+"""The deceleration asked on the way back [m/s^2] (on the wing-borne branch the least collective caps it)."""
+BRAKE_SWITCH = "auto"
+"""Where the way back leaves the wing-borne branch. "wing": where that branch still exists ``fold_margin``
+slower at the braking deceleration (it brakes on its wings at the least collective, under 1 m/s^2 for the
+AG25). "quad": at the fastest speed where the quad-like branch exists at the braking deceleration no more than
+PITCH_BACK_MAX_DEG below the wing-borne one (the broadside wings then brake) and the pitch-back climbs no more
+than HEIGHT_EXCURSION. "auto": "quad" where there is such a speed, else "wing"."""
+PITCH_BACK_MAX_DEG = 35.0
+"""The largest pitch-back the way back plans [deg]: the NACA X-wing's 38 deg at 14 m/s, flown at 3 Hz, climbed
+1.3 m in closed loop; the AG25's 28-32 deg near 11.5 m/s stayed within 15 cm."""
+HEIGHT_EXCURSION = 0.10
+"""The most a planned pitch-back may climb or sink [m] (issue 16 holds the altitude within 0.2 m)."""
 
 
 class TransitionError(ValueError):
@@ -74,6 +97,55 @@ def _branch(model: WingModel, mass: float, speed: float, along: float, wing: boo
     if wing:
         return roots[-1] if roots and roots[-1] > WING_BRANCH_MIN_TILT else None
     return roots[0] if roots else None
+
+
+def _quad_like(model: WingModel, mass: float, speed: float, along: float) -> bool:
+    """Whether the model has a quad-like level root (below WING_BRANCH_MIN_TILT) at ``speed`` and ``along``."""
+    roots = model.level_tilts(speed, mass, along=along)
+    return bool(roots) and roots[0] < WING_BRANCH_MIN_TILT
+
+
+def _pitch_back_speed(model: WingModel, mass: float, top: float, along: float) -> float | None:
+    """The fastest speed at or below ``top`` [m/s] where a quad-like root exists at ``along`` within
+    PITCH_BACK_MAX_DEG of the wing-borne one, or None."""
+    gap = math.radians(PITCH_BACK_MAX_DEG)
+    v = top
+    while v > 0.5:
+        roots = model.level_tilts(v, mass, along=along)
+        if roots and roots[0] < WING_BRANCH_MIN_TILT < roots[-1] and roots[-1] - roots[0] <= gap:
+            return v
+        v -= 0.1
+    return None
+
+
+def _way_back(f: _Filter, cruise_speed: float, th_c: float, fold_margin: float, switch: str) -> None:
+    """From steady cruise to rest (``plan`` with ``decelerate``): braking on the wing-borne branch, the
+    pitch-back where BRAKE_SWITCH says, then the tilt filter to the quad-like branch and to rest."""
+    model, mass, accel, dt = f.model, f.mass, f.accel, f.dt
+
+    def fly(v_sw: float) -> None:
+        f.truncate(0)
+        f.start(cruise_speed, th_c)
+        f.brake(v_sw)
+        f.run(f.v[-1], f.th[-1], (f.th[-1] - f.th[-2]) / dt if len(f.th) > 1 else 0.0, True)
+
+    if switch in ("quad", "auto"):
+        v_q = _pitch_back_speed(model, mass, cruise_speed, -accel)
+        for v_sw in ([] if v_q is None else np.arange(v_q, max(0.5, v_q - 3.0), -0.25)):
+            try:
+                fly(float(v_sw))
+            except TransitionError:
+                continue
+            if max(abs(z) for z in f.z) <= HEIGHT_EXCURSION:
+                return
+        if switch == "quad":
+            raise TransitionError(f"no pitch-back from {cruise_speed:.1f} m/s within {PITCH_BACK_MAX_DEG:g} deg "
+                                  f"that climbs less than {100 * HEIGHT_EXCURSION:.0f} cm")
+    # On the wing-borne branch the rotors brake only down to the least collective: as hard as that allows.
+    v_sw = cruise_speed
+    while v_sw > 0.5 and _branch(model, mass, v_sw - 0.1 - fold_margin, -accel, True) is not None:
+        v_sw -= 0.1
+    fly(v_sw)
 
 
 def wing_borne_tilt(model: WingModel, mass: float, speed: float) -> float | None:
@@ -114,19 +186,22 @@ def wing_borne_speed(model: WingModel, mass: float) -> float:
 
 
 def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = False, accel: float = ACCEL,
-         settle_rate: float = 1.5, tilt_hz: float = 2.0, fold_margin: float = 1.0, thrust_min: float = 1.5,
-         dt: float = 0.01, max_time: float = 60.0) -> Profile:
+         settle_rate: float = 1.5, tilt_hz: float | None = None, fold_margin: float = 1.0, thrust_min: float = 1.5,
+         dt: float = 0.01, max_time: float = 60.0, brake_switch: str | None = None) -> Profile:
     """Hover to ``cruise_speed`` (or, with ``decelerate``, from it back to rest) on a straight path.
 
     Accelerating: the tilt filter from rest, the quad-like branch at ``accel`` [m/s^2], over onto the
     wing-borne branch at :func:`pitch_over_speed`; once the tilt has settled there, a quintic speed ramp to the
-    cruise. Decelerating: braking on the wing-borne branch (:meth:`_Filter.brake`) down to where it still
-    exists ``fold_margin`` [m/s] slower at ``-accel``, then the tilt filter back to the quad-like branch and to
-    rest, the asked
-    deceleration ``settle_rate`` [1/s] times the speed near the end. ``tilt_hz``: the tilt filter's natural
-    frequency [Hz] (a pitch-over takes about 1.5 / tilt_hz seconds). ``thrust_min``: the least collective the
+    cruise. Decelerating: braking on the wing-borne branch (:meth:`_Filter.brake`) down to where
+    ``brake_switch`` (default BRAKE_SWITCH) leaves it, then the tilt filter back to the quad-like branch and to
+    rest, the asked deceleration ``settle_rate`` [1/s] times the speed near the end. ``tilt_hz``: the tilt
+    filter's natural frequency [Hz] (default TILT_HZ; a pitch-over takes about 1.5 / tilt_hz seconds). The
+    ramp that ends the way up is tried shortest first and raises TransitionError where none keeps within the
+    acceleration cap (it never returns a runaway profile). ``thrust_min``: the least collective the
     plan asks [N]; where level flight at the tilt would need less (the wings past their trim angle lift more
     than the weight) the vehicle climbs, and the height is brought back after."""
+    tilt_hz = TILT_HZ if tilt_hz is None else tilt_hz
+    brake_switch = BRAKE_SWITCH if brake_switch is None else brake_switch
     th_c = wing_borne_tilt(model, mass, cruise_speed)
     if th_c is None:
         raise TransitionError(f"cruise_speed {cruise_speed:.1f} m/s: the wing model has no wing-borne branch there")
@@ -134,24 +209,23 @@ def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = 
     if not decelerate:
         f.run(0.0, 0.0, 0.0, False, pitch_over_speed(model, mass))
         a_end = (f.v[-1] - f.v[-2]) / dt
-        j_end = (a_end - (f.v[-2] - f.v[-3]) / dt) / dt
+        # The jerk over the last 50 ms: one step's second difference carries the filter's rounding, and the
+        # ramp's quintic scales it with its duration squared.
+        j_end = (a_end - (f.v[-6] - f.v[-7]) / dt) / (5.0 * dt)
         n = len(f.t)
-        for stretch in (1.0, 1.5, 2.0, 3.0, 4.0):
+        # Shortest first; a ramp that starts at the cap with the filter's jerk must overshoot it, so each
+        # length is tried with the jerk and then from zero jerk (a step in jerk the septic knots smooth over).
+        tries = [(stretch, j) for stretch in (1.0, 1.5, 2.0, 3.0, 4.0) for j in (j_end, 0.0)]
+        for k, (stretch, j) in enumerate(tries):
             try:
-                f.ramp(a_end, j_end, cruise_speed, min_time=stretch * 2.0 / HEIGHT_RATE)
+                f.ramp(a_end, j, cruise_speed, min_time=stretch * 2.0 / HEIGHT_RATE)
                 break
             except TransitionError:
                 f.truncate(n)
-                if stretch == 4.0:
+                if k == len(tries) - 1:
                     raise
     else:
-        # On the wing-borne branch the rotors brake only down to the least collective: as hard as that allows.
-        f.start(cruise_speed, th_c)
-        v_sw = cruise_speed
-        while v_sw > 0.5 and _branch(model, mass, v_sw - 0.1 - fold_margin, -accel, True) is not None:
-            v_sw -= 0.1
-        f.brake(v_sw)
-        f.run(f.v[-1], f.th[-1], (f.th[-1] - f.th[-2]) / dt if len(f.th) > 1 else 0.0, True)
+        _way_back(f, cruise_speed, th_c, fold_margin, brake_switch)
     t, v = np.array(f.t), np.array(f.v)
     a = np.gradient(v, t)
     j = np.gradient(a, t)
@@ -305,6 +379,11 @@ class _Filter:
             if np.max(np.abs(a)) <= a_cap:
                 break
             T *= 1.05
+            if T > self.max_time:
+                break
+        if np.max(np.abs(a)) > a_cap:
+            raise TransitionError(f"no ramp from {v0:.1f} to {v1:.1f} m/s within {a_cap:.1f} m/s^2 "
+                                  f"(it starts at {a0:+.1f} m/s^2, {j0:+.1f} m/s^3)")
         x = th0
         z, vz = self.z[-1], self.vz[-1]
         for ti, vi, ai in zip(tau[1:] * T, v[1:], a[1:], strict=True):
@@ -381,15 +460,17 @@ def knots(profile: Profile, step: float = 0.1) -> np.ndarray:
 
 
 def wing_cruise(model: WingModel, mass: float, speed: float, distance: float, altitude: float = 2.0,
-                start=(0.0, 0.0), accel: float = ACCEL, yaw: str = "follow"):
+                start=(0.0, 0.0), accel: float = ACCEL, yaw: str = "follow", brake_accel: float | None = None):
     """Hover, the planned transition onto the wing-borne branch, ``distance`` metres at ``speed`` along +x, the
     planned transition back, hover: a Trajectory with the planned tilt, ``cruise_window`` and both
     transitions in its metadata."""
     from flight.traj.planner import PlanOptions, _yaw_law
     from flight.traj.trajectory import Trajectory
 
-    up = plan(model, mass, speed, accel=accel)
-    down = plan(model, mass, speed, decelerate=True, accel=accel)
+    hz = TILT_HZ if speed >= pitch_over_speed(model, mass) + START_MARGIN else TILT_HZ_NEAR_START
+    up = plan(model, mass, speed, accel=accel, tilt_hz=hz)
+    down = plan(model, mass, speed, decelerate=True, accel=BRAKE_ACCEL if brake_accel is None else brake_accel,
+                tilt_hz=hz)
     th_c = wing_borne_tilt(model, mass, speed)
     T_cruise = distance / speed
     k = np.linspace(0.0, 1.0, max(2, int(math.ceil(T_cruise / 0.5)) + 1))

@@ -260,8 +260,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         ("sim / wall seconds", f"{r.sim_seconds:.1f} / {r.wall_seconds:.2f} ({r.realtime_factor:.1f}x real time)"),
     ]
     if r.extra.get("whole_max_error") is not None:
+        line = r.extra.get("whole_max_height_deviation")
         rows.insert(3, ("whole run: max error", f"{100 * r.extra['whole_max_error']:.1f} cm, altitude "
-                                                f"{100 * r.extra['whole_max_altitude_error']:.1f} cm"))
+                                                f"{100 * r.extra['whole_max_altitude_error']:.1f} cm"
+                        + ("" if line is None else f", {100 * line:.1f} cm from the line's height")))
     tr = r.extra.get("transition")
     if tr:
         rows.insert(4, ("transitions", f"{tr['up_distance']:.1f} m up, {tr['down_distance']:.1f} m down"))

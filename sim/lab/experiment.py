@@ -185,6 +185,8 @@ def fly(spec: ExperimentSpec, traj, window, note: str, wind: WindParams | None =
     wall0 = time.perf_counter()
     m = _to_start(spec, traj, wind)
     meter = _Meter(m, window, spec.name == "gust")
+    if spec.name == "cruise":
+        meter.line_height = traj.metadata["start"][2]  # a straight line: its height, whatever the plan climbs
     faults = _Faults(spec)
     try:
         m.order("load", traj)
@@ -283,6 +285,9 @@ class _Meter:
         self.recovered: float | None = None
         self.extra: dict = {"max_deviation": 0.0, "recovered_after": None, "whole_max_error": 0.0,
                             "whole_max_altitude_error": 0.0}
+        self.line_height: float | None = None
+        """A straight flight's height [m]: ``extra.whole_max_height_deviation`` is the truth's from it (the
+        reference's planned climbs and dips included), over the whole reference."""
 
     def flipped(self, tr: float) -> None:
         if "flipped_t" not in self.extra:
@@ -299,8 +304,15 @@ class _Meter:
         extra = self.extra  # over the whole reference, outside the window too (a transition's worst)
         if e2 > extra["whole_max_error"] ** 2:
             extra["whole_max_error"] = math.sqrt(e2)
+            extra["whole_max_error_t"] = tr
         if abs(ez) > extra["whole_max_altitude_error"]:
             extra["whole_max_altitude_error"] = abs(ez)
+            extra["whole_max_altitude_error_t"] = tr
+        if self.line_height is not None:
+            dz = abs(pt[2] - self.line_height)
+            if dz > extra.get("whole_max_height_deviation", 0.0):
+                extra["whole_max_height_deviation"] = dz
+                extra["whole_max_height_deviation_t"] = tr
         if self.gust and tr >= GUST_T:
             self._recovery(tr, math.sqrt(e2))
         w0, w1 = self.window

@@ -14,6 +14,7 @@ from flight.control.wingmodel import WingModel
 from flight.traj import builtins
 from flight.traj.trajectory import Trajectory
 from flight.traj.transition import (
+    TILT_HZ,
     TransitionError,
     hermite_segments,
     pitch_over_speed,
@@ -51,10 +52,11 @@ def test_a_planned_transition_is_level_flight_the_model_can_fly_at_every_sample(
     assert up.v[0] == 0.0 and up.v[-1] == pytest.approx(speed, abs=0.02)
     assert up.tilt[-1] == pytest.approx(wing_borne_tilt(model, mass, speed), abs=math.radians(0.5))
     assert down.v[-1] < 0.02 and abs(down.tilt[-1]) < math.radians(1.0)
-    # The pitch-over is no faster than the tilt filter makes it (2 Hz natural frequency; measured 208 deg/s).
+    # The pitch-over is no faster than the tilt filter makes it (about 104 deg/s per Hz of its natural
+    # frequency: measured 208 deg/s at 2 Hz, 317 at 3 Hz).
     for prof in (up, down):
         rate = np.abs(np.gradient(prof.tilt, prof.t))
-        assert np.degrees(rate.max()) < 250.0
+        assert np.degrees(rate.max()) < 125.0 * TILT_HZ
 
 
 def test_the_pitch_over_waits_until_the_wing_borne_root_is_clear_of_the_middle_one():
@@ -117,3 +119,38 @@ def test_airmode_keeps_roll_and_pitch_at_the_lower_bound(naca):
     assert air.rp_scale == pytest.approx(1.0) and min(air.thrust) == pytest.approx(0.3)
     G = np.array(naca.allocation_matrix())
     assert (G @ np.array(air.thrust))[2] == pytest.approx(0.15, rel=1e-9)
+
+
+@pytest.mark.parametrize(("tilt_hz", "accel"), [(2.0, 4.5), (3.0, 3.5), (4.0, 3.5)])
+def test_the_way_up_never_returns_a_runaway_ramp(tilt_hz, accel):
+    """These three once returned a ramp whose duration grew 1.05^200-fold (10^12 m): the filter's one-step
+    jerk, scaled by the quintic's length squared, kept its peak above the cap. Now a plan is sane or refused."""
+    af = get_airframe("xwing-ag25")
+    model = WingModel(af)
+    try:
+        up = plan(model, af.mass, 14.0, accel=accel, tilt_hz=tilt_hz)
+    except TransitionError:
+        return
+    assert up.distance < 100.0 and np.abs(up.a).max() <= 1.5 * accel, (up.distance, np.abs(up.a).max())
+    assert up.v[-1] == pytest.approx(14.0, abs=0.02)  # measured 54-59 m, peak 3.6-4.6 m/s^2
+
+
+def test_the_way_back_pitches_back_early_only_where_the_pitch_back_is_small():
+    """The AG25 leaves its wing-borne branch where the quad-like branch can take the full deceleration within
+    35 deg (its wings then brake broadside): shorter than braking on the wings and within the climb allowance.
+    The NACA X-wing's pitch-back from 14 m/s would be 38 deg: it brakes on its wings as before."""
+    from flight.traj import transition as T
+
+    ag = get_airframe("xwing-ag25")
+    m = WingModel(ag)
+    early = plan(m, ag.mass, 14.0, decelerate=True, brake_switch="auto")
+    late = plan(m, ag.mass, 14.0, decelerate=True, brake_switch="wing")
+    assert early.distance < late.distance - 10.0, (early.distance, late.distance)  # measured 73 and 93 m
+    assert np.abs(early.z).max() <= T.HEIGHT_EXCURSION + 1e-9
+    naca = get_airframe("xwing-naca0015")
+    n = WingModel(naca)
+    auto = plan(n, naca.mass, 14.0, decelerate=True, brake_switch="auto")
+    wing = plan(n, naca.mass, 14.0, decelerate=True, brake_switch="wing")
+    assert auto.distance == pytest.approx(wing.distance, abs=1e-9)
+    with pytest.raises(TransitionError, match="pitch-back"):
+        plan(n, naca.mass, 14.0, decelerate=True, brake_switch="quad")

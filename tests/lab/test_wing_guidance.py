@@ -61,8 +61,12 @@ def test_a_wing_borne_cruise_flown_from_hover_through_planned_transitions(airfra
     assert r.rms_position_error <= (0.052 if airframe == "xwing-naca0015" else 0.03)
     assert r.wing_lift_share >= 0.85  # measured 96-98 %
     assert r.mean_power == pytest.approx(TRIM_POWER[airframe, speed], rel=0.05)  # measured within 1 %
-    # measured 11 cm and 4-5 cm (AG25), 19-21 cm and 12-15 cm (NACA 14 m/s)
+    record_property("line_cm", round(100 * e["whole_max_height_deviation"], 1))
+    # measured 11-19 cm and 4-5 cm (AG25), 17-18 cm and 17-18 cm (NACA 14 m/s)
     assert e["whole_max_error"] <= 0.30 and e["whole_max_altitude_error"] <= 0.20
+    # From the straight line's height, the planned climbs included: measured 12-19 cm (AG25) and 21-22 cm
+    # (NACA 14 m/s, above issue 16's 20 cm: docs/controller.md)
+    assert e["whole_max_height_deviation"] <= (0.25 if airframe == "xwing-naca0015" else 0.20)
 
 
 @pytest.mark.slow
