@@ -19,10 +19,10 @@ from typing import Annotated, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from flight.airframe import DEFAULT_AIRFRAME, AirframeError, available_airframes, get_airframe
-from flight.traj import builtins, feasibility, planner, waypoints
+from flight.traj import builtins, feasibility, planner, transition, waypoints
 from flight.traj.minsnap import PlanError
 from flight.traj.poly import Piecewise
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
@@ -52,7 +52,9 @@ Coord = Annotated[float, Field(ge=-COORD_MAX, le=COORD_MAX)]
 Vec3 = tuple[Coord, Coord, Coord]
 Box = tuple[Coord, Coord, Coord, Coord, Coord, Coord]
 ParamNumber = Annotated[float, Field(ge=-PARAM_MAX, le=PARAM_MAX)]
-ParamValue = ParamNumber | Annotated[list[ParamNumber], Field(max_length=3)] | Annotated[str, Field(max_length=32)]
+ParamValue = (StrictBool | ParamNumber | Annotated[list[ParamNumber], Field(max_length=3)]
+              | Annotated[str, Field(max_length=32)])
+"""A built-in's parameter: a switch (``wing_borne``), a number, a point or a word; a JSON true stays a bool."""
 
 
 class MissionError(ValueError):
@@ -99,10 +101,23 @@ def builtin_catalog() -> dict[str, dict]:
         f = getattr(builtins, name)
         params = {}
         for p in inspect.signature(f).parameters.values():
+            if p.name == "wing_model":
+                params["wing_borne"] = False  # the request's word for it: the gcs builds the vehicle's wing model
+                continue
             d = p.default
             params[p.name] = list(d) if isinstance(d, tuple) else d
         out[name] = {"doc": (f.__doc__ or "").strip().split("\n")[0], "params": params}
     return out
+
+
+def _wing_model(af) -> tuple:
+    """(the controller's wing model, mass) of ``af`` for a wing-borne cruise; MissionError without wings."""
+    from flight.control.wingmodel import WingModel
+
+    try:
+        return WingModel(af), af.mass
+    except ValueError as err:
+        raise MissionError(f"params: wing_borne: {err}") from None
 
 
 def known_airframe(name: str | None) -> bool:
@@ -271,7 +286,7 @@ def translated(traj: Trajectory, start: Vec3) -> Trajectory:
     p0 = traj.position.sample([0.0])[0, 0]
     c = traj.position.coeffs.copy()
     c[:, 0, :] += np.asarray(start, float) - p0  # the tau^0 term of every segment is its offset
-    return Trajectory(Piecewise(traj.position.durations, c), traj.yaw, dict(traj.metadata))
+    return Trajectory(Piecewise(traj.position.durations, c), traj.yaw, dict(traj.metadata), traj.tilt)
 
 
 def _segment_budget(segments: int, what: str) -> None:
@@ -313,7 +328,20 @@ def build(req: PlanRequest, default_airframe: str = DEFAULT_AIRFRAME) -> tuple[T
                     params.setdefault("v_max", lim.v_max)
                 if lim.a_max is not None:
                     params.setdefault("a_max", lim.a_max)
+            wing_borne = req.builtin == "cruise" and params.pop("wing_borne", False)
+            if "wing_model" in params:
+                raise MissionError("params: wing_model is not a request parameter (use wing_borne: true)")
+            if wing_borne is not False and wing_borne is not True:
+                raise MissionError(f"params: wing_borne must be true or false (got {wing_borne!r})")
+            if wing_borne:
+                params["wing_model"] = _wing_model(af)
+                params.setdefault("accel", transition.ACCEL)
             traj = builtins.build(req.builtin, **params)
+            if wing_borne and "cruise_window" in traj.metadata and traj.tilt is None:
+                speed = traj.metadata.get("speed")
+                start = transition.wing_borne_speed(*params["wing_model"])
+                raise MissionError(f"params: speed {speed:g} m/s has no wing-borne branch for '{af.name}' "
+                                   f"(its wing model's starts at {start:.1f} m/s)")
         else:
             wps = waypoint_set(req)
             _segment_budget(len(wps.waypoints) - 1, "waypoints")
@@ -323,7 +351,7 @@ def build(req: PlanRequest, default_airframe: str = DEFAULT_AIRFRAME) -> tuple[T
             opts = planner.PlanOptions(v_max=lim.v_max or wps.v_max or 2.0, a_max=lim.a_max or wps.a_max or 4.0,
                                        yaw=req.yaw or wps.yaw or "follow")
             traj = planner.plan(wps, opts)
-    except (PlanError, waypoints.WaypointError, TrajectoryFormatError) as err:
+    except (PlanError, waypoints.WaypointError, TrajectoryFormatError, transition.TransitionError) as err:
         raise MissionError(str(err)) from None
     except TypeError as err:  # a parameter of the wrong type for a built-in
         raise MissionError(f"params: {err}") from None

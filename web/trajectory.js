@@ -75,7 +75,10 @@ export class TrajectoryPanel {
         input.value = def;
       } else {
         input = document.createElement("input");
-        if (typeof def === "number") {
+        if (typeof def === "boolean") {
+          input.type = "checkbox";  // a switch, e.g. cruise's wing_borne
+          input.checked = def;
+        } else if (typeof def === "number") {
           input.type = "number";
           input.step = "any";
           input.value = String(def);
@@ -109,6 +112,8 @@ export class TrajectoryPanel {
         const v = Number(input.value);
         if (input.value.trim() === "" || !Number.isFinite(v)) throw new Error(`${key}: not a number`);
         out[key] = v;
+      } else if (kind === "boolean") {
+        out[key] = /** @type {HTMLInputElement} */ (input).checked;
       } else if (kind === "list") {
         const v = input.value.split(/[,\s]+/).filter(Boolean).map(Number);
         const n = Number(input.dataset.length);

@@ -197,6 +197,20 @@ def check(traj: Trajectory, airframe: Airframe, limits: Limits | None = None, pe
     j_perp = j - np.sum(j * z, axis=1)[:, None] * z
     rate = np.hypot(np.linalg.norm(j_perp, axis=1) / fn_safe, s["yaw_rate"])
     speed = np.linalg.norm(v, axis=1)
+    stop = speed**2 / (2.0 * lim.a_max)
+    if traj.tilt is not None:
+        # A wing-borne trajectory carries its planner's thrust-axis tilt (flight/traj/transition.py): that, not
+        # the rotors-only flatness, is the attitude flown, and its rate the pitch rate. The thrust share stays
+        # the rotors-only one (the wings only lower it). It cannot stop at a_max: on its wings it brakes at
+        # under 1 m/s^2, so its stopping distance is its planned way back's, scaled with the speed squared, and
+        # the geofence is judged where it would come to rest straight ahead.
+        th = traj.tilt.sample(t, 1)
+        tilt = np.degrees(th[0, :, 0])
+        rate = np.hypot(th[1, :, 0], s["yaw_rate"])
+        tr = traj.metadata.get("transition") or {}
+        v_c = float(traj.metadata.get("speed") or 0.0)
+        if v_c > 0.0 and tr.get("down_distance"):
+            stop = np.maximum(stop, float(tr["down_distance"]) * (speed / v_c) ** 2)
     accel = np.linalg.norm(a, axis=1)
     vio: list[Violation] = []
 
@@ -215,12 +229,17 @@ def check(traj: Trajectory, airframe: Airframe, limits: Limits | None = None, pe
         vio.append(Violation("minimum altitude", lim.z_min, float(p[i, 2]), float(t[i]), "m"))
     fence_margin = None
     if lim.geofence is not None:
-        stop = speed**2 / (2.0 * lim.a_max)
-        m = lim.geofence.margin(p) - stop
+        if traj.tilt is None:
+            m = lim.geofence.margin(p) - stop
+        else:
+            # Straight ahead: where it would come to rest along its velocity must be inside too.
+            ahead = p + v / np.maximum(speed, 1e-9)[:, None] * stop[:, None]
+            m = np.minimum(lim.geofence.margin(p), lim.geofence.margin(ahead))
         i = int(np.argmin(m))
         fence_margin = float(m[i])
         if m[i] < 0.0:
-            vio.append(Violation("geofence incl. stopping distance v^2/(2 a_max)", 0.0, float(m[i]), float(t[i]), "m"))
+            how = "v^2/(2 a_max)" if traj.tilt is None else "the planned way back's, straight ahead"
+            vio.append(Violation(f"geofence incl. stopping distance {how}", 0.0, float(m[i]), float(t[i]), "m"))
     vio.extend(_jumps(traj))
     if traj.duration > lim.duration_max:
         vio.append(Violation("duration", lim.duration_max, traj.duration, traj.duration, "s"))

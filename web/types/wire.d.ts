@@ -377,7 +377,7 @@ export interface PlanRequest {
   /** built-in generator: hover, takeoff, land, line, circle, figure8, lemniscate, racetrack, cruise, step; at most 32 characters; default null */
   builtin?: string | null;
   /** built-in parameters */
-  params?: Record<string, number | number[] | string>;
+  params?: Record<string, boolean | number | number[] | string>;
   /** a waypoint file's content (see docs/planner.md); at most 1000 waypoints; default null */
   waypoints?: Record<string, unknown> | null;
   /** a waypoint file's text; at most 1000 waypoints; at most 262144 characters; default null */
