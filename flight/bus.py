@@ -4,7 +4,8 @@ Defaults for one machine: peer mode, multicast scouting off, the processes find 
 listen/connect endpoints given (``tcp/127.0.0.1:7447`` style). Against a router: mode ``client`` and
 ``connect`` to it. Anything else Zenoh can do (TLS, user/password authentication, access control) comes from a
 Zenoh JSON5 config file (``--zenoh-config``), with the explicit settings applied over it. Payloads are bytes
-(JSON from :mod:`flight.schemas`).
+(JSON from :mod:`flight.schemas`), published and answered with the encoding ``application/json;xwing.<Model>``
+(:func:`flight.schemas.encoding_of`).
 
 With a :class:`flight.busauth.BusAuth` every message sent carries an authenticator in its attachment, and the
 subscriptions and queryables declared with ``verify=True`` act only on authentic, fresh ones (the rest are
@@ -21,6 +22,7 @@ from pathlib import Path
 import zenoh
 
 from flight.busauth import BusAuth
+from flight.schemas import encoding_of
 
 MODES = ("peer", "client", "router")
 TX_QUEUE_BATCHES = 16
@@ -114,8 +116,10 @@ class Bus:
             with self._lock:
                 # Express: no batching delay.
                 prio = zenoh.Priority.DATA_HIGH if reliable else zenoh.Priority.DATA
+                enc = encoding_of(key)
                 pub = self._pubs.get(key) or self.session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.DROP, priority=prio, express=True)
+                    key, congestion_control=zenoh.CongestionControl.DROP, priority=prio, express=True,
+                    encoding=zenoh.Encoding(enc) if enc else zenoh.Encoding.APPLICATION_JSON)
                 self._pubs[key] = pub
         pub.put(payload, attachment=self._seal(key, payload))
 
@@ -154,7 +158,8 @@ class Bus:
                 reply = handler(k, payload) if reason is None else refuse(k, reason)
             except Exception as err:  # noqa: BLE001
                 reply = json.dumps({"accepted": False, "reason": f"internal error: {err}"}).encode()
-            query.reply(query.key_expr, reply, attachment=self._seal(k, reply))
+            query.reply(query.key_expr, reply, attachment=self._seal(k, reply),
+                        encoding=zenoh.Encoding(encoding_of(k, reply=True) or "application/json"))
 
         self._decl.append(self.session.declare_queryable(key, on_query))
 
@@ -162,7 +167,9 @@ class Bus:
         """The replies to a query on ``key``; with ``verify``, only the authentic ones (a queryable someone else
         declared on a vehicle's key cannot answer for it)."""
         out = []
-        for reply in self.session.get(key, payload=payload, timeout=timeout, attachment=self._seal(key, payload)):
+        enc = zenoh.Encoding(encoding_of(key) or "application/json")
+        for reply in self.session.get(key, payload=payload, timeout=timeout, attachment=self._seal(key, payload),
+                                      encoding=enc):
             if reply.ok is not None:
                 body = bytes(reply.ok.payload.to_bytes())
                 if verify and self._refused(str(reply.ok.key_expr), body, reply.ok.attachment) is not None:

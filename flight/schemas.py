@@ -273,6 +273,41 @@ def key(vehicle: str, topic: str) -> str:
     return f"xwing/{vehicle}/{topic}"
 
 
+TOPIC_SCHEMAS = {"state": "State", "telemetry": "Telemetry", "status": "Status", "events": "Event",
+                 "mocap": "Mocap", "truth": "Truth", "heartbeat/gcs": "Heartbeat"}
+"""The message model published on each topic under ``xwing/<vehicle>/``."""
+QUERY_SCHEMAS = {"cmd/": ("CommandRequest", "CommandReply"), "sim/control": ("SimControl", "CommandReply")}
+"""The queried keys (a prefix ending in '/', or a whole topic): (the query's model, the reply's)."""
+ENCODING_PREFIX = "application/json;xwing."
+"""A payload's Zenoh encoding: JSON, its schema named (``application/json;xwing.State``): a plain Zenoh
+subscriber knows what it got, and ``xwing schema NAME`` or GET /api/schemas gives the JSON Schema."""
+
+
+def _topic(key_expr: str) -> str | None:
+    parts = key_expr.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == "xwing" else None
+
+
+def _query_models(topic: str) -> tuple[str, str] | None:
+    for k, models in QUERY_SCHEMAS.items():
+        if topic == k or (k.endswith("/") and topic.startswith(k)):
+            return models
+    return None
+
+
+def encoding_of(key_expr: str, reply: bool = False) -> str | None:
+    """The Zenoh encoding of what is published on ``xwing/<vehicle>/<topic>`` (``reply``: of the answers to a
+    query on it), e.g. ``application/json;xwing.State``; None for keys outside the contract."""
+    topic = _topic(key_expr)
+    if topic is None:
+        return None
+    q = _query_models(topic)
+    if q is not None:
+        return ENCODING_PREFIX + q[1 if reply else 0]
+    name = TOPIC_SCHEMAS.get(topic)
+    return None if name is None or reply else ENCODING_PREFIX + name
+
+
 def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
 

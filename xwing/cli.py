@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "aero": ("sim.lab.cli", "sim", "airfoil polar over the full angle range"),
     "experiment": ("sim.lab.cli", "sim", "fly the controller against the simulator in lockstep and report metrics"),
     "experiments": ("sim.lab.cli", "sim", "the thesis's chapter 8 experiments as reports (HTML + JSON)"),
+    "schema": ("flight.schema_tool", "flight", "the JSON Schema of the bus's messages and each topic's encoding"),
 }
 PACKAGES = ("flight", "sim", "gcs", "xwing")
 

@@ -41,3 +41,35 @@ def test_non_finite_numbers_and_bad_vehicle_ids_are_refused():
     with pytest.raises(S.SchemaError, match="vehicle id 'X 1'"):
         S.key("X 1", "state")
     assert S.key("x1", "cmd/arm") == "xwing/x1/cmd/arm"
+
+
+def test_every_topic_has_a_typed_encoding_naming_its_model():
+    from flight.schemas import encoding_of, json_schemas
+
+    names = set(json_schemas())
+    cases = {"xwing/x1/state": "State", "xwing/x1/telemetry": "Telemetry", "xwing/x1/status": "Status",
+             "xwing/x1/events": "Event", "xwing/x1/mocap": "Mocap", "xwing/x1/truth": "Truth",
+             "xwing/x1/heartbeat/gcs": "Heartbeat", "xwing/x1/cmd/arm": "CommandRequest",
+             "xwing/x1/sim/control": "SimControl"}
+    for key, model in cases.items():
+        assert encoding_of(key) == f"application/json;xwing.{model}" and model in names, key
+    assert encoding_of("xwing/x1/cmd/takeoff", reply=True) == "application/json;xwing.CommandReply"
+    assert encoding_of("xwing/x1/sim/control", reply=True) == "application/json;xwing.CommandReply"
+    assert encoding_of("xwing/x1/bogus") is None and encoding_of("other/x1/state") is None
+    assert encoding_of("xwing/x1/state", reply=True) is None  # a publication, never a reply
+
+
+def test_xwing_schema_prints_one_model_all_or_the_topics_and_refuses_an_unknown_name(capsys):
+    from flight.schemas import json_schemas
+    from xwing.cli import main
+
+    assert main(["schema", "State"]) == 0
+    assert json.loads(capsys.readouterr().out) == json_schemas()["State"]
+    assert main(["schema"]) == 0
+    assert set(json.loads(capsys.readouterr().out)) == set(json_schemas())
+    assert main(["schema", "--topics"]) == 0
+    out = capsys.readouterr().out
+    assert "xwing/<vehicle>/state" in out and "application/json;xwing.State" in out and "CommandReply" in out
+    assert main(["schema", "Stat"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown message 'Stat'" in err and "State" in err
