@@ -396,12 +396,17 @@ def test_anonymous_planning_is_rate_limited(rig):
     assert anon.post("/api/plan", json=bad).status_code == 422
     # One plan at a time without the operator token: a second one while it runs is refused; the operator's not.
     refill()
-    heavy = {"builtin": "figure8", "params": {"laps": 60}}
+    # 3900 segments: 0.5 s on a fast machine (60 laps took 0.27 s there and finished before the second
+    # request), about 2 s on a slow one, well within the 10 s budget.
+    heavy = {"builtin": "figure8", "params": {"laps": 120}}
     first: list = []
     worker = threading.Thread(target=lambda: first.append(rig.http().post("/api/plan", json=heavy)))
     worker.start()
-    time.sleep(0.3)
-    r = anon.post("/api/plan", json={"builtin": "hover"})
+    for _ in range(3):  # while the first plan runs (the bucket has tokens for these three)
+        time.sleep(0.1)
+        r = anon.post("/api/plan", json={"builtin": "hover"})
+        if r.status_code == 429 or not worker.is_alive():
+            break
     assert r.status_code == 429 and "one plan at a time" in r.json()["detail"]["message"], r.text
     assert r.json()["detail"]["code"] == "rate_limited"
     assert r.headers["retry-after"] == "1"
@@ -524,7 +529,8 @@ def test_plans_run_in_worker_processes_and_the_loop_stays_responsive(rig):
 
     def heavy():
         t0 = time.perf_counter()
-        r = rig.http(rig.operator).post("/api/plan", json={"builtin": "figure8", "params": {"laps": 60}})
+        # 3900 segments: 0.5 s a plan on a fast machine, 2 s on a slow one (60 laps took 0.27 s on the fast one)
+        r = rig.http(rig.operator).post("/api/plan", json={"builtin": "figure8", "params": {"laps": 120}})
         done.append((r.status_code, time.perf_counter() - t0))
 
     workers = [threading.Thread(target=heavy) for _ in range(2)]
@@ -540,8 +546,8 @@ def test_plans_run_in_worker_processes_and_the_loop_stays_responsive(rig):
         w.join()
     print(f"two plans at once {done}: /api/health meanwhile {len(health)} probes, p50 "
           f"{pct(health, 0.5) * 1e3:.1f} ms, p99 {pct(health, 0.99) * 1e3:.1f} ms, max {max(health) * 1e3:.1f} ms")
-    assert all(code == 200 for code, _ in done) and min(dt for _, dt in done) > 0.3 and len(health) >= 20
-    # A plan run on the event loop would hold every probe for its whole length (>= 0.3 s, asserted above); in
+    assert all(code == 200 for code, _ in done) and min(dt for _, dt in done) > 0.1 and len(health) >= 20
+    # A plan run on the event loop would hold every probe for its whole length (> 0.1 s, asserted above); in
     # the workers no probe waits a quarter of the shorter plan. Relative, not absolute: on CI's slow machine the
     # p99 was 72 ms against 975 ms plans (2026-12-17).
     plan_dt = min(dt for _, dt in done)
