@@ -49,6 +49,8 @@ class VehicleSpec:
     """None: simulated (a sim process plays the FC on a free UDP port); else the real FC link of flight."""
     geofence: tuple[float, float, float, float, float, float] | None = None
     seed: int = 0
+    air_density: float | None = None
+    """The simulated hall's air density [kg/m^3] (None: the sim's default)."""
 
     @property
     def simulated(self) -> bool:
@@ -127,6 +129,8 @@ class Launcher:
                 sim_argv = [*py, "sim", "--vehicle", spec.id, "--airframe", spec.airframe, "--fc", fc,
                             "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub, *keys,
                             *signing]
+                if spec.air_density is not None:
+                    sim_argv += ["--air-density", repr(float(spec.air_density))]
                 procs.append(_Proc("sim", sim_argv, self.run_dir / f"{spec.id}-sim.log"))
                 # The vehicle's own traffic (mocap into flight) on a direct link, never through the hub.
                 flight_argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p_sim}", "--fc", fc, *signing]

@@ -43,6 +43,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     p.add_argument("--controller", default="indi", choices=VARIANTS)
     p.add_argument("--geofence", metavar="X0,Y0,Z0,X1,Y1,Z1",
                    help="box geofence of the simulated vehicles [m] (default -10,-10,-1,10,10,8; 'none': off)")
+    p.add_argument("--air-density", type=float, metavar="KG_M3",
+                   help="air density of the simulated vehicles' hall [kg/m^3] (default 1.17; ISA sea level is "
+                        "1.225; the controller does not know it)")
     add_zenoh_arguments(p, "where vehicles reach the gcs in peer mode (default tcp/127.0.0.1:7447)")
     p.add_argument("--home", help="tokens, runs and logs (default $XWING_HOME or ~/.xwing)")
     p.add_argument("--no-3d", action="store_true", help="no viser 3D view")
@@ -78,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         kw["bus_key_file"] = args.bus_key_file
     if args.plan_budget is not None:
         kw["plan_budget"] = args.plan_budget
+    if args.air_density is not None:
+        kw["air_density"] = args.air_density
     if args.vehicles:
         airframe_arg(args.airframe)
     if args.geofence:
@@ -93,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as err:
         e = err.errors()[0]
         msg = str(e["msg"]).removeprefix("Value error, ")
-        raise UsageError(f"--{'-'.join(str(x) for x in e['loc'])}: {msg}" if e["loc"] else msg) from None
+        option = "-".join(str(x).replace("_", "-") for x in e["loc"])  # the field as the option is spelt
+        raise UsageError(f"--{option}: {msg}" if e["loc"] else msg) from None
     try:
         station = GroundStation(settings)
     except TokenFileError as err:

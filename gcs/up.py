@@ -20,7 +20,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from flight.airframe import DEFAULT_AIRFRAME, get_airframe
+from flight.airframe import AIR_DENSITY_LIMITS, DEFAULT_AIRFRAME, RHO_AIR, get_airframe
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key
 from flight.control.params import VARIANTS
@@ -51,6 +51,8 @@ class GcsSettings(BaseModel):
     airframe: str = DEFAULT_AIRFRAME
     controller: Literal[VARIANTS] = "indi"  # type: ignore[valid-type]
     geofence: tuple[float, float, float, float, float, float] | None = DEFAULT_FENCE
+    air_density: float = Field(RHO_AIR, ge=AIR_DENSITY_LIMITS[0], le=AIR_DENSITY_LIMITS[1], allow_inf_nan=False,
+                               description="air density of the simulated vehicles' hall [kg/m^3]")
     zenoh_mode: Literal["peer", "client"] = Field(
         "peer", description="peer: vehicles connect to the gcs's listen endpoint; client: all go through a router")
     zenoh_listen: list[str] = Field(default_factory=list,
@@ -165,7 +167,8 @@ class GroundStation:
             mount_viser(self.app, self.scene.port, "/viser", allowed_origins=origins, sessions=gcs.viser_sessions)
             self.fleet.add_listener(self._to_scene)
         for i in range(s.vehicles):
-            self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i))
+            self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i,
+                                              air_density=s.air_density))
 
     def _flight_meta(self, vid: str) -> dict:
         v = self.fleet.get(vid)
