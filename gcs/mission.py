@@ -337,7 +337,7 @@ def build(req: PlanRequest, default_airframe: str = DEFAULT_AIRFRAME) -> tuple[T
                 params["wing_model"] = _wing_model(af)
                 params.setdefault("accel", transition.ACCEL)
             traj = builtins.build(req.builtin, **params)
-            if wing_borne and "cruise_window" in traj.metadata and traj.tilt is None:
+            if wing_borne and traj.tilt is None:  # the built-in fell back to a quad's cruise
                 speed = traj.metadata.get("speed")
                 start = transition.wing_borne_speed(*params["wing_model"])
                 raise MissionError(f"params: speed {speed:g} m/s has no wing-borne branch for '{af.name}' "

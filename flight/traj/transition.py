@@ -99,12 +99,6 @@ def _branch(model: WingModel, mass: float, speed: float, along: float, wing: boo
     return roots[0] if roots else None
 
 
-def _quad_like(model: WingModel, mass: float, speed: float, along: float) -> bool:
-    """Whether the model has a quad-like level root (below WING_BRANCH_MIN_TILT) at ``speed`` and ``along``."""
-    roots = model.level_tilts(speed, mass, along=along)
-    return bool(roots) and roots[0] < WING_BRANCH_MIN_TILT
-
-
 def _pitch_back_speed(model: WingModel, mass: float, top: float, along: float) -> float | None:
     """The fastest speed at or below ``top`` [m/s] where a quad-like root exists at ``along`` within
     PITCH_BACK_MAX_DEG of the wing-borne one, or None."""
@@ -187,7 +181,8 @@ def wing_borne_speed(model: WingModel, mass: float) -> float:
 
 def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = False, accel: float = ACCEL,
          settle_rate: float = 1.5, tilt_hz: float | None = None, fold_margin: float = 1.0, thrust_min: float = 1.5,
-         dt: float = 0.01, max_time: float = 60.0, brake_switch: str | None = None) -> Profile:
+         dt: float = 0.01, max_time: float = 60.0, brake_switch: str | None = None,
+         pitch_over: float | None = None) -> Profile:
     """Hover to ``cruise_speed`` (or, with ``decelerate``, from it back to rest) on a straight path.
 
     Accelerating: the tilt filter from rest, the quad-like branch at ``accel`` [m/s^2], over onto the
@@ -197,7 +192,8 @@ def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = 
     rest, the asked deceleration ``settle_rate`` [1/s] times the speed near the end. ``tilt_hz``: the tilt
     filter's natural frequency [Hz] (default TILT_HZ; a pitch-over takes about 1.5 / tilt_hz seconds). The
     ramp that ends the way up is tried shortest first and raises TransitionError where none keeps within the
-    acceleration cap (it never returns a runaway profile). ``thrust_min``: the least collective the
+    acceleration cap (it never returns a runaway profile). ``pitch_over``: :func:`pitch_over_speed`, when the
+    caller already has it (a scan of the model's roots over speed). ``thrust_min``: the least collective the
     plan asks [N]; where level flight at the tilt would need less (the wings past their trim angle lift more
     than the weight) the vehicle climbs, and the height is brought back after."""
     tilt_hz = TILT_HZ if tilt_hz is None else tilt_hz
@@ -207,7 +203,7 @@ def plan(model: WingModel, mass: float, cruise_speed: float, decelerate: bool = 
         raise TransitionError(f"cruise_speed {cruise_speed:.1f} m/s: the wing model has no wing-borne branch there")
     f = _Filter(model, mass, cruise_speed, accel, settle_rate, tilt_hz, thrust_min, dt, max_time)
     if not decelerate:
-        f.run(0.0, 0.0, 0.0, False, pitch_over_speed(model, mass))
+        f.run(0.0, 0.0, 0.0, False, pitch_over_speed(model, mass) if pitch_over is None else pitch_over)
         a_end = (f.v[-1] - f.v[-2]) / dt
         # The jerk over the last 50 ms: one step's second difference carries the filter's rounding, and the
         # ramp's quintic scales it with its duration squared.
@@ -460,17 +456,17 @@ def knots(profile: Profile, step: float = 0.1) -> np.ndarray:
 
 
 def wing_cruise(model: WingModel, mass: float, speed: float, distance: float, altitude: float = 2.0,
-                start=(0.0, 0.0), accel: float = ACCEL, yaw: str = "follow", brake_accel: float | None = None):
+                start=(0.0, 0.0), accel: float = ACCEL, yaw: str = "follow"):
     """Hover, the planned transition onto the wing-borne branch, ``distance`` metres at ``speed`` along +x, the
     planned transition back, hover: a Trajectory with the planned tilt, ``cruise_window`` and both
     transitions in its metadata."""
     from flight.traj.planner import PlanOptions, _yaw_law
     from flight.traj.trajectory import Trajectory
 
-    hz = TILT_HZ if speed >= pitch_over_speed(model, mass) + START_MARGIN else TILT_HZ_NEAR_START
-    up = plan(model, mass, speed, accel=accel, tilt_hz=hz)
-    down = plan(model, mass, speed, decelerate=True, accel=BRAKE_ACCEL if brake_accel is None else brake_accel,
-                tilt_hz=hz)
+    v_po = pitch_over_speed(model, mass)
+    hz = TILT_HZ if speed >= v_po + START_MARGIN else TILT_HZ_NEAR_START
+    up = plan(model, mass, speed, accel=accel, tilt_hz=hz, pitch_over=v_po)
+    down = plan(model, mass, speed, decelerate=True, accel=BRAKE_ACCEL, tilt_hz=hz)
     th_c = wing_borne_tilt(model, mass, speed)
     T_cruise = distance / speed
     k = np.linspace(0.0, 1.0, max(2, int(math.ceil(T_cruise / 0.5)) + 1))
