@@ -131,7 +131,6 @@ def _mat_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):
     return (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
 
 
-
 def _dot3(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
@@ -143,6 +142,7 @@ def _solve_sym3(a, b, c, d, e, f, r0, r1, r2):
     det = a * k11 + b * k12 + c * k13
     return ((k11 * r0 + k12 * r1 + k13 * r2) / det, (k12 * r0 + k22 * r1 + k23 * r2) / det,
             (k13 * r0 + k23 * r1 + k33 * r2) / det)
+
 
 class Controller:
     FLIP_HYSTERESIS = 0.2
@@ -332,13 +332,13 @@ class Controller:
             lx, ly = zx / zh, zy / zh
         else:
             lx, ly = 1.0, 0.0
-        # A = W G (row i: the weighted path axis i; column j: G's column j), y = W df.
-        A = ((W_UP * g0[2], W_UP * g1[2], W_UP * g2[2]),
-             (W_ACROSS * (lx * g0[1] - ly * g0[0]), W_ACROSS * (lx * g1[1] - ly * g1[0]),
-              W_ACROSS * (lx * g2[1] - ly * g2[0])),
-             (W_ALONG * (lx * g0[0] + ly * g0[1]), W_ALONG * (lx * g1[0] + ly * g1[1]),
-              W_ALONG * (lx * g2[0] + ly * g2[1])))
-        y = (W_UP * dfz, W_ACROSS * (lx * dfy - ly * dfx), W_ALONG * (lx * dfx + ly * dfy))
+
+        def weighted(g):
+            """W g: a world vector in the path frame (up, across, along), each component weighted."""
+            return (W_UP * g[2], W_ACROSS * (lx * g[1] - ly * g[0]), W_ALONG * (lx * g[0] + ly * g[1]))
+
+        c0, c1, c2 = weighted(g0), weighted(g1), weighted(g2)  # the columns of A = W G
+        y = weighted((dfx, dfy, dfz))
         d2 = self.p.guidance_damping ** 2
         prior = 0.0
         pw = 0.0
@@ -365,7 +365,6 @@ class Controller:
                 prior = th_ref - math.acos(max(-1.0, min(1.0, zf[2])))
                 pw = fade * self.p.guidance_branch_weight ** 2 * (1.0 + (rate / PITCH_OVER_RATE) ** 2)
         # The normal equations (A^T A + damping + pull) u = A^T y + pull prior, symmetric.
-        c0, c1, c2 = (A[0][0], A[1][0], A[2][0]), (A[0][1], A[1][1], A[2][1]), (A[0][2], A[1][2], A[2][2])
         m11, m12, m22 = _dot3(c1, c1) + d2, _dot3(c1, c2), _dot3(c2, c2) + d2 + pw
         b1, b2 = _dot3(c1, y), _dot3(c2, y) + pw * prior
         u0, u1, u2 = _solve_sym3(_dot3(c0, c0) + 1e-4, _dot3(c0, c1), _dot3(c0, c2), m11, m12, m22,
