@@ -216,7 +216,10 @@ class Scene:
         s = self._server
         # viser's share feature tunnels the scene through a relay outside this machine, and any viewer can
         # ask for it over the WebSocket: the gcs proxy must stay the only way in, so the request is refused.
-        s.gui.configure_theme(show_share_button=False)
+        s.gui.configure_theme(show_share_button=False, show_logo=False, control_width="small")
+        # The scene has no controls of its own: viser's panel (its connection status) starts minimised, out of
+        # the operator's view of the vehicle (web/app.js also hides viser's software-rendering toast).
+        s.gui.main_panel.minimize()
         s.request_share_url = _refuse_share  # type: ignore[method-assign]
         s.scene.set_up_direction("+z")
         s.initial_camera.position = CAMERA_POSITION

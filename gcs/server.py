@@ -29,6 +29,7 @@ from gcs.auth import OPERATOR, WS_PROTOCOL, WS_TOKEN_PREFIX, ControlLeases, Toke
 from gcs.fleet import Fleet
 from gcs.launcher import Launcher
 from gcs.plan_workers import PlanWorkers
+from gcs.trim_curves import WING_BORNE
 from gcs.viser_proxy import ViserSessions
 
 
@@ -168,12 +169,24 @@ class ConsoleLimits(BaseModel):
     mocap_age: Band = Field(description="mocap age [s]; red above the supervisor's estimate_timeout")
     gcs_age: Band = Field(description="gcs heartbeat age [s]; red above the supervisor's gcs_timeout (it holds)")
     indi_residual: Band = Field(description="norm of the INDI residual [N m]")
+    max_thrust_per_motor: float | None = Field(
+        None, description="the airframe's thrust per motor at full command and the nominal voltage [N] (null: an "
+                          "airframe this gcs does not know); the instruments' thrust bars are shares of it")
+    wing_lift_share_borne: float = Field(
+        WING_BORNE, description="share of the weight on the wings from which the console calls the vehicle "
+                                "wing-borne [-]")
+    geofence: tuple[float, float, float, float, float, float] | None = Field(
+        None, description="the vehicle's geofence box x0, y0, z0, x1, y1, z1 [m] (null: none known); the 2D map "
+                          "draws it")
 
 
-def console_limits(vid: str, airframe: str | None, supervisor: dict) -> ConsoleLimits:
-    """The limits of vehicle ``vid`` flying ``airframe`` with the supervisor parameters set through the gcs."""
+def console_limits(vid: str, airframe: str | None, supervisor: dict, geofence=None) -> ConsoleLimits:
+    """The limits of vehicle ``vid`` flying ``airframe`` with the supervisor parameters set through the gcs, and
+    its geofence (x0, y0, z0, x1, y1, z1 [m] or None)."""
     sp = SupervisorParams(**supervisor)
-    cells = get_airframe(airframe).params.battery.cells if mission.known_airframe(airframe) else None
+    known = mission.known_airframe(airframe)
+    af = get_airframe(airframe) if known else None
+    cells = af.params.battery.cells if af else None
 
     def age(name: str, bad: float) -> Band:
         return Band(warn=min(AGE_WARN[name], bad), bad=bad)
@@ -181,7 +194,9 @@ def console_limits(vid: str, airframe: str | None, supervisor: dict) -> ConsoleL
     return ConsoleLimits(vehicle=vid, cells=cells, cell_empty=sp.battery_low_cell, cell_full=CELL_FULL,
                          fc_link_age=age("fc_link_age", sp.fc_heartbeat_timeout),
                          mocap_age=age("mocap_age", sp.estimate_timeout), gcs_age=age("gcs_age", sp.gcs_timeout),
-                         indi_residual=Band(warn=INDI_RESIDUAL_WARN, bad=INDI_RESIDUAL_BAD))
+                         indi_residual=Band(warn=INDI_RESIDUAL_WARN, bad=INDI_RESIDUAL_BAD),
+                         max_thrust_per_motor=af.thrust_map.max_thrust(af.params.rotor.v_ref) if af else None,
+                         geofence=tuple(geofence) if geofence is not None else None)
 
 
 # ---- helpers the routes share (no route here: gcs/api/) ---------------------------------------------------

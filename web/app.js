@@ -23,7 +23,8 @@ import { $, button, iframe, input, select } from "./dom.js";
  * @typedef {import("./types/wire").VehicleDetail} VehicleDetail
  * @typedef {import("./types/wire").Airframe} Airframe
  * @typedef {import("./types/wire").TrimCurve} TrimCurve
- * @typedef {State | Telemetry | Status | VehicleEvent} StreamMessage what the vehicle stream sends
+ * @typedef {{ kind: "clock"; ping: number; wall: number }} ClockReply the gcs's answer to a clock ping
+ * @typedef {State | Telemetry | Status | VehicleEvent | ClockReply} StreamMessage what the vehicle stream sends
  * @typedef {{ wall?: number; level?: string; topic?: string; text?: string }} LogLine an event log line: a
  *   vehicle's Event, or the console's own
  * @typedef {"ok" | "warn" | "bad" | ""} Level
@@ -38,13 +39,15 @@ const EVENTS_PERIOD_MS = 5000;
 const LIMITS_PERIOD_MS = 10_000;
 const RENDER_PERIOD_MS = 200;
 const STALE_MS = 3000;
-/** Share of the weight on the wings from which the vehicle is called wing-borne (gcs/trim_curves.py's too). */
-const WING_BORNE = 0.7;
 const BACKOFF_MIN_MS = 500;
 const BACKOFF_MAX_MS = 10_000;
 const MAX_EVENTS = 300;
-/** This browser's latency to the vehicle [s]: measured here, so the console's own bands. */
-const LATENCY_BAND = { warn: 0.1, bad: 0.5 };
+/** The age of the newest state when it reaches this page [s]: amber, then red above these (the console's own). */
+const LATENCY_BAND = { warn: 0.1, bad: 0.2 };
+/** The page asks the gcs for its clock this often [ms] (and at once when the stream opens). */
+const CLOCK_PING_MS = 5000;
+/** Latency samples kept for the shown p95 [ms]. */
+const LATENCY_WINDOW_MS = 60_000;
 /** Battery shown amber below this share, red below the other [%] (of the vehicle's cell-voltage span). */
 const BATTERY_WARN_PCT = 40;
 const BATTERY_BAD_PCT = 20;
@@ -69,8 +72,16 @@ const app = {
   limits: null,
   /** @type {TrimCurve | null} the selected vehicle's airframe's (GET /api/airframes/{name}/trim); null: not yet known */
   trim: null,
-  /** @type {number | null} smoothed [s] */
+  /** @type {number | null} smoothed age of the newest state on arrival [s], on the gcs's clock */
   latency: null,
+  /** @type {{ t: number; age: number }[]} arrival time [ms, page clock] and age [s] of the states of the last minute */
+  latencies: [],
+  /** The gcs's clock minus this page's [ms], from the fastest clock ping (NTP's way); 0 until one came back. */
+  clockOffsetMs: 0,
+  /** Round trip of the ping the offset came from [ms]; Infinity: none yet. */
+  clockRttMs: Infinity,
+  /** @type {number | undefined} */
+  pingTimer: undefined,
   lastFrameMs: 0,
   /** @type {WebSocket | null} */
   ws: null,
@@ -246,6 +257,7 @@ function selectVehicle(vid) {
   app.limits = null;
   app.trim = null;
   app.latency = null;
+  app.latencies = [];
   app.energy = newEnergy();
   plots.clear();
   replay.refill();
@@ -324,7 +336,9 @@ function trimAt(speed) {
  * @param {number} speed horizontal [m/s]
  */
 function branchOf(tel, speed) {
-  if (tel.wing_lift_share != null && tel.wing_lift_share >= WING_BORNE) return "wing-borne";
+  // The threshold is the gcs's (its trim curves' branch names use the same), once the limits are known.
+  const borne = app.limits ? app.limits.wing_lift_share_borne : Infinity;
+  if (tel.wing_lift_share != null && tel.wing_lift_share >= borne) return "wing-borne";
   return speed < 1 ? "hover" : "quad-like";
 }
 
@@ -356,12 +370,19 @@ function connect() {
     return;
   }
   const vid = app.vid;
+  app.clockRttMs = Infinity;  // a new connection measures its own offset
   const ws = openSocket(streamUrl(vid, STREAM_RATE));
   app.ws = ws;
   setConn("connecting…", "warn");
   ws.onopen = () => {
     if (app.ws !== ws) return;
     setConn("stream open", "ok");
+    const ping = () => {
+      if (app.ws === ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ ping: performance.now() }));
+    };
+    clearInterval(app.pingTimer);
+    ping();
+    app.pingTimer = setInterval(ping, CLOCK_PING_MS);
     // Back after a lost stream: the gcs may have restarted and forgotten the 3D view's session cookie.
     if (app.streamLost) renewView3dSession();
     app.streamLost = false;
@@ -386,6 +407,7 @@ function connect() {
     if (app.ws !== ws) return;
     app.ws = null;
     app.wsLive = false;
+    clearInterval(app.pingTimer);
     const wait = app.backoff;
     app.backoff = Math.min(app.backoff * 2, BACKOFF_MAX_MS);
     app.streamLost = true;
@@ -400,6 +422,7 @@ function connect() {
 /** @param {StreamMessage} msg */
 function dispatch(msg) {
   switch (msg.kind) {
+    case "clock": onClock(msg); break;
     case "state": onState(msg); break;
     case "telemetry": onTelemetry(msg); break;
     case "status": onStatus(msg); break;
@@ -413,12 +436,40 @@ const norm = (v) => Math.hypot(v[0], v[1], v[2]);
 /** The selected vehicle's horizontal speed [m/s] (its estimate; the trim's airspeed in still air). */
 const hspeed = () => (app.state ? Math.hypot(app.state.velocity[0], app.state.velocity[1]) : 0);
 
+/**
+ * A clock ping came back: the gcs's clock read ``wall`` half-way through the round trip (within half of it).
+ * The fastest round trip of the stream gives the offset; a link that got slower keeps the better estimate.
+ * @param {ClockReply} c
+ */
+function onClock(c) {
+  const back = performance.now();
+  const rtt = back - c.ping;
+  if (!(rtt >= 0) || rtt > app.clockRttMs) return;
+  app.clockRttMs = rtt;
+  // performance.now() counts from the page's timeOrigin (UNIX ms): both ends on the UNIX time line.
+  app.clockOffsetMs = c.wall * 1000 - (performance.timeOrigin + (c.ping + back) / 2);
+}
+
+/** This page's estimate of the gcs's UNIX time [ms]. */
+const gcsNowMs = () => performance.timeOrigin + performance.now() + app.clockOffsetMs;
+
+/** The 95th percentile of the last minute's state ages [s], null before the first. */
+function latencyP95() {
+  const ages = app.latencies.map((x) => x.age).sort((a, b) => a - b);
+  return ages.length ? ages[Math.min(ages.length - 1, Math.floor(0.95 * ages.length))] : null;
+}
+
 /** @param {State} st */
 function onState(st) {
   if (app.state && st.seq === app.state.seq && st.t === app.state.t) return;
   app.state = st;
-  const lat = Date.now() / 1000 - st.wall;
+  // The state's age as it arrives: its wall stamp (the vehicle's clock, which the gcs shares in SITL and on a
+  // synchronised hall network) against the gcs's clock as this page estimates it.
+  const lat = gcsNowMs() / 1000 - st.wall;
   app.latency = app.latency == null ? lat : 0.9 * app.latency + 0.1 * lat;
+  const now = performance.now();
+  app.latencies.push({ t: now, age: lat });
+  while (app.latencies.length && app.latencies[0].t < now - LATENCY_WINDOW_MS) app.latencies.shift();
   const en = app.energy;
   if (en.armed && en.last) {
     en.dist += Math.hypot(st.position[0] - en.last[0], st.position[1] - en.last[1], st.position[2] - en.last[2]);
@@ -541,7 +592,17 @@ function renderStatus() {
     const trim = trimAt(speed);
     setCell("st-branch", `${branchOf(tel, speed)}${trim ? ` · trim ${trim.power.toFixed(0)} W (${trim.branch})` : ""}`, "");
   }
-  if (app.latency != null) ageCell("st-latency", app.latency, LATENCY_BAND);
+  if (app.latency != null) {
+    ageCell("st-latency", app.latency, LATENCY_BAND);
+    const cell = $("st-latency");
+    const p95 = latencyP95();
+    cell.dataset.value = String(app.latency);
+    cell.dataset.p95 = p95 == null ? "" : String(p95);
+    cell.dataset.offsetMs = String(app.clockOffsetMs);
+    cell.dataset.rttMs = String(app.clockRttMs);
+    cell.title = `p95 over the last minute ${p95 == null ? "–" : `${Math.round(p95 * 1000)} ms`}; clock offset to the gcs ` +
+      `${app.clockOffsetMs.toFixed(1)} ms (round trip ${Number.isFinite(app.clockRttMs) ? app.clockRttMs.toFixed(1) : "–"} ms)`;
+  }
 }
 
 /** @param {Status} st */

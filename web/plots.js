@@ -1,26 +1,33 @@
-// Live plots: a rolling window of the selected vehicle's stream, redrawn a few times a second.
+// Live plots: a rolling window of the selected vehicle's stream, drawn on one canvas.
 //
-// All live plots are subplots of one plotly figure: one redraw of a 3x3 figure costs a fraction of nine
-// separate redraws (each figure pays its own layout, legend and DOM bookkeeping), which matters at 5 Hz on
-// an operator's laptop next to the 3D view.
-/* global Plotly */
+// Drawn here, not by a plotting library: nine subplots of ~300 points redraw in about a millisecond on a
+// canvas, where one plotly redraw of the same figure cost 55-100 ms on a fast machine (0.2 Hz on a slow one
+// beside the 3D view). Why no streaming plot library instead: none installs through the project's pip install
+// (docs/dependencies.md). The previews of a planned trajectory (web/trajectory.js) stay plotly figures: they are
+// drawn once per plan, not per frame.
 
 export const WINDOW_MS = 30_000;
-/** Fastest redraw period [ms] (5 Hz). */
-export const MIN_PERIOD_MS = 200;
+/** Fastest redraw period [ms] (20 Hz). */
+export const MIN_PERIOD_MS = 50;
 /** Share of the page's main thread the redraws may take; a slow machine gets fewer redraws, not a frozen page. */
-export const REDRAW_BUDGET = 0.3;
-/** Plotted sample spacing per plot [ms]: 10 Hz keeps ~300 points a trace. */
-export const SAMPLE_MS = 100;
+export const REDRAW_BUDGET = 0.2;
+/** Plotted sample spacing per plot [ms]: the 25 Hz stream's every second frame, ~400 points a trace. */
+export const SAMPLE_MS = 75;
+/** The shown redraw rate counts the redraws over this long [ms]. */
+const RATE_WINDOW_MS = 2000;
 /** Distance flown before energy per metre is shown [m]: below it the ratio is dominated by hover energy. */
 export const EPM_MIN_DISTANCE = 1.0;
 
 const COLORS = ["#58a6ff", "#f0883e", "#3fb950", "#d2a8ff"];
 const COLUMNS = 3;
 const ROW_PX = 190;
-const GAP_X = 0.045;
-const GAP_TOP = 34; // px above each subplot for its title and legend
-const GAP_BOTTOM = 24; // px below for the time ticks
+const GAP_X_PX = 64; // between columns: the left column's y2 labels and the next one's y labels
+const GAP_TOP = 34; // px above each subplot for its HTML title and legend
+const GAP_BOTTOM = 18; // px below for the time ticks
+const MARGIN = { l: 44, r: 36, t: 4, b: 4 };
+const Y_TICKS = 5;
+const X_TICK_MS = 10_000;
+const FONT = "10px sans-serif";
 
 export const THEME = {
   paper_bgcolor: "#161b22",
@@ -30,143 +37,182 @@ export const THEME = {
   zerolinecolor: "#30363d",
 };
 
+/** Plotly's config of the console's other (static) figures. */
 export const PLOT_CONFIG = { displayModeBar: false, responsive: true };
 
 /**
  * @typedef {"poserr" | "altitude" | "speed" | "thrust" | "battery" | "power" | "epm" | "lift" | "indi"} PlotId
- * @typedef {{ name: string; dash?: string; y2?: boolean }} TraceSpec
- * @typedef {{ id: PlotId; title: string; traces: TraceSpec[];
- *   cell?: { x0: number; x1: number; topPx: number }; y2?: string }} PlotSpec
- * @typedef {{ type: "scatter"; mode: "lines"; name: string; uid: string; x: number[]; y: (number | null)[];
- *   xaxis: string; yaxis: string; line: Record<string, unknown>; hoverinfo: string }} Trace
- * @typedef {Record<string, any>} Layout a plotly layout (its axes are keyed xaxis, xaxis2, ...)
+ * @typedef {{ name: string; dash?: boolean; y2?: boolean }} TraceSpec
+ * @typedef {{ id: PlotId; title: string; traces: TraceSpec[] }} PlotSpec
+ * @typedef {{ uid: string; name: string; x: number[]; y: (number | null)[]; color: string; dash: boolean;
+ *   y2: boolean }} Trace
+ * @typedef {{ x: number; y: number; w: number; h: number }} Box a subplot's drawing area [CSS px]
+ * @typedef {{ rangeEnd: number; drawnUntil: Record<string, number>; draws: number; drawMs: number }} View
+ *   what was last drawn: the window's end [UNIX ms], per trace uid the x of its newest drawn point, the
+ *   number of redraws and the last one's cost [ms] (browser tests read it from the figure's ``view``)
  */
 
 /** @type {PlotSpec[]} */
 export const SPECS = [
   { id: "poserr", title: "position error [m]", traces: [{ name: "|p - p_ref|" }] },
-  { id: "altitude", title: "altitude [m]", traces: [{ name: "z" }, { name: "z ref", dash: "dot" }] },
-  { id: "speed", title: "speed [m/s]", traces: [{ name: "|v|" }, { name: "|v ref|", dash: "dot" }] },
+  { id: "altitude", title: "altitude [m]", traces: [{ name: "z" }, { name: "z ref", dash: true }] },
+  { id: "speed", title: "speed [m/s]", traces: [{ name: "|v|" }, { name: "|v ref|", dash: true }] },
   { id: "thrust", title: "motor thrust [N]", traces: [{ name: "1" }, { name: "2" }, { name: "3" }, { name: "4" }] },
   { id: "battery", title: "battery [V | A]", traces: [{ name: "V" }, { name: "A", y2: true }] },
-  { id: "power", title: "electrical power [W]", traces: [{ name: "P" }, { name: "trim at this speed", dash: "dot" }] },
+  { id: "power", title: "electrical power [W]", traces: [{ name: "P" }, { name: "trim at this speed", dash: true }] },
   { id: "epm", title: `energy per metre since arming [J/m] (from ${EPM_MIN_DISTANCE} m flown)`, traces: [{ name: "J/m" }] },
   { id: "lift", title: "wing lift share [%] (none: not estimated)", traces: [{ name: "lift" }] },
   { id: "indi", title: "INDI residual |r| [N m]", traces: [{ name: "|r|" }] },
 ];
 
-/** @param {"x" | "y"} letter @param {number} n */
-const axisName = (letter, n) => (n === 1 ? `${letter}axis` : `${letter}axis${n}`);
-/** @param {"x" | "y"} letter @param {number} n */
-const axisRef = (letter, n) => (n === 1 ? letter : `${letter}${n}`);
-const MARGIN = { l: 44, r: 36, t: 4, b: 4 };
-
 /**
- * The figure's layout; each spec gets ``cell`` (its place, for the HTML title above it).
- * @param {number} height [px]
- * @returns {Layout}
+ * Round tick values covering [lo, hi]: about ``n`` of them at 1, 2 or 5 times a power of ten.
+ * @param {number} lo
+ * @param {number} hi
+ * @param {number} n
+ * @returns {{ lo: number; hi: number; ticks: number[] }} the range widened to whole ticks
  */
-function buildLayout(height) {
-  const rows = Math.ceil(SPECS.length / COLUMNS);
-  /** @type {Layout} */
-  const layout = {
-    height,
-    margin: MARGIN,
-    paper_bgcolor: THEME.paper_bgcolor,
-    plot_bgcolor: THEME.plot_bgcolor,
-    font: THEME.font,
-    // Titles and legends are HTML above the figure: plotly measures every text element on every redraw.
-    showlegend: false,
-    uirevision: "live",
-    datarevision: 0,
-  };
-  const inner = height - MARGIN.t - MARGIN.b;
-  SPECS.forEach((spec, k) => {
-    const r = Math.floor(k / COLUMNS);
-    const c = k % COLUMNS;
-    const x0 = c / COLUMNS + (c ? GAP_X / 2 : 0);
-    const x1 = (c + 1) / COLUMNS - (c < COLUMNS - 1 ? GAP_X / 2 : 0);
-    const top = 1 - (r * inner / rows + GAP_TOP) / inner;
-    const bottom = 1 - ((r + 1) * inner / rows - GAP_BOTTOM) / inner;
-    const n = k + 1;
-    // Every x axis follows the first: one range update moves all nine windows.
-    layout[axisName("x", n)] = {
-      domain: [x0, x1], anchor: axisRef("y", n), type: "date", tickformat: "%H:%M:%S", gridcolor: THEME.gridcolor,
-      zeroline: false, nticks: 4, ...(k ? { matches: "x" } : {}),
-    };
-    layout[axisName("y", n)] = { domain: [bottom, top], anchor: axisRef("x", n), gridcolor: THEME.gridcolor,
-      zerolinecolor: THEME.zerolinecolor, nticks: 5 };
-    spec.cell = { x0, x1, topPx: MARGIN.t + r * inner / rows };
-    if (spec.traces.some((t) => t.y2)) {
-      spec.y2 = axisRef("y", SPECS.length + 1);
-      layout[axisName("y", SPECS.length + 1)] = { overlaying: axisRef("y", n), side: "right", anchor: axisRef("x", n),
-        showgrid: false, nticks: 5 };
-    }
-  });
-  return layout;
+export function niceTicks(lo, hi, n) {
+  if (!(hi > lo)) {
+    const pad = Math.abs(lo) > 1e-9 ? Math.abs(lo) * 0.1 : 1;
+    lo -= pad;
+    hi += pad;
+  }
+  const raw = (hi - lo) / Math.max(1, n - 1);
+  const p = 10 ** Math.floor(Math.log10(raw));
+  const step = [1, 2, 5, 10].map((m) => m * p).find((s) => s >= raw) || 10 * p;
+  const first = Math.floor(lo / step) * step;
+  const last = Math.ceil(hi / step) * step;
+  const ticks = [];
+  for (let v = first; v <= last + step * 1e-6; v += step) ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
+  return { lo: first, hi: last, ticks };
 }
 
-/** @param {PlotSpec} spec (with its cell: buildLayout ran) */
-function header(spec) {
-  const h = document.createElement("div");
-  h.className = "plot-head";
-  h.dataset.testid = `plot-${spec.id}`;
-  const { x0, x1, topPx } = spec.cell || { x0: 0, x1: 1, topPx: 0 };
-  const plotWidth = `(100% - ${MARGIN.l + MARGIN.r}px)`;
-  h.style.left = `calc(${MARGIN.l}px + ${x0} * ${plotWidth})`;
-  h.style.width = `calc(${x1 - x0} * ${plotWidth})`;
-  h.style.top = `${topPx}px`;
-  h.style.height = `${GAP_TOP - 4}px`;
-  const title = document.createElement("span");
-  title.className = "plot-title";
-  title.textContent = spec.title;
-  h.append(title);
-  if (spec.traces.length > 1) {
-    const legend = document.createElement("span");
-    legend.className = "plot-legend";
-    spec.traces.forEach((t, i) => {
-      const item = document.createElement("span");
-      item.className = `swatch${t.dash ? " dashed" : ""}`;
-      item.style.setProperty("--c", COLORS[i % COLORS.length]);
-      item.textContent = t.name;
-      legend.append(item);
-    });
-    h.append(legend);
+/** @param {number} v @param {number} step */
+function tickLabel(v, step) {
+  const digits = Math.max(0, Math.min(4, -Math.floor(Math.log10(step) + 1e-9)));
+  return v.toFixed(digits);
+}
+
+/** @param {number} ms UNIX [ms] */
+function clock(ms) {
+  const d = new Date(ms);
+  const two = (/** @type {number} */ k) => String(k).padStart(2, "0");
+  return `${two(d.getHours())}:${two(d.getMinutes())}:${two(d.getSeconds())}`;
+}
+
+/**
+ * Min and max of the finite y values of ``traces`` with x in [x0, x1].
+ * @param {Trace[]} traces
+ * @param {number} x0
+ * @param {number} x1
+ */
+function extent(traces, x0, x1) {
+  let lo = Infinity;
+  let hi = -Infinity;
+  for (const tr of traces) {
+    for (let i = 0; i < tr.x.length; i++) {
+      const y = tr.y[i];
+      if (y == null || tr.x[i] < x0 || tr.x[i] > x1) continue;
+      if (y < lo) lo = y;
+      if (y > hi) hi = y;
+    }
   }
-  return h;
+  return Number.isFinite(lo) ? { lo, hi } : null;
 }
 
 export class LivePlots {
   /**
-   * One figure in ``parent``; traces carry uid ``<plot id>-<trace index>`` (e.g. ``poserr-0``).
+   * One canvas in ``parent``, with each subplot's title and legend as HTML above it; traces carry uid
+   * ``<plot id>-<trace index>`` (e.g. ``poserr-0``). The canvas element is ``#live-figure``; its ``data``
+   * (the traces) and ``view`` (what was last drawn) are there for browser tests.
    * @param {HTMLElement} parent
    */
   constructor(parent) {
-    const rows = Math.ceil(SPECS.length / COLUMNS);
-    this.layout = buildLayout(rows * ROW_PX);
-    this.div = document.createElement("div");
-    this.div.id = "live-figure";
-    parent.append(this.div, ...SPECS.map(header));
+    this.rows = Math.ceil(SPECS.length / COLUMNS);
+    this.height = this.rows * ROW_PX;
+    this.canvas = document.createElement("canvas");
+    this.canvas.id = "live-figure";
+    this.canvas.style.width = "100%";
+    this.canvas.style.height = `${this.height}px`;
+    this.canvas.style.display = "block";
     /** @type {Trace[]} */
     this.data = [];
-    this.plots = /** @type {Record<PlotId, { traces: Trace[]; lastX: number }>} */ ({});
-    /** @type {number | undefined} smoothed redraw period [ms] */
-    this.period = undefined;
-    SPECS.forEach((spec, k) => {
-      const n = k + 1;
-      /** @type {Trace[]} */
+    this.plots = /** @type {Record<PlotId, { spec: PlotSpec; traces: Trace[]; lastX: number }>} */ ({});
+    SPECS.forEach((spec) => {
       const traces = spec.traces.map((t, i) => ({
-        type: "scatter", mode: "lines", name: t.name, uid: `${spec.id}-${i}`, x: [], y: [],
-        xaxis: axisRef("x", n), yaxis: t.y2 && spec.y2 ? spec.y2 : axisRef("y", n),
-        line: { width: 1.5, color: COLORS[i % COLORS.length], dash: t.dash || "solid" },
-        hoverinfo: "x+y+name",
+        uid: `${spec.id}-${i}`, name: t.name, x: [], y: [], color: COLORS[i % COLORS.length],
+        dash: Boolean(t.dash), y2: Boolean(t.y2),
       }));
       this.data.push(...traces);
-      this.plots[spec.id] = { traces, lastX: -Infinity };
+      this.plots[spec.id] = { spec, traces, lastX: -Infinity };
     });
+    /** @type {View} */
+    this.view = { rangeEnd: -Infinity, drawnUntil: {}, draws: 0, drawMs: 0 };
+    Object.assign(this.canvas, { data: this.data, view: this.view });
+    /** @type {HTMLElement[]} */
+    this.heads = SPECS.map((spec) => this.header(spec));
+    parent.append(this.canvas, ...this.heads);
+    this.width = 0;
+    const ctx = this.canvas.getContext("2d");
+    if (!ctx) throw new Error("no 2D canvas");
+    this.ctx = ctx;
+    /** redraws per second over the last RATE_WINDOW_MS */
+    this.rate = 0;
     this.latest = -Infinity;
     this.dirty = true;
-    Plotly.newPlot(this.div, this.data, this.layout, PLOT_CONFIG);
+    new ResizeObserver(() => {
+      this.width = 0;  // sized again at the next redraw
+      this.dirty = true;
+    }).observe(parent);
+  }
+
+  /**
+   * Subplot ``k``'s drawing area [CSS px] on a canvas ``width`` wide.
+   * @param {number} k
+   * @param {number} width
+   * @returns {Box}
+   */
+  box(k, width) {
+    const r = Math.floor(k / COLUMNS);
+    const c = k % COLUMNS;
+    const inner = width - MARGIN.l - MARGIN.r - (COLUMNS - 1) * GAP_X_PX;
+    const w = inner / COLUMNS;
+    const rowH = (this.height - MARGIN.t - MARGIN.b) / this.rows;
+    return { x: MARGIN.l + c * (w + GAP_X_PX), y: MARGIN.t + r * rowH + GAP_TOP, w, h: rowH - GAP_TOP - GAP_BOTTOM };
+  }
+
+  /** @param {PlotSpec} spec */
+  header(spec) {
+    const k = SPECS.indexOf(spec);
+    const r = Math.floor(k / COLUMNS);
+    const c = k % COLUMNS;
+    const h = document.createElement("div");
+    h.className = "plot-head";
+    h.dataset.testid = `plot-${spec.id}`;
+    const rowH = (this.height - MARGIN.t - MARGIN.b) / this.rows;
+    const inner = `(100% - ${MARGIN.l + MARGIN.r + (COLUMNS - 1) * GAP_X_PX}px)`;
+    h.style.left = `calc(${MARGIN.l + c * GAP_X_PX}px + ${c / COLUMNS} * ${inner})`;
+    h.style.width = `calc(${1 / COLUMNS} * ${inner})`;
+    h.style.top = `${MARGIN.t + r * rowH}px`;
+    h.style.height = `${GAP_TOP - 4}px`;
+    const title = document.createElement("span");
+    title.className = "plot-title";
+    title.textContent = spec.title;
+    h.append(title);
+    if (spec.traces.length > 1) {
+      const legend = document.createElement("span");
+      legend.className = "plot-legend";
+      spec.traces.forEach((t, i) => {
+        const item = document.createElement("span");
+        item.className = `swatch${t.dash ? " dashed" : ""}`;
+        item.style.setProperty("--c", COLORS[i % COLORS.length]);
+        item.textContent = t.name;
+        legend.append(item);
+      });
+      h.append(legend);
+    }
+    return h;
   }
 
   /**
@@ -183,6 +229,7 @@ export class LivePlots {
     const cutoff = tMs - WINDOW_MS;
     values.forEach((v, i) => {
       const tr = p.traces[i];
+      if (!tr) return;
       tr.x.push(tMs);
       tr.y.push(v == null || !Number.isFinite(v) ? null : v);
       let n = 0;
@@ -200,29 +247,134 @@ export class LivePlots {
    * @param {(hz: number) => void} [onRate] the redraw rate, after each redraw
    */
   start(onRate) {
+    /** @type {number[]} the redraws' times in the last RATE_WINDOW_MS [ms] */
+    const draws = [];
     const loop = () => {
+      const t0 = performance.now();
       let cost = 0;
-      if (!document.hidden) {
-        const t0 = performance.now();
+      if (!document.hidden && this.dirty) {
         this.flush();
         cost = performance.now() - t0;
+        draws.push(t0);
       }
+      while (draws.length && draws[0] < t0 - RATE_WINDOW_MS) draws.shift();
+      // The rate shown is the one achieved: redraws in the last two seconds.
+      this.rate = draws.length / (RATE_WINDOW_MS / 1000);
+      if (onRate) onRate(this.rate);
       const period = Math.max(MIN_PERIOD_MS, cost / REDRAW_BUDGET);
-      // Smoothed, so one slow frame does not make the shown rate jump.
-      this.period = this.period ? 0.8 * this.period + 0.2 * period : period;
-      if (onRate) onRate(1000 / this.period);
       setTimeout(loop, Math.max(0, period - cost));
     };
     loop();
   }
 
+  /** Draw the nine subplots now (if anything changed). */
   flush() {
     if (!this.dirty) return;
     this.dirty = false;
-    const latest = Number.isFinite(this.latest) ? this.latest : Date.now();
-    this.layout.xaxis.range = [latest - WINDOW_MS, latest];
-    this.layout.datarevision += 1;
-    Plotly.react(this.div, this.data, this.layout, PLOT_CONFIG);
+    const t0 = performance.now();
+    const ctx = this.ctx;
+    const dpr = window.devicePixelRatio || 1;
+    const width = this.canvas.clientWidth;
+    if (width !== this.width) {
+      this.width = width;
+      this.canvas.width = Math.max(1, Math.round(width * dpr));
+      this.canvas.height = Math.round(this.height * dpr);
+    }
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.fillStyle = THEME.paper_bgcolor;
+    ctx.fillRect(0, 0, width, this.height);
+    const end = Number.isFinite(this.latest) ? this.latest : Date.now();
+    const start = end - WINDOW_MS;
+    ctx.font = FONT;
+    SPECS.forEach((spec, k) => this.drawPlot(this.plots[spec.id].traces, this.box(k, width), start, end));
+    this.view.rangeEnd = end;
+    this.view.draws += 1;
+    this.view.drawMs = performance.now() - t0;
+  }
+
+  /**
+   * @param {Trace[]} traces
+   * @param {Box} b
+   * @param {number} x0 the window's start [UNIX ms]
+   * @param {number} x1 its end
+   */
+  drawPlot(traces, b, x0, x1) {
+    const ctx = this.ctx;
+    ctx.fillStyle = THEME.plot_bgcolor;
+    ctx.fillRect(b.x, b.y, b.w, b.h);
+    const sx = (/** @type {number} */ x) => b.x + (x - x0) / (x1 - x0) * b.w;
+    // The time grid: every 10 s on the clock.
+    ctx.strokeStyle = THEME.gridcolor;
+    ctx.lineWidth = 1;
+    ctx.fillStyle = THEME.font.color;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    ctx.beginPath();
+    for (let t = Math.ceil(x0 / X_TICK_MS) * X_TICK_MS; t <= x1; t += X_TICK_MS) {
+      const px = Math.round(sx(t)) + 0.5;
+      ctx.moveTo(px, b.y);
+      ctx.lineTo(px, b.y + b.h);
+      if (px > b.x + 20 && px < b.x + b.w - 20) ctx.fillText(clock(t), px, b.y + b.h + 3);
+    }
+    ctx.stroke();
+    const axes = [traces.filter((t) => !t.y2), traces.filter((t) => t.y2)];
+    axes.forEach((group, side) => {
+      if (!group.length) return;
+      const ext = extent(group, x0, x1);
+      const { lo, hi, ticks } = niceTicks(ext ? ext.lo : 0, ext ? ext.hi : 1, Y_TICKS);
+      const sy = (/** @type {number} */ y) => b.y + b.h - (y - lo) / (hi - lo) * b.h;
+      ctx.textAlign = side ? "left" : "right";
+      ctx.textBaseline = "middle";
+      ctx.fillStyle = THEME.font.color;
+      const step = ticks.length > 1 ? ticks[1] - ticks[0] : 1;
+      if (!side) ctx.beginPath();
+      for (const v of ticks) {
+        const py = Math.round(sy(v)) + 0.5;
+        if (!side) {
+          ctx.moveTo(b.x, py);
+          ctx.lineTo(b.x + b.w, py);
+        }
+        ctx.fillText(tickLabel(v, step), side ? b.x + b.w + 4 : b.x - 4, py);
+      }
+      if (!side) {
+        ctx.strokeStyle = THEME.gridcolor;
+        ctx.stroke();
+      }
+      for (const tr of group) this.drawTrace(tr, sx, sy, x0, x1);
+    });
+  }
+
+  /**
+   * One trace as a polyline, broken at its gaps (null samples).
+   * @param {Trace} tr
+   * @param {(x: number) => number} sx
+   * @param {(y: number) => number} sy
+   * @param {number} x0
+   * @param {number} x1
+   */
+  drawTrace(tr, sx, sy, x0, x1) {
+    const ctx = this.ctx;
+    ctx.strokeStyle = tr.color;
+    ctx.lineWidth = 1.5;
+    ctx.setLineDash(tr.dash ? [2, 3] : []);
+    ctx.beginPath();
+    let pen = false;
+    let newest = -Infinity;
+    for (let i = 0; i < tr.x.length; i++) {
+      const x = tr.x[i];
+      const y = tr.y[i];
+      if (y == null || x < x0 || x > x1) {
+        pen = false;
+        continue;
+      }
+      if (pen) ctx.lineTo(sx(x), sy(y));
+      else ctx.moveTo(sx(x), sy(y));
+      pen = true;
+      newest = x;
+    }
+    ctx.stroke();
+    ctx.setLineDash([]);
+    this.view.drawnUntil[tr.uid] = newest;
   }
 
   clear() {

@@ -4,6 +4,7 @@ events as JSON text frames, through gcs/streams.py's hub. A viewer or operator t
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import time
 
@@ -25,6 +26,23 @@ def _hub(ws: WebSocket, gcs: Gcs) -> StreamHub:
     return state.streams
 
 
+PING_MAX_CHARS = 64
+"""A longer frame from the page is no ping (and is not parsed)."""
+
+
+def _pong(text: str) -> str | None:
+    """The reply to a page's clock ping, None for anything else."""
+    if len(text) > PING_MAX_CHARS:
+        return None
+    try:
+        ping = json.loads(text).get("ping")
+    except (ValueError, AttributeError):
+        return None
+    if isinstance(ping, bool) or not isinstance(ping, int | float) or not math.isfinite(ping):
+        return None
+    return json.dumps({"kind": "clock", "ping": ping, "wall": time.time()})
+
+
 @router.websocket("/api/vehicles/{vid}/stream")
 async def stream(ws: WebSocket, gcs: WsGcsDep, vid: str, rate: float = 50.0) -> None:
     """state, telemetry, status and events of one vehicle as JSON text frames; a viewer or operator token
@@ -32,7 +50,12 @@ async def stream(ws: WebSocket, gcs: WsGcsDep, vid: str, rate: float = 50.0) -> 
 
     ``rate`` caps the state and telemetry frames per second (status and events always pass). A viewer gets
     the newest frame of each stream when it is free to take one (never a backlog; gcs/streams.py); while
-    the event loop is late, viewers that are not an operator's console drop to 5 per second."""
+    the event loop is late, viewers that are not an operator's console drop to 5 per second.
+
+    Clock: a text frame ``{"ping": X}`` from the page (X a finite number, its own clock) is answered at once
+    with ``{"kind": "clock", "ping": X, "wall": T}``, T the gcs's UNIX time [s]: the page takes its offset to
+    the gcs's clock from the fastest of these round trips (NTP's way) and shows each state's measured age, not
+    one that assumes synchronised clocks. Anything else the page sends is ignored."""
     if not await ws_allowed(ws, gcs):
         return
     await ws.accept(subprotocol=ws_subprotocol(ws))
@@ -51,7 +74,9 @@ async def stream(ws: WebSocket, gcs: WsGcsDep, vid: str, rate: float = 50.0) -> 
             if waiter not in done:
                 waiter.cancel()
             if receiver in done:
-                receiver.result()  # raises WebSocketDisconnect when the viewer left
+                pong = _pong(receiver.result())  # raises WebSocketDisconnect when the viewer left
+                if pong is not None:
+                    await ws.send_text(pong)
                 receiver = asyncio.ensure_future(ws.receive_text())
     except (WebSocketDisconnect, RuntimeError):
         pass

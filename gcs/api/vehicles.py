@@ -57,7 +57,9 @@ def events(v: VehicleDep, limit: Annotated[int, Query(description="the newest th
 
 @router.get("/api/vehicles/{vid}/limits", response_model=ConsoleLimits, responses=documented(404))
 def vehicle_limits(gcs: GcsDep, v: VehicleDep) -> ConsoleLimits:
-    """What the console colours this vehicle's battery, link ages and INDI residual by (ConsoleLimits)."""
+    """What the console colours this vehicle's battery, link ages and INDI residual by, the thrust bars' scale
+    and the geofence the 2D map draws (ConsoleLimits)."""
     spec = gcs.launcher.spec(v.id) if gcs.launcher else None
     airframe = (v.status or {}).get("airframe") or (spec.airframe if spec else None)
-    return console_limits(v.id, airframe, gcs.params.get(v.id, {}).get("supervisor", {}))
+    return console_limits(v.id, airframe, gcs.params.get(v.id, {}).get("supervisor", {}),
+                          spec.geofence if spec else None)

@@ -16,6 +16,8 @@ from gcs_rig import GcsRig
 from flight.airframe import get_airframe
 from flight.supervisor import SupervisorParams
 from gcs import server, webtypes
+from gcs.trim_curves import WING_BORNE
+from gcs.up import DEFAULT_FENCE
 from sim.battery import OCV_POINTS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -158,12 +160,16 @@ def test_limits_route_serves_the_vehicles_limits(rig):
     lim = c.get("/api/vehicles/x1/limits").json()
     sp = SupervisorParams()
     airframe = c.get("/api/vehicles/x1").json()["airframe"]
+    af = get_airframe(airframe)
+    fence = list(DEFAULT_FENCE)  # xwing up's, given to every vehicle it starts
     assert lim == {"vehicle": "x1", "cells": get_airframe(airframe).params.battery.cells,
                    "cell_empty": sp.battery_low_cell, "cell_full": OCV_POINTS[-1],
                    "fc_link_age": {"warn": 1.2, "bad": sp.fc_heartbeat_timeout},
                    "mocap_age": {"warn": 0.1, "bad": sp.estimate_timeout},
                    "gcs_age": {"warn": 0.3, "bad": sp.gcs_timeout},
-                   "indi_residual": {"warn": server.INDI_RESIDUAL_WARN, "bad": server.INDI_RESIDUAL_BAD}}
+                   "indi_residual": {"warn": server.INDI_RESIDUAL_WARN, "bad": server.INDI_RESIDUAL_BAD},
+                   "max_thrust_per_motor": pytest.approx(af.thrust_map.max_thrust(af.params.rotor.v_ref), rel=1e-12),
+                   "wing_lift_share_borne": WING_BORNE, "geofence": fence}
     assert c.get("/api/vehicles/nope/limits").status_code == 404
     schema = c.get("/openapi.json").json()["paths"]["/api/vehicles/{vid}/limits"]["get"]["responses"]["200"]
     assert schema["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/ConsoleLimits"}

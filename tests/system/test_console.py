@@ -161,14 +161,16 @@ def wait_mode(page: Page, mode: str, timeout: float) -> None:
 
 
 def trace(page: Page, uid: str) -> dict:
-    """One trace of the live figure (uid ``<plot>-<index>``): its buffered x (UNIX ms) and y, and the x of the
-    points plotly last drew (its calcdata), read from the plotly div."""
+    """One trace of the live figure (uid ``<plot>-<index>``): its buffered x (UNIX ms) and y, the x of the
+    points last drawn (those up to its newest drawn point) and the drawn window's end, read from the canvas
+    (web/plots.js keeps its traces in ``data`` and what it drew in ``view``)."""
     return page.evaluate("""uid => {
         const gd = document.getElementById("live-figure");
-        const i = gd.data.findIndex(t => t.uid === uid);
-        return {x: Array.from(gd.data[i].x), y: Array.from(gd.data[i].y),
-                drawn: (gd.calcdata[i] || []).map(p => p.x),
-                range_end: gd._fullLayout.xaxis.r2l(gd._fullLayout.xaxis.range[1])};
+        const tr = gd.data.find(t => t.uid === uid);
+        const until = gd.view.drawnUntil[uid] ?? -Infinity;
+        return {x: Array.from(tr.x), y: Array.from(tr.y),
+                drawn: tr.x.filter((x, i) => x <= until && tr.y[i] !== null),
+                range_end: gd.view.rangeEnd};
     }""", uid)
 
 
@@ -314,13 +316,16 @@ def upload_and_start(page: Page) -> float:
 
 
 def check_the_live_plots_keep_up(page: Page) -> None:
-    """The live plots keep up: over 2 s the drawn position-error trace gains points (10 Hz samples, redrawn at up
-    to 5 Hz: ~20 expected) and its window moves on; the buffer never holds more than 30 s."""
+    """The live plots keep up: over 2 s the drawn position-error trace gains points (a sample every 75 ms or
+    more of the 25 Hz stream: ~25 expected), its window moves on, the page's own redraw rate (redraws in its
+    last 2 s) is at least 10 Hz, and the buffer never holds more than 30 s."""
     before = trace(page, "poserr-0")
     time.sleep(2.0)
     after = trace(page, "poserr-0")
     new = [x for x in after["drawn"] if x > before["drawn"][-1]]
-    assert len(new) >= 12, (len(before["drawn"]), len(after["drawn"]), len(new))
+    assert len(new) >= 16, (len(before["drawn"]), len(after["drawn"]), len(new))
+    rate = float(page.inner_text("#live-rate").split()[0])
+    assert rate >= 10.0, rate
     assert after["range_end"] - before["range_end"] >= 1500, (before["range_end"], after["range_end"])
     assert after["x"][-1] - after["x"][0] <= 30_000
     shot(page, "07-tracking")

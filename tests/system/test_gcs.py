@@ -102,6 +102,36 @@ def test_websocket_refuses_foreign_origin_and_missing_token_and_streams_with_one
     assert 1.6 < dt < 4.0, dt
 
 
+
+def test_the_stream_answers_clock_pings_and_ignores_anything_else(rig):
+    """The console's clock pings (web/app.js): ``{"ping": X}`` comes back at once as a clock frame with X and the
+    gcs's UNIX time; non-numbers, non-finite numbers, other JSON, long frames and garbage get nothing and leave
+    the stream flowing."""
+    ws_url = f"ws://127.0.0.1:{rig.port}/api/vehicles/x1/stream?rate=10"
+
+    async def talk():
+        async with websockets.connect(ws_url, origin=rig.url, open_timeout=5, **ws_auth(rig.viewer)) as ws:
+            for junk in ('{"ping": NaN}', '{"ping": "1"}', '{"ping": true}', "[1, 2]", "not json",
+                         '{"ping": 1, "pad": "' + "x" * 100 + '"}'):
+                await ws.send(junk)
+            sent = time.time()
+            await ws.send(json.dumps({"ping": 1234.5}))
+            clocks, others = [], 0
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end and not (clocks and others >= 10):
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 3))
+                if msg["kind"] == "clock":
+                    clocks.append((msg, time.time()))
+                else:
+                    others += 1
+            return sent, clocks, others
+
+    sent, clocks, others = asyncio.run(talk())
+    assert len(clocks) == 1, clocks  # the six bad frames got no answer
+    msg, back = clocks[0]
+    assert msg["ping"] == 1234.5
+    assert sent - 0.01 <= msg["wall"] <= back + 0.01, (sent, msg["wall"], back)  # one clock on one machine
+    assert others >= 10
 def test_bad_input_gets_4xx_and_nothing_reaches_the_vehicle(rig):
     c = rig.http(rig.operator, "bad-input")
     before = c.get("/api/vehicles/x1").json()

@@ -139,6 +139,12 @@ export interface ConsoleLimits {
   gcs_age: Band;
   /** norm of the INDI residual [N m] */
   indi_residual: Band;
+  /** the airframe's thrust per motor at full command and the nominal voltage [N] (null: an airframe this gcs does not know); the instruments' thrust bars are shares of it */
+  max_thrust_per_motor: number | null;
+  /** share of the weight on the wings from which the console calls the vehicle wing-borne [-] */
+  wing_lift_share_borne: number;
+  /** the vehicle's geofence box x0, y0, z0, x1, y1, z1 [m] (null: none known); the 2D map draws it */
+  geofence: [number, number, number, number, number, number] | null;
 }
 
 export interface Health {
