@@ -264,6 +264,10 @@ class SimControl(BaseModel):
     battery_drain: float | None = Field(None, ge=0.0, le=200.0, description="extra current [A]")
     flip: float | None = Field(None, ge=0.1, le=5.0, description="turn the vehicle upside down now and hold it "
                                                                    "there this long [s] (a forced crash)")
+    attitude: tuple[Annotated[float, Field(ge=-60.0, le=60.0)], Annotated[float, Field(ge=-60.0, le=60.0)],
+                    Annotated[float, Field(ge=0.1, le=30.0)]] | None = Field(
+        None, description="hold the vehicle at this roll and pitch, its heading kept, this long: (roll deg, right "
+                          "wing down positive; pitch deg, nose up positive; seconds); for checking instruments")
 
 
 def key(vehicle: str, topic: str) -> str:

@@ -35,6 +35,10 @@ TRAIL_SECONDS = 60.0
 """How far back the flown trail reaches [s]."""
 TRAIL_SAMPLE_INTERVAL = 0.1
 """Spacing of trail points [s]; the trail holds at most 601 points."""
+TRAIL_SETTLE_INTERVAL = 2.0
+"""The trail's settled part (all but its newest points) is re-sent this often [s]; the points since go, at every
+sample, as a short line of their own. Re-sending the whole minute (600 segments, 14 kB) at 10 Hz was most of what
+the 3D view's page decoded and rebuilt per second, on the thread the console draws with."""
 DETAIL_INTERVAL = 1.0 / 15.0
 """Spacing of updates of the thrust and aero vectors and the prop spin [s] (15 Hz at most)."""
 PROP_VISUAL_REV_PER_KRPM = 0.1
@@ -58,6 +62,9 @@ _PROP_FRONT_COLOR = (230, 60, 50)
 _PROP_REAR_COLOR = (70, 70, 80)
 _THRUST_COLOR = (20, 170, 60)
 _AERO_COLOR = (200, 40, 200)
+_MARKER_COLOR = (63, 185, 80)
+"""The ring around each live vehicle: unlit (a line), so the same colour on every screen, and the 2D map's."""
+_MARKER_SEGMENTS = 32
 _TRAIL_COLOR = (255, 140, 0)
 _PATH_COLOR = (30, 100, 255)
 _FENCE_COLOR = (220, 30, 30)
@@ -193,6 +200,12 @@ class _Vehicle:
     phases: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     trail: deque = field(default_factory=deque)
     trail_handle: viser.LineSegmentsHandle | None = None
+    """The settled part of the trail (``/trails/<id>``)."""
+    recent_handle: viser.LineSegmentsHandle | None = None
+    """The newest points since the settled part (``/trails-recent/<id>``)."""
+    settled_t: float = -math.inf
+    """Time of the settled part's newest point."""
+    next_settle: float = -math.inf
     aero: viser.ArrowsHandle | None = None
     last_detail: float = -math.inf
     next_detail: float = -math.inf
@@ -226,7 +239,9 @@ class Scene:
         s.initial_camera.look_at = (0.0, 0.0, 0.0)
         s.initial_camera.up = (0.0, 0.0, 1.0)
         s.initial_camera.fov = math.radians(CAMERA_FOV_DEG)
-        s.scene.configure_default_lights(enabled=True, cast_shadow=True)
+        # No shadows: without a GPU (software WebGL, most laptops in a hall) the shadow pass costs as much as
+        # the scene, and the console's page shares the thread that draws it (docs/console.md).
+        s.scene.configure_default_lights(enabled=True, cast_shadow=False)
         s.scene.add_grid(
             "/ground", width=20.0, height=20.0, plane="xy", cell_size=0.5, section_size=1.0,
             cell_color=(190, 190, 190), section_color=(120, 120, 120), shadow_opacity=0.2,
@@ -294,6 +309,14 @@ class Scene:
             thrust = sc.add_line_segments(f"{root}/thrust", zero, _THRUST_COLOR, thickness=0.012)
             if label:
                 sc.add_label(f"{root}/label", label[:120], position=(0.0, 0.0, 0.35), anchor="bottom-center")
+            if not replay:
+                # A ring in the body's xy plane through the rotor tips: the vehicle stays findable from afar.
+                r = max(math.hypot(p[0], p[1]) for p in (m.position for m in airframe.motors)) + prop_r
+                angles = [2.0 * math.pi * k / _MARKER_SEGMENTS for k in range(_MARKER_SEGMENTS + 1)]
+                ring = [(r * math.cos(a), r * math.sin(a), hub_z) for a in angles]
+                sc.add_line_segments(f"{root}/marker", np.asarray(list(zip(ring[:-1], ring[1:], strict=True)),
+                                                                  dtype=np.float32),
+                                     _MARKER_COLOR, thickness=2.0, thickness_units="screen")
             self._vehicles[vehicle_id] = _Vehicle(
                 frame=frame, props=props, thrust=thrust, mass=airframe.mass, motor_positions=positions,
                 thrust_axes=axes, prop_tilts=tilts, spins=[m.spin for m in airframe.motors],
@@ -360,10 +383,8 @@ class Scene:
             if v is None:
                 return
             v.trail.clear()
-            v.next_trail = -math.inf
-            if v.trail_handle is not None:
-                self._server.scene.remove_by_name(f"/trails/{vehicle_id}")
-                v.trail_handle = None
+            v.next_trail = v.next_settle = v.settled_t = -math.inf
+            self._drop_trail(vehicle_id, v)
 
     def set_path(self, vehicle_id: str, points: np.ndarray | None) -> None:
         """Draw the planned path of a vehicle, an (N, 3) polyline [m, world], N >= 2; None clears it."""
@@ -429,8 +450,8 @@ class Scene:
     def _remove_locked(self, vehicle_id: str) -> None:
         if self._vehicles.pop(vehicle_id, None) is None:
             return
-        for name in (f"/vehicles/{vehicle_id}", f"/trails/{vehicle_id}", f"/aero/{vehicle_id}",
-                     f"/paths/{vehicle_id}"):
+        for name in (f"/vehicles/{vehicle_id}", f"/trails/{vehicle_id}", f"/trails-recent/{vehicle_id}",
+                     f"/aero/{vehicle_id}", f"/paths/{vehicle_id}"):
             self._server.scene.remove_by_name(name)
 
     def _draw_details(self, vehicle_id, v: _Vehicle, now, p, krpm, thrust, aero) -> None:
@@ -472,12 +493,45 @@ class Scene:
             v.trail.popleft()
         if len(v.trail) < 2:
             return
-        pts = [q for _, q in v.trail]
-        segments = np.asarray(list(zip(pts[:-1], pts[1:], strict=True)), dtype=np.float32)
-        if v.trail_handle is None:
-            v.trail_handle = self._server.scene.add_line_segments(
-                f"/trails/{vehicle_id}", segments, v.trail_color, thickness=2.5, thickness_units="screen"
-            )
+        if now >= v.next_settle:
+            v.next_settle = now + TRAIL_SETTLE_INTERVAL
+            v.settled_t = now
+            v.trail_handle = self._lines(f"/trails/{vehicle_id}", v.trail_handle, [q for _, q in v.trail],
+                                         v.trail_color)
+            recent = []
         else:
-            v.trail_handle.points = segments
+            recent = []
+            for t, q in reversed(v.trail):  # back to the settled part's newest point, which joins the two
+                recent.append(q)
+                if t <= v.settled_t:
+                    break
+            recent.reverse()
+        v.recent_handle = self._lines(f"/trails-recent/{vehicle_id}", v.recent_handle, recent, v.trail_color)
+
+    def _lines(self, name: str, handle, points: list, color):
+        """The polyline through ``points`` as node ``name`` (made, updated, or removed below two points)."""
+        if len(points) < 2:
+            if handle is not None:
+                self._server.scene.remove_by_name(name)
+            return None
+        segments = np.asarray(list(zip(points[:-1], points[1:], strict=True)), dtype=np.float32)
+        if handle is None:
+            return self._server.scene.add_line_segments(name, segments, color, thickness=2.5, thickness_units="screen")
+        handle.points = segments
+        return handle
+
+    def _drop_trail(self, vehicle_id: str, v: _Vehicle) -> None:
+        for name, handle in ((f"/trails/{vehicle_id}", v.trail_handle), (f"/trails-recent/{vehicle_id}",
+                                                                         v.recent_handle)):
+            if handle is not None:
+                self._server.scene.remove_by_name(name)
+        v.trail_handle = v.recent_handle = None
+
+    def trail_segments(self, vehicle_id: str) -> np.ndarray | None:
+        """The flown trail as drawn, settled part then newest points: (N, 2, 3) segments [m], None without one."""
+        with self._lock:
+            v = self._vehicles.get(vehicle_id)
+            parts = [np.asarray(h.points, dtype=float) for h in (v.trail_handle, v.recent_handle)
+                     if h is not None] if v else []
+            return np.concatenate(parts) if parts else None
 

@@ -148,6 +148,8 @@ class Plant:
         self.w = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, -self.g]
         self.on_ground = cfg.ground
+        self.held_q: list[float] | None = None
+        """A forced attitude q_wxyz (sim control ``attitude`` or ``flip``): standing on the floor keeps it."""
         self._ground = cfg.ground
         self.wind_now = (0.0, 0.0, 0.0)
         self.wing_force = (0.0, 0.0, 0.0)
@@ -275,8 +277,11 @@ class Plant:
         self.v = [0.0, 0.0, 0.0]
         self.w = [0.0, 0.0, 0.0]
         self.p[2] = self.rest_height
-        yaw = quat_yaw(*self.q)
-        self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        if self.held_q is not None:  # propped at a forced attitude (sim control), not levelled by the floor
+            self.q = list(self.held_q)
+        else:
+            yaw = quat_yaw(*self.q)
+            self.q = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
         self._R = quat_to_matrix(*self.q)
 
     def _rotate(self, mx: float, my: float, mz: float, dt: float) -> None:

@@ -7,6 +7,7 @@ Zenoh, and applies sim-control requests (wind, gusts, faults) from its queryable
 
 from __future__ import annotations
 
+import math
 import select
 import threading
 import time
@@ -15,10 +16,17 @@ from flight import schemas as S
 from flight.airframe import RHO_AIR, Airframe
 from flight.bus import Bus
 from flight.mavlink_bridge import FC_COMPONENT_ID, FC_SYSTEM_ID, MavCodec, UdpLink
+from flight.rotation import quat_from_euler, quat_yaw
 from sim.fc_emulator import FcEmulator
 from sim.plant import Plant, PlantConfig
 from sim.sensors import SensorParams
 from sim.wind import Gust, Wind, WindParams
+
+
+def tilted(q_wxyz, roll: float, pitch: float):
+    """The attitude with the heading of ``q_wxyz`` and this roll (right wing down positive) and pitch (nose up
+    positive) [rad]: body FLU's pitch about its y axis (left) is nose down, so nose up is its negative."""
+    return quat_from_euler(roll, -pitch, quat_yaw(*q_wxyz))
 
 
 def _reply(accepted: bool, reason: str) -> bytes:
@@ -65,15 +73,18 @@ class SimProcess:
         bus.serve(S.key(vehicle, "sim/control"), self._control,
                   refuse=lambda _k, why: _reply(False, f"not from the gcs: {why}"))
         self._refused_reported = 0
-        self._flip: tuple[tuple[float, float, float, float], float] | None = None
-        """(attitude, until plant time) of a forced flip in progress."""
+        self._held: tuple[tuple[float, float, float, float], float] | None = None
+        """(attitude, until plant time) of a forced attitude in progress (sim control ``flip`` or ``attitude``)."""
 
-    def _hold_flipped(self) -> None:
-        """sim control ``flip``: the vehicle held upside down, as if caught, until the time asked for."""
-        q, until = self._flip
+    def _hold_attitude(self) -> None:
+        """The vehicle held at a forced attitude (upside down as if caught, or tilted for an instrument check)
+        until the time asked for."""
+        q, until = self._held
         if self.plant.t >= until:
-            self._flip = None
+            self._held = None
+            self.plant.held_q = None
             return
+        self.plant.held_q = list(q)
         self.plant.set_state(q_wxyz=q, omega_body=(0.0, 0.0, 0.0))
 
     def _report_refused(self) -> None:
@@ -124,7 +135,10 @@ class SimProcess:
                 p.battery.drain_extra = req.battery_drain
             if req.flip is not None:
                 qw, qx, qy, qz = p.q  # q (x) (0, 1, 0, 0): half a turn about body x
-                self._flip = ((-qx, qw, qz, -qy), now + req.flip)
+                self._held = ((-qx, qw, qz, -qy), now + req.flip)
+            if req.attitude is not None:
+                roll, pitch, seconds = req.attitude
+                self._held = (tilted(p.q, math.radians(roll), math.radians(pitch)), now + seconds)
         return _reply(True, "applied")
 
     # ---- the loop -------------------------------------------------------------------------------
@@ -177,8 +191,8 @@ class SimProcess:
                 for _ in range(2):
                     u, spinning = fc.motor_output(p.t)
                     self.applied = u if spinning else (0.0, 0.0, 0.0, 0.0)
-                    if self._flip is not None:
-                        self._hold_flipped()
+                    if self._held is not None:
+                        self._hold_attitude()
                     p.step(u, armed=spinning)
                     out = fc.sample(p, p.t)
                     if out:  # one datagram for what is due at this step (IMU + ESC): half the syscalls

@@ -4,6 +4,8 @@ import { ApiError, consoleId, del, describeDetail, get, openSocket, post, stream
 import { applyInputBounds } from "./bounds.js";
 import { holdToConfirm } from "./hold.js";
 import { refreshLogs } from "./logs.js";
+import { Instruments } from "./instruments.js";
+import { Map2D } from "./map2d.js";
 import { EPM_MIN_DISTANCE, LivePlots } from "./plots.js";
 import { Replay } from "./replay.js";
 import { initSimPanel } from "./sim.js";
@@ -44,8 +46,11 @@ const BACKOFF_MAX_MS = 10_000;
 const MAX_EVENTS = 300;
 /** The age of the newest state when it reaches this page [s]: amber, then red above these (the console's own). */
 const LATENCY_BAND = { warn: 0.1, bad: 0.2 };
-/** The page asks the gcs for its clock this often [ms] (and at once when the stream opens). */
+/** The page asks the gcs for its clock this often [ms], after CLOCK_BURST pings CLOCK_BURST_MS apart when the
+ * stream opens. */
 const CLOCK_PING_MS = 5000;
+const CLOCK_BURST = 10;
+const CLOCK_BURST_MS = 300;
 /** Latency samples kept for the shown p95 [ms]. */
 const LATENCY_WINDOW_MS = 60_000;
 /** Battery shown amber below this share, red below the other [%] (of the vehicle's cell-voltage span). */
@@ -259,6 +264,8 @@ function selectVehicle(vid) {
   app.latency = null;
   app.latencies = [];
   app.energy = newEnergy();
+  for (const other of app.vehicles) map.remove(other.id);
+  instruments.clear();
   plots.clear();
   replay.refill();
   clearEvents();
@@ -282,6 +289,7 @@ async function loadLimits(vid, quiet = false) {
     const lim = await get(`/api/vehicles/${encodeURIComponent(vid)}/limits`);
     if (vid !== app.vid) return;
     app.limits = lim;
+    map.setHall(lim.geofence);
     const span = `${lim.cell_empty}-${lim.cell_full} V per cell`;
     $("st-battery-cell").title = lim.cells
       ? `% estimated from the pack voltage: ${lim.cells}S, linear between ${span}; it reads low under load`
@@ -381,8 +389,16 @@ function connect() {
       if (app.ws === ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ ping: performance.now() }));
     };
     clearInterval(app.pingTimer);
+    // A burst first (a busy page answers some late: the fastest round trip is the one to trust), then slower.
+    let burst = CLOCK_BURST;
     ping();
-    app.pingTimer = setInterval(ping, CLOCK_PING_MS);
+    app.pingTimer = setInterval(() => {
+      ping();
+      if (--burst === 0) {
+        clearInterval(app.pingTimer);
+        app.pingTimer = setInterval(ping, CLOCK_PING_MS);
+      }
+    }, CLOCK_BURST_MS);
     // Back after a lost stream: the gcs may have restarted and forgotten the 3D view's session cookie.
     if (app.streamLost) renewView3dSession();
     app.streamLost = false;
@@ -475,6 +491,8 @@ function onState(st) {
     en.dist += Math.hypot(st.position[0] - en.last[0], st.position[1] - en.last[1], st.position[2] - en.last[2]);
   }
   en.last = st.position;
+  if (app.vid) map.update(app.vid, st.position, st.q_wxyz, true);
+  feedInstruments();
   if (replay.active) return;  // the plots show the replay; the status strip stays live
   const x = st.wall * 1000;
   plots.add("poserr", x, [st.position_error]);
@@ -489,6 +507,7 @@ function onTelemetry(tel) {
   const en = app.energy;
   if (en.armed && en.e0 == null) en.e0 = tel.energy;
   en.epm = en.armed && en.e0 != null && en.dist >= EPM_MIN_DISTANCE ? (tel.energy - en.e0) / en.dist : en.epm;
+  feedInstruments();
   if (replay.active) return;
   const x = tel.wall * 1000;
   plots.add("thrust", x, tel.motor_thrust);
@@ -498,6 +517,19 @@ function onTelemetry(tel) {
   plots.add("epm", x, [en.armed ? en.epm : null]);
   plots.add("lift", x, [tel.wing_lift_share == null ? null : 100 * tel.wing_lift_share]);
   plots.add("indi", x, [norm(tel.indi_residual)]);
+}
+
+/** The instruments take the newest state with the newest telemetry (they draw at their own rate). */
+function feedInstruments() {
+  const st = app.state;
+  if (!st) return;
+  const tel = app.telemetry;
+  instruments.update({
+    q_wxyz: st.q_wxyz, position: st.position, velocity: st.velocity,
+    wing_lift_share: tel ? tel.wing_lift_share : null, motor_thrust: tel ? tel.motor_thrust : null,
+    thrust_max: app.limits ? app.limits.max_thrust_per_motor : null,
+    wing_borne: app.limits ? app.limits.wing_lift_share_borne : null,
+  });
 }
 
 /** @param {Status} st */
@@ -782,17 +814,143 @@ function renewView3dSession() {
   if (view3dSession && token) post("/api/viser/session").catch(() => {});
 }
 
+/** The 3D view's frame rate under which the 2D map takes over [fps]; ``?min3dfps=N`` in the console's address
+ * sets another (a test forces the switch with a rate no renderer reaches). */
+const MIN_3D_FPS = Number(new URLSearchParams(location.search).get("min3dfps")) || 10;
+/** The 3D view gets this long after it loads before its rate counts [ms]: the first frames compile shaders. */
+const VIEW3D_WARMUP_MS = 5000;
+/** ... and must stay below MIN_3D_FPS this long [ms] before the map takes over. */
+const VIEW3D_SLOW_MS = 5000;
+/** viser's notice that WebGL runs on the CPU covers the scene; the console says it in the 3D view's title. */
+const SOFTWARE_GL_TOAST = "Software WebGL rendering detected";
+
+/** Share of the page's main thread the 3D view may take to draw: a same-origin frame draws on the console's own
+ * thread, and software WebGL would otherwise take all of it (the plots, the instruments and the stream's
+ * handling wait behind each frame). */
+const VIEW3D_BUDGET = 0.4;
+/** The 3D view draws at most this often [fps]: a monitoring view needs no more, and without a GPU each frame costs
+ * the GPU process (software WebGL) more than the frame's own script, which the budget cannot see. */
+const VIEW3D_MAX_FPS = 12;
+
+/**
+ * Give the 3D view's frame a budget of its page's main thread: its animation frames (viser's render loop asks
+ * for one per frame) are granted only as often as their measured cost allows within ``share``, and at most
+ * ``maxFps`` a second. Callbacks keep
+ * their order and arguments; cancelAnimationFrame still works.
+ * @param {Window & typeof globalThis} win the frame's window
+ * @param {number} share 0..1
+ * @param {number} maxFps frames per second at most
+ */
+function budgetFrames(win, share, maxFps) {
+  const nativeRaf = win.requestAnimationFrame.bind(win);
+  /** @type {Map<number, FrameRequestCallback>} */
+  const queue = new Map();
+  let nextId = 1;
+  let allowedAt = 0;
+  let scheduled = false;
+  const run = (/** @type {number} */ t) => {
+    const batch = [...queue.values()];
+    queue.clear();
+    const t0 = performance.now();
+    for (const cb of batch) cb(t);  // what they ask for meanwhile waits: ``scheduled`` is still set
+    const cost = performance.now() - t0;
+    allowedAt = t0 + Math.max(cost / share, 1000 / maxFps);  // this page's clock (the frame's t has its own origin)
+    scheduled = false;
+    if (queue.size) schedule();
+  };
+  const schedule = () => {
+    if (scheduled) return;
+    scheduled = true;
+    const wait = allowedAt - performance.now();
+    if (wait > 0) win.setTimeout(() => nativeRaf(run), wait);
+    else nativeRaf(run);
+  };
+  win.requestAnimationFrame = (cb) => {
+    const id = nextId++;
+    queue.set(id, cb);
+    schedule();
+    return id;
+  };
+  win.cancelAnimationFrame = (id) => { queue.delete(id); };
+}
+
+/**
+ * Count the 3D view's animation frames inside its (same-origin) frame: how often viser can draw, which on a
+ * machine without a GPU is what the operator sees. Calls ``onRate`` once a second with frames per second.
+ * @param {HTMLIFrameElement} frame
+ * @param {(fps: number) => void} onRate
+ * @returns {() => void} stops counting
+ */
+function probeFrameRate(frame, onRate) {
+  const win = frame.contentWindow;
+  if (!win) return () => {};
+  let frames = 0;
+  let running = true;
+  const count = () => {
+    frames += 1;
+    if (running) win.requestAnimationFrame(count);
+  };
+  win.requestAnimationFrame(count);
+  let since = performance.now();
+  const timer = setInterval(() => {
+    const now = performance.now();
+    onRate(frames * 1000 / (now - since));
+    frames = 0;
+    since = now;
+  }, 1000);
+  return () => {
+    running = false;
+    clearInterval(timer);
+  };
+}
+
+/**
+ * Hide viser's software-rendering notice inside the frame (the console's own title says it instead); any other
+ * notice of viser's stays.
+ * @param {HTMLIFrameElement} frame
+ * @param {() => void} onSoftware called when the notice was seen
+ */
+function hideSoftwareGlToast(frame, onSoftware) {
+  const doc = frame.contentDocument;
+  if (!doc || !doc.body) return;
+  const sweep = () => {
+    // The frame's elements are its own window's HTMLElements (instanceof this page's class is false).
+    for (const el of /** @type {NodeListOf<HTMLElement>} */ (doc.querySelectorAll('[role="alert"], .mantine-Notification-root'))) {
+      if (el.style && el.style.display !== "none" && (el.textContent || "").includes(SOFTWARE_GL_TOAST)) {
+        el.style.display = "none";
+        onSoftware();
+      }
+    }
+  };
+  new MutationObserver(sweep).observe(doc.body, { childList: true, subtree: true });
+  sweep();
+}
+
 function initView3d() {
   const frame = iframe("view3d");
   const toggle = input("view3d-toggle");
   const note = $("view3d-off");
+  const paused = $("view3d-paused");
+  const fpsBadge = $("view3d-fps");
   const src = frame.dataset.src || "";
-  // Software WebGL (no GPU) can take a whole core: the operator may pause the view; the choice is kept.
-  /** @param {boolean} on */
-  const show = async (on) => {
+  let stopProbe = () => {};
+  let loadedAt = 0;
+  let slowSince = 0;
+  let software = false;
+  /** The map stands in whenever the 3D view is not drawing; the frame draws nothing while paused. */
+  const showMap = (/** @type {boolean} */ on, /** @type {string} */ why) => {
+    map.root.hidden = !on;
+    paused.hidden = !on;
+    paused.textContent = why;
+  };
+  // Software WebGL (no GPU) can take a whole core: the operator may pause the view; the choice is kept. Too slow
+  // a view is paused for the operator (not kept: the next page tries 3D again).
+  /** @param {boolean} on @param {boolean} [keep] */
+  const show = async (on, keep = true) => {
     toggle.checked = on;
-    localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
-    $("view3d-paused").hidden = on;
+    if (keep) localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
+    stopProbe();
+    fpsBadge.textContent = "";
     if (on && !view3dSession) {
       view3dSession = openView3dSession();
       setInterval(renewView3dSession, VIEW3D_SESSION_MS);
@@ -803,6 +961,7 @@ function initView3d() {
     note.textContent = ready ? note.textContent : state;
     note.hidden = !on || ready;
     frame.hidden = !on || !ready;
+    showMap(!on || !ready, on ? "" : keep ? "3D view paused: the 2D map shows the vehicles" : paused.textContent);
     const want = on && ready ? src : "about:blank";
     if (frame.getAttribute("src") !== want) frame.setAttribute("src", want);
   };
@@ -820,11 +979,42 @@ function initView3d() {
     }
     frame.hidden = off;
     $("view3d-off").hidden = !off;
+    if (off) {
+      showMap(true, "the 2D map shows the vehicles");
+      return;
+    }
+    hideSoftwareGlToast(frame, () => { software = true; });
+    const win = /** @type {(Window & typeof globalThis) | null} */ (frame.contentWindow);
+    if (win) budgetFrames(win, VIEW3D_BUDGET, VIEW3D_MAX_FPS);
+    loadedAt = performance.now();
+    slowSince = 0;
+    stopProbe();
+    stopProbe = probeFrameRate(frame, (fps) => {
+      const now = performance.now();
+      fpsBadge.textContent = `${fps.toFixed(0)} fps${software ? " · software WebGL" : ""}`;
+      fpsBadge.dataset.fps = String(fps);
+      fpsBadge.className = `small-text ${fps < MIN_3D_FPS ? "warn-text" : "muted"}`;
+      if (now - loadedAt < VIEW3D_WARMUP_MS || document.hidden) return;
+      if (fps >= MIN_3D_FPS) {
+        slowSince = 0;
+        return;
+      }
+      if (!slowSince) slowSince = now;
+      if (now - slowSince < VIEW3D_SLOW_MS) return;
+      paused.textContent = `3D view paused: it drew ${fps.toFixed(1)} fps (below ${MIN_3D_FPS}); the 2D map stands ` +
+        "in (tick show to try 3D again)";
+      logEvent({ wall: Date.now() / 1000, level: "warning", topic: "console", text: paused.textContent });
+      show(false, false);
+    });
   });
 }
 
 // ---- start ----------------------------------------------------------------------------------------
 const plots = new LivePlots($("live-plots"));
+const map = new Map2D($("map2d-host"));
+const instruments = new Instruments($("instruments-host"));
+// For browser tests and the devtools console: what the page shows, read where it is drawn.
+Object.assign(window, { xwing: { app, map, instruments, plots } });
 const replay = new Replay({
   plots,
   report,
@@ -844,11 +1034,14 @@ const trajectory = new TrajectoryPanel({
     return [x, y, z];
   },
   airframe: () => (app.status ? app.status.airframe : null),
+  onPath: (points) => { if (app.vid) map.setPath(app.vid, points); },
   report,
   refused,
 });
 
 async function main() {
+  map.start();
+  instruments.start();
   initView3d();
   initCommands();
   initSimPanel({ send: simSend });

@@ -16,7 +16,9 @@ import { PLOT_CONFIG, THEME } from "./plots.js";
  * @typedef {import("./types/wire").CommandReply} CommandReply
  * @typedef {{ post(path: string, body?: unknown): Promise<any>; vehicle(): string | null;
  *   position(): [number, number, number] | null; airframe(): string | null;
- *   report(text: string, level?: string): void; refused(what: string, err: Error): void }} TrajectoryContext
+ *   report(text: string, level?: string): void; refused(what: string, err: Error): void;
+ *   onPath?(points: readonly (readonly number[])[]): void }} TrajectoryContext ``onPath``: the planned path
+ *   of each preview shown (the 2D map draws it)
  */
 
 /** @type {Record<string, "yaml" | "json" | "csv">} */
@@ -300,6 +302,7 @@ export class TrajectoryPanel {
   /** @param {Preview | undefined} preview */
   showPreview(preview) {
     if (!preview) return;
+    if (this.ctx.onPath) this.ctx.onPath(preview.position);
     const xs = preview.position.map((p) => p[0]);
     const ys = preview.position.map((p) => p[1]);
     /** @type {Record<string, unknown>[]} */

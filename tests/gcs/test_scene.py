@@ -31,7 +31,7 @@ import zstandard
 from PIL import Image
 
 from flight.rotation import quat_from_euler, quat_multiply, rotate
-from gcs.scene import PROP_MAX_STEP, THRUST_SCALE, TRAIL_SECONDS, Scene, wing_mesh
+from gcs.scene import PROP_MAX_STEP, THRUST_SCALE, TRAIL_SECONDS, TRAIL_SETTLE_INTERVAL, Scene, wing_mesh
 from gcs.viser_proxy import COOKIE, NO_SESSION_TEXT, ViserSessions, mount_viser
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -171,12 +171,15 @@ def test_trail_is_decimated_and_bounded_to_the_last_minute(local_scene, naca):
     for i in range(30 * 90):  # 90 s at 30 Hz
         clock.t += 1.0 / 30.0
         scene.update_state("x1", (0.01 * i, 0.0, 1.0), POSE)
-    segs = np.asarray(node(scene, "/trails/x1").points, dtype=float)
-    assert 590 <= len(segs) <= 600  # one point each 0.1 s over 60 s
+    segs = scene.trail_segments("x1")
+    assert 590 <= len(segs) <= 620  # one point each 0.1 s over 60 s (and up to 2 s before the next settling)
+    # The settled part is re-sent every 2 s; the newest points go as a short line of their own.
+    assert len(node(scene, "/trails-recent/x1").points) <= 20
     assert np.allclose(segs[1:, 0], segs[:-1, 1])  # one connected polyline
     newest, oldest = segs[-1, 1, 0], segs[0, 0, 0]
     assert newest == pytest.approx(0.01 * (30 * 90 - 1), abs=1e-4)
-    assert (newest - oldest) / 0.01 / 30.0 == pytest.approx(TRAIL_SECONDS, abs=0.2)  # seconds of history
+    # Seconds of history: a minute, and up to one settling interval more (the settled part ages between re-sends).
+    assert TRAIL_SECONDS - 0.2 <= (newest - oldest) / 0.01 / 30.0 <= TRAIL_SECONDS + TRAIL_SETTLE_INTERVAL + 0.2
 
 
 def test_path_geofence_and_removal(local_scene, naca, quad):

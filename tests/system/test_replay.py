@@ -212,14 +212,14 @@ def test_scene_draws_the_ghost_apart_from_the_live_vehicle(naca):
             scene.update_state("replay.1", (0.1 * i, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
         assert scene.pose("replay.1") == ((pytest.approx(0.9), 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
         assert scene.pose("x1")[0] == (0.0, 0.0, 0.0)  # the live vehicle is not moved by the replay
-        assert len(node("/trails/replay.1").points) == 9
+        assert len(scene.trail_segments("replay.1")) == 9
         scene.clear_trail("replay.1")  # a seek: the trail starts afresh
-        assert node("/trails/replay.1") is None
+        assert scene.trail_segments("replay.1") is None and node("/trails/replay.1") is None
         clock[0] += 0.1
         scene.update_state("replay.1", (5.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
         clock[0] += 0.1
         scene.update_state("replay.1", (5.1, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
-        assert np.asarray(node("/trails/replay.1").points)[:, :, 0].min() >= 5.0 - 1e-6
+        assert scene.trail_segments("replay.1")[:, :, 0].min() >= 5.0 - 1e-6
         scene.remove_vehicle("replay.1")
         assert node("/vehicles/replay.1") is None and node("/paths/replay.1") is None
         with pytest.raises(KeyError):

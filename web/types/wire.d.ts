@@ -376,6 +376,8 @@ export interface SimControl {
   battery_drain?: number | null;
   /** turn the vehicle upside down now and hold it there this long [s] (a forced crash); 0.1 <= x <= 5.0; default null */
   flip?: number | null;
+  /** hold the vehicle at this roll and pitch, its heading kept, this long: (roll deg, right wing down positive; pitch deg, nose up positive; seconds); for checking instruments; items -60.0 <= x <= 60.0, -60.0 <= x <= 60.0, 0.1 <= x <= 30.0; default null */
+  attitude?: [number, number, number] | null;
 }
 
 /** One of ``builtin``, ``waypoints`` (the waypoint file as JSON) or ``text`` + ``format`` (a file's text). */
