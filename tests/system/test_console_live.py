@@ -198,6 +198,7 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
                 time.sleep(1.0)
             page_p95 = read_page(page)["p95"]  # the page's own window: its last minute of states
             shot(page, "circles")
+            page.locator(".plots-panel").screenshot(path=str(ARTIFACTS / "console-live-plots.png"))
             t1 = time.time()
             flown = [s for s in probe.states[n0:] if t0 <= s[0] <= t1]
             events = c.events("x1")
