@@ -93,6 +93,13 @@ class ArmCmdMsg(NamedTuple):
     force: bool
 
 
+class CommandMsg(NamedTuple):
+    """Any other COMMAND_LONG: the FC answers each with a COMMAND_ACK (docs/fc-contract.md)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+
+
 LinkStats = DecodeCounts
 """What a codec's decoder counted: received, bad, unsigned_dropped, badsig_dropped, ignored."""
 
@@ -181,9 +188,16 @@ class MavCodec:
         return self._pack("BATTERY_STATUS", (-1, -1, 32767, mv, *([65535] * 9), ca, 0, 0, 0, rem, 0, 0,
                                              0, 0, 0, 0, 0, 0))
 
-    def ack(self, command: int, accepted: bool) -> bytes:
-        result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_DENIED
-        return self._pack("COMMAND_ACK", (int(command) & 0xFFFF, result, 0, 0, 0, 0))
+    def ack(self, command: int, accepted: bool, result: int | None = None) -> bytes:
+        """COMMAND_ACK: ``result`` (a MAV_RESULT) if given, else ACCEPTED or DENIED by ``accepted``."""
+        if result is None:
+            result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_DENIED
+        return self._pack("COMMAND_ACK", (int(command) & 0xFFFF, int(result) & 0xFF, 0, 0, 0, 0))
+
+    def command(self, command: int, *params: float) -> bytes:
+        """COMMAND_LONG ``command`` with up to seven params (the rest 0) to the FC."""
+        p = [_finite(float(x)) for x in params[:7]] + [0.0] * (7 - min(7, len(params)))
+        return self._pack("COMMAND_LONG", (*p, int(command) & 0xFFFF, FC_SYSTEM_ID, FC_COMPONENT_ID, 0))
 
     def motors(self, t: float, controls) -> bytes:
         """SET_ACTUATOR_CONTROL_TARGET with controls[0..3] = motor commands 1..4 in [0, 1]; refuses non-finite."""
@@ -240,6 +254,8 @@ class MavCodec:
             return MotorCmdMsg(v[0] * 1e-6, (v[1], v[2], v[3], v[4]))
         if name == "COMMAND_LONG" and v[7] == ARM_COMMAND:
             return ArmCmdMsg(v[0] > 0.5, abs(v[1] - 21196.0) < 0.5)
+        if name == "COMMAND_LONG":
+            return CommandMsg(v[7], tuple(v[0:7]))
         return None
 
 

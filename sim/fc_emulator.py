@@ -1,22 +1,32 @@
 """The flight-controller emulator: the simulator's side of the MAVLink contract (docs/fc-contract.md).
 
-It arms and disarms on COMMAND_LONG (answering COMMAND_ACK), takes SET_ACTUATOR_CONTROL_TARGET motor
-commands, stops the motors when none arrived for ``command_timeout`` (100 ms), and produces the FC's
-streams from the plant: HIGHRES_IMU at 500 Hz (the mean of the plant's 1 kHz samples since the last one),
-ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz on the wall clock (and at once
-when the armed state changes). Time is an argument (plant time for the streams and the command timeout, the
-wall clock for the heartbeat, which the flight process checks against the wall clock); the caller owns the
-socket.
+It arms and disarms on COMMAND_LONG, answers every COMMAND_LONG with a COMMAND_ACK (MAV_RESULT_UNSUPPORTED
+for what it does not do), honours REQUEST_MESSAGE and SET_MESSAGE_INTERVAL for its streams, takes
+SET_ACTUATOR_CONTROL_TARGET motor commands, stops the motors when none arrived for ``command_timeout``
+(100 ms), and produces the FC's streams from the plant: HIGHRES_IMU at 500 Hz (the mean of the plant's 1 kHz
+samples since the last one), ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz on the
+wall clock (and at once when the armed state changes). Time is an argument (plant time for the streams and the
+command timeout, the wall clock for the heartbeat, which the flight process checks against the wall clock); the
+caller owns the socket.
 """
 
 from __future__ import annotations
 
 import math
 
-from flight.mavlink_bridge import ArmCmdMsg, MavCodec, MotorCmdMsg
+from flight.mavlink_bridge import ArmCmdMsg, CommandMsg, MavCodec, MotorCmdMsg
+from flight.mavlink_wire import DEFS, mavlink
 
 COMMAND_TIMEOUT = 0.1
 """Motors stop when no motor command arrived for this long [s] (the contract's 100 ms)."""
+STREAMS = {DEFS["HIGHRES_IMU"].id: "imu", DEFS["ESC_TELEMETRY_1_TO_4"].id: "esc",
+           DEFS["BATTERY_STATUS"].id: "bat", DEFS["HEARTBEAT"].id: "hb"}
+"""The FC's messages by MAVLink id: what REQUEST_MESSAGE and SET_MESSAGE_INTERVAL may name."""
+DEFAULT_PERIOD = {"imu": 1.0 / 500.0, "esc": 1.0 / 500.0, "bat": 0.1, "hb": 1.0}
+"""Each stream's period by default [s]."""
+MIN_PERIOD = 0.001
+"""SET_MESSAGE_INTERVAL's shortest period [s]: the plant's step (nothing is sampled faster)."""
+MAX_PERIOD = 60.0
 
 
 class FcEmulator:
@@ -27,9 +37,12 @@ class FcEmulator:
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.last_command_t = -math.inf
         self.command_timeout = command_timeout
-        self.imu_period = 1.0 / imu_rate
-        self.esc_period = 1.0 / esc_rate
+        self.period: dict[str, float | None] = {**DEFAULT_PERIOD, "imu": 1.0 / imu_rate, "esc": 1.0 / esc_rate}
+        """Each stream's period [s] (None: off, by SET_MESSAGE_INTERVAL -1)."""
+        self._defaults = dict(self.period)
         self._next = {"imu": 0.0, "esc": 0.0, "bat": 0.0}
+        self._requested: set[str] = set()
+        """Streams asked for once by REQUEST_MESSAGE, sent with the next sample."""
         self._next_heartbeat = -math.inf
         """Wall-clock time of the next heartbeat [s]."""
         self._acc = [0.0] * 6
@@ -57,13 +70,40 @@ class FcEmulator:
                 if not msg.arm:
                     self.commands = (0.0, 0.0, 0.0, 0.0)
                 out.append(self.codec.ack(400, True))
+            elif isinstance(msg, CommandMsg):
+                out.append(self.codec.ack(msg.command, False, self._command(msg)))
         return out
+
+    def _command(self, msg: CommandMsg) -> int:
+        """What the FC does with a COMMAND_LONG other than arm/disarm: its MAV_RESULT."""
+        if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            stream = STREAMS.get(int(msg.params[0])) if math.isfinite(msg.params[0]) else None
+            if stream is None:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+            if stream == "hb":
+                self._next_heartbeat = -math.inf
+            else:
+                self._requested.add(stream)
+            return mavlink.MAV_RESULT_ACCEPTED
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            p0, p1 = msg.params[0], msg.params[1]
+            stream = STREAMS.get(int(p0)) if math.isfinite(p0) else None
+            if stream is None:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+            if not math.isfinite(p1) or (p1 > 0 and not MIN_PERIOD <= p1 * 1e-6 <= MAX_PERIOD) or -1 < p1 < 0 \
+                    or p1 < -1:
+                return mavlink.MAV_RESULT_DENIED
+            if stream == "hb" and p1 == -1:
+                return mavlink.MAV_RESULT_DENIED  # the heartbeat is the link's liveness: never off
+            self.period[stream] = None if p1 == -1 else self._defaults[stream] if p1 == 0 else p1 * 1e-6
+            return mavlink.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_UNSUPPORTED
 
     def heartbeat(self, wall: float) -> bytes | None:
         """The 1 Hz HEARTBEAT when due at wall-clock time ``wall`` [s] (a slowed plant must not starve it)."""
         if self.link_lost or wall < self._next_heartbeat:
             return None
-        self._next_heartbeat = wall + 1.0
+        self._next_heartbeat = wall + (self.period["hb"] or 1.0)
         return self.codec.heartbeat(self.armed, onboard=False)
 
     def motor_output(self, now: float) -> tuple[tuple[float, float, float, float], bool]:
@@ -93,20 +133,32 @@ class FcEmulator:
         if self.link_lost:
             return []
         out = []
-        nx = self._next
+        due = self._due(now)
         c = self.codec
-        if now + 1e-9 >= nx["imu"]:
-            nx["imu"] += self.imu_period
+        if "imu" in due:
             k = 1.0 / self._n
             out.append(c.imu(now, (acc[0] * k, acc[1] * k, acc[2] * k), (acc[3] * k, acc[4] * k, acc[5] * k)))
             self._acc = [0.0] * 6
             self._n = 0
-        if now + 1e-9 >= nx["esc"] and plant.sensors.esc is not None:
-            nx["esc"] += self.esc_period
+        if "esc" in due and plant.sensors.esc is not None:
             e = plant.sensors.esc
             out.append(c.esc(e.rpm, e.voltage, e.current))
-        if now + 1e-9 >= nx["bat"]:
-            nx["bat"] += 0.1
+        if "bat" in due:
             b = plant.battery
             out.append(c.battery(b.voltage, b.current, b.soc))
         return out
+
+    def _due(self, now: float) -> set[str] | tuple[str, ...]:
+        """The streams to send after the step at ``now``: their period came (each on its own grid), or a
+        REQUEST_MESSAGE asked for one."""
+        nx, period = self._next, self.period
+        due = ()
+        for stream in ("imu", "esc", "bat"):
+            p = period[stream]
+            if p is not None and now + 1e-9 >= nx[stream]:
+                nx[stream] = max(nx[stream] + p, now + 0.5 * p)  # a longer period set meanwhile: no burst
+                due = (*due, stream)
+        if self._requested:
+            due = set(due) | self._requested
+            self._requested = set()
+        return due
