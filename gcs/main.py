@@ -60,6 +60,15 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     p.add_argument("--bus-key-file", metavar="FILE",
                    help="the bus key that seals commands (default HOME/bus.key, created 0600 at first start; copy "
                         "it to each real vehicle: docs/security.md)")
+    p.add_argument("--mavlink", action="append", metavar="URL",
+                   help="a MAVLink endpoint for QGroundControl, MAVSDK or MAVProxy: udpin:HOST:PORT (listen, e.g. "
+                        "udpin:127.0.0.1:14550) or udpout:HOST:PORT (repeatable; default none; docs/gcs.md)")
+    p.add_argument("--mavlink-key-file", metavar="FILE",
+                   help="the key a MAVLink tool signs with to command vehicles (default HOME/gcs-mavlink.key, "
+                        "created 0600 at first start); unsigned links are read-only")
+    p.add_argument("--hall-origin", metavar="LAT,LON,ALT",
+                   help="the hall's origin for MAVLink's global positions [deg, deg, m AMSL] (default "
+                        "47.397742,8.545594,488)")
     p.add_argument("--insecure-bus", action="store_true",
                    help="no bus key: vehicles obey anyone on the Zenoh network (bench use only)")
     p.set_defaults(func=run)
@@ -79,6 +88,12 @@ def run(args: argparse.Namespace) -> int:
                 "insecure_bus": args.insecure_bus}
     if args.bus_key_file:
         kw["bus_key_file"] = args.bus_key_file
+    if args.mavlink:
+        kw["mavlink"] = args.mavlink
+    if args.mavlink_key_file:
+        kw["mavlink_key_file"] = args.mavlink_key_file
+    if args.hall_origin:
+        kw["hall_origin"] = tuple(floats(args.hall_origin, "--hall-origin", 3))
     if args.plan_budget is not None:
         kw["plan_budget"] = args.plan_budget
     if args.air_density is not None:

@@ -29,6 +29,7 @@ from gcs.auth import load_tokens
 from gcs.fleet import Fleet
 from gcs.guards import allowed_hosts
 from gcs.launcher import Launcher, VehicleSpec
+from gcs.mavlink_endpoint import DEFAULT_ORIGIN, MavlinkEndpoint, parse_url
 from gcs.plan_workers import PLAN_TIME_BUDGET, PlanWorkers
 from gcs.recorder import Recorder
 from gcs.server import Gcs
@@ -71,6 +72,27 @@ class GcsSettings(BaseModel):
     bus_key_file: Path | None = Field(None, description="the bus key (default HOME/bus.key, created 0600 at first "
                                                         "start); the vehicles' processes get the same file")
     insecure_bus: bool = Field(False, description="no bus key: vehicles obey anyone on the Zenoh network")
+    mavlink: list[str] = Field(default_factory=list, description="MAVLink endpoints for ground tools (udpin:HOST:PORT "
+                                                                 "or udpout:HOST:PORT; gcs/mavlink_endpoint.py)")
+    mavlink_key_file: Path | None = Field(None, description="the MAVLink endpoints' signing key (default "
+                                                            "HOME/gcs-mavlink.key, created 0600)")
+    hall_origin: tuple[float, float, float] = Field(DEFAULT_ORIGIN, description="lat, lon [deg], alt [m AMSL] of "
+                                                                                "the hall's origin")
+
+    @field_validator("mavlink")
+    @classmethod
+    def _mavlink(cls, v):
+        for url in v:
+            parse_url(url)  # its ValueError names the form
+        return v
+
+    @field_validator("hall_origin")
+    @classmethod
+    def _origin(cls, v):
+        lat, lon, alt = v
+        if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and -500.0 <= alt <= 9000.0):
+            raise ValueError("hall_origin: latitude within -90..90, longitude -180..180, altitude -500..9000 m")
+        return v
 
     @model_validator(mode="after")
     def _zenoh(self):
@@ -113,6 +135,7 @@ class GroundStation:
         self.fleet: Fleet | None = None
         self.launcher: Launcher | None = None
         self.scene = None
+        self.mavlink: list[MavlinkEndpoint] = []
         self.app = None
         self.recorder: Recorder | None = None
         self.planner: PlanWorkers | None = None
@@ -161,6 +184,13 @@ class GroundStation:
         self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)
         self._flusher.start()
         self.app = build_app(gcs)
+        if s.mavlink:
+            key_path = s.mavlink_key_file or s.home / "gcs-mavlink.key"
+            key = ensure_key(key_path)
+            for url in s.mavlink:
+                self.mavlink.append(MavlinkEndpoint(gcs, url, key, s.hall_origin).start())
+                print(f"xwing gcs: MAVLink endpoint {url} (commands only from links signed with {key_path})",
+                      flush=True)
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
 
@@ -245,6 +275,9 @@ class GroundStation:
 
     def close(self) -> None:
         self._closing.set()
+        for endpoint in self.mavlink:
+            endpoint.close()
+        self.mavlink = []
         if self.launcher is not None:
             self.launcher.close()
             self.launcher = None

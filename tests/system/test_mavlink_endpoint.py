@@ -1,0 +1,161 @@
+"""The gcs's MAVLink endpoint (issue 19) against a real `xwing up --mavlink udpin:...`, with pymavlink's mavutil
+as the ground tool (what MAVProxy is built on): telemetry at its rates and in agreement with the REST state, an
+unsigned link read-only, and a link signed with the endpoint's key arming, taking off and landing the simulated
+vehicle through the gcs."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import pytest
+from gcs_rig import GcsRig, free_port
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
+
+from flight.busauth import load_key  # noqa: E402
+from gcs.client import Client  # noqa: E402
+from gcs.mavlink_endpoint import DEFAULT_ORIGIN, EARTH_RADIUS  # noqa: E402
+
+pytestmark = pytest.mark.sitl
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    port = free_port()
+    r = GcsRig(tmp_path_factory.mktemp("mavlink"), extra=["--mavlink", f"udpin:127.0.0.1:{port}"])
+    r.mavlink_port = port
+    try:
+        r.wait_vehicle("x1")
+        yield r
+    finally:
+        r.close()
+
+
+def connect(rig: GcsRig, signed: bool):
+    """A ground tool's link to the endpoint, announced by its heartbeat (QGroundControl's way)."""
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.mavlink_port}", source_system=255,
+                                      source_component=190, dialect="ardupilotmega")
+    if signed:
+        conn.setup_signing(load_key(rig.home / "gcs-mavlink.key"), sign_outgoing=True)
+    conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    return conn
+
+
+def collect(conn, seconds: float) -> dict[str, list]:
+    """Every message from system 1 over ``seconds``, by type, a heartbeat of ours each second."""
+    out: dict[str, list] = {}
+    end = time.monotonic() + seconds
+    beat = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() > beat:
+            conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            beat = time.monotonic() + 1.0
+        m = conn.recv_match(blocking=True, timeout=0.2)
+        if m is not None and m.get_srcSystem() == 1:
+            out.setdefault(m.get_type(), []).append((time.monotonic(), m))
+    return out
+
+
+def command(conn, cmd: int, *params: float, timeout: float = 10.0):
+    """COMMAND_LONG to system 1: its final COMMAND_ACK (after any IN_PROGRESS) and the STATUSTEXTs meanwhile."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, cmd, 0, *p)
+    texts = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None or m.get_srcSystem() != 1:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.command == cmd and m.result != M.MAV_RESULT_IN_PROGRESS:
+            return m, texts
+    raise AssertionError(f"no final COMMAND_ACK for {cmd} within {timeout} s (texts {texts})")
+
+
+def test_telemetry_comes_at_its_rates_and_agrees_with_the_rest_state(rig):
+    conn = connect(rig, signed=False)
+    try:
+        got = collect(conn, 4.0)
+    finally:
+        conn.close()
+    rates = {k: len(v) / 4.0 for k, v in got.items()}
+    print("MAVLink endpoint rates [Hz]:", {k: round(r, 1) for k, r in sorted(rates.items())})
+    for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        assert rates.get(name, 0) >= 8.0, (name, rates)
+    for name in ("HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD"):
+        assert rates.get(name, 0) >= 0.7, (name, rates)
+    hb = got["HEARTBEAT"][-1][1]
+    assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # the vehicle sits disarmed
+    assert got["EXTENDED_SYS_STATE"][-1][1].landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    with Client(rig.url, token=rig.viewer) as c:
+        st = c.vehicle("x1")["state"]
+        tel = c.vehicle("x1")["telemetry"]
+    x, y, z = st["position"]
+    ned = got["LOCAL_POSITION_NED"][-1][1]
+    assert math.dist((ned.x, ned.y, ned.z), (y, x, -z)) <= 0.01, (ned, st["position"])
+    glob = got["GLOBAL_POSITION_INT"][-1][1]
+    lat0, lon0, alt0 = DEFAULT_ORIGIN
+    north = math.radians(glob.lat * 1e-7 - lat0) * EARTH_RADIUS
+    east = math.radians(glob.lon * 1e-7 - lon0) * EARTH_RADIUS * math.cos(math.radians(lat0))
+    assert math.dist((north, east), (y, x)) <= 0.02 and abs(glob.relative_alt * 1e-3 - z) <= 0.01, (glob, st)
+    # Level on the ground, heading as the state's: roll and pitch within 0.5 deg of the state's.
+    w, qx, qy, qz = st["q_wxyz"]
+    roll = math.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    pitch_flu = math.asin(max(-1.0, min(1.0, 2 * (w * qy - qz * qx))))
+    att = got["ATTITUDE"][-1][1]
+    assert abs(math.degrees(att.roll - roll)) <= 0.5 and abs(math.degrees(att.pitch + pitch_flu)) <= 0.5, (att, st)
+    yaw_enu = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    d_yaw = (math.degrees(att.yaw) - (90.0 - math.degrees(yaw_enu)) + 180.0) % 360.0 - 180.0
+    assert abs(d_yaw) <= 0.5, (att.yaw, yaw_enu)
+    bat = got["BATTERY_STATUS"][-1][1]
+    assert abs(bat.voltages[0] * 1e-3 - tel["battery_voltage"]) <= 0.05, (bat.voltages[0], tel["battery_voltage"])
+
+
+def test_an_unsigned_link_is_read_only(rig):
+    conn = connect(rig, signed=False)
+    try:
+        ack, texts = command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == M.MAV_RESULT_DENIED, ack
+        assert any("read-only" in t for t in texts), texts
+        time.sleep(1.0)
+        with Client(rig.url, token=rig.viewer) as c:
+            assert c.mode("x1") == "disarmed"
+        # An unsupported command is answered, not ignored.
+        ack, _ = command(conn, M.MAV_CMD_DO_SET_SERVO, 1, 1500)
+        assert ack.result == M.MAV_RESULT_UNSUPPORTED
+    finally:
+        conn.close()
+
+
+def test_a_signed_link_arms_takes_off_and_lands_the_vehicle(rig):
+    conn = connect(rig, signed=True)
+    try:
+        with Client(rig.url, token=rig.viewer) as c:
+            c.wait_ready("x1", timeout=60)
+            ack, texts = command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
+            assert c.mode("x1") == "armed"
+            ack, texts = command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
+            assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
+            c.wait_mode("x1", "hold", timeout=30)
+            got = collect(conn, 1.5)
+            hb = got["HEARTBEAT"][-1][1]
+            assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+            assert (hb.custom_mode >> 16) & 0xFF == 4 and hb.custom_mode >> 24 == 3  # PX4's AUTO.LOITER
+            assert got["EXTENDED_SYS_STATE"][-1][1].landed_state == M.MAV_LANDED_STATE_IN_AIR
+            assert got["LOCAL_POSITION_NED"][-1][1].z < -0.5  # up (NED: z down)
+            ack, texts = command(conn, M.MAV_CMD_NAV_LAND)
+            assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
+            c.wait_mode("x1", "disarmed", timeout=40)
+        # The command went through the gcs as a console of its own: the lease names the tool's address.
+        with rig.http(rig.operator) as h:
+            holder = h.get("/api/vehicles").json()[0]["controlled_by"]
+        assert holder and holder.startswith("mavlink-127.0.0.1-"), holder
+    finally:
+        conn.close()
