@@ -129,6 +129,8 @@ def signing_key(settings: LinkSettings) -> bytes | None:
 
 PARENT_ENV = "XWING_PARENT_PID"
 """Set by the launcher: the process ends soon after that parent is gone (``xwing up`` killed)."""
+EXIT_GRACE = 1.0
+"""Seconds the interpreter's exit may take after the loop and the bus closed before the process ends anyway."""
 ORPHAN_GRACE = 0.7
 """Seconds an orphan flies on before it stops: the gcs heartbeat failsafe (0.5 s) puts it in hold first."""
 
@@ -140,11 +142,14 @@ def watch_parent(proc, poll: float = 0.1) -> None:
         return
 
     def watch():
-        while proc.running:
+        # Watches to the end, a stop already under way too: a process whose loop has stopped can still hang in
+        # its exit (a Zenoh thread that never ends), and an orphan must not live on.
+        while True:
             if os.getppid() != int(want):
                 print(f"xwing: parent {want} is gone: stopping in {ORPHAN_GRACE:g} s", flush=True)
-                time.sleep(ORPHAN_GRACE)
-                proc.running = False
+                if proc.running:
+                    time.sleep(ORPHAN_GRACE)
+                    proc.running = False
                 time.sleep(0.4)  # a clean stop first; a Zenoh session that will not close must not keep us
                 os._exit(0)
             time.sleep(poll)
@@ -183,4 +188,9 @@ def run_until_signalled(proc, bus, banner: str, duration: float | None) -> int:
         proc.run(duration)
     finally:
         bus.close()
+        # The interpreter's exit waits for every non-daemon thread, Zenoh's callback threads among them, and one
+        # of those has been seen never to end (2026-12-24: a flight process alive 20 s after its gcs was gone).
+        exit_anyway = threading.Timer(EXIT_GRACE, lambda: os._exit(0))
+        exit_anyway.daemon = True
+        exit_anyway.start()
     return 0
