@@ -11,13 +11,11 @@ import time
 
 import pytest
 from gcs_rig import GcsRig, free_port
+from mavsdk import ComponentType, Configuration, Mavsdk  # a test dependency (pyproject [test])
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.client import Client
-
-mavsdk = pytest.importorskip("mavsdk")  # a test dependency (pyproject [test]); CI installs it
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 
