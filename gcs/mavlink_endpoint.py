@@ -20,8 +20,10 @@ What a tool sees (docs/gcs.md, MAVLink endpoint, has the tables):
   refusal. Commands are taken only from a link whose packets are signed with the endpoint's key
   (``HOME/gcs-mavlink.key``, 0600, or ``--mavlink-key-file``): an unsigned link is read-only (DENIED, and a
   STATUSTEXT saying why). A packet with a wrong signature is dropped.
-- PARAM_REQUEST_LIST and PARAM_REQUEST_READ: the controller's and supervisor's parameters (read-only here);
-  MISSION_REQUEST_LIST: an empty mission. Anything else gets UNSUPPORTED.
+- PARAM_REQUEST_LIST, PARAM_REQUEST_READ: the controller's and supervisor's parameters; PARAM_SET (signed links
+  only) through the gcs's parameter route: its bounds, the vehicle's own check, on the ground only; a refused
+  value is answered with the old one and a STATUSTEXT naming why. MISSION_REQUEST_LIST: an empty mission.
+  Anything else gets UNSUPPORTED.
 
 The endpoint runs in its own thread; a command's round trip to the vehicle runs beside it (the telemetry never
 waits on a vehicle). Nothing a tool sends can stop it: every packet is parsed and handled under one guard.
@@ -381,8 +383,8 @@ class MavlinkEndpoint:
         peer.signed = bool(getattr(msg, "_signed", False))
         if kind == "COMMAND_LONG":
             self._command(msg, addr, peer)
-        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ"):
-            self._params(msg, addr)
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            self._params(msg, addr, peer)
         elif kind == "MISSION_REQUEST_LIST":
             vid = self._vehicle_of(msg.target_system)
             if vid is not None:
@@ -447,12 +449,13 @@ class MavlinkEndpoint:
         return None
 
     def _carry_out(self, msg, vid: str, verb: str, addr) -> None:
-        """A command through the gcs, as a console named after the tool's address would send it."""
+        """A command through the gcs, as a console named after the tool's host (``mavlink-127.0.0.1``: a tool that
+        reconnects from another port keeps the control it had; a tool on another host waits until it is released)."""
         from fastapi import HTTPException
 
         from gcs.api.deps import Control
 
-        console = f"mavlink-{addr[0]}-{addr[1]}"
+        console = f"mavlink-{addr[0]}"
         try:
             reply = Control(self.gcs, console).command(vid, verb)
             ok = bool(reply.get("accepted"))
@@ -472,31 +475,80 @@ class MavlinkEndpoint:
         caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
         return M.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
 
-    # ---- parameters (read-only) ---------------------------------------------------------------------------------
-    def param_table(self, vid: str) -> list[tuple[str, float]]:
-        """The parameters a tool lists: MAVLink names (16 characters at most), values as set through the gcs."""
+    # ---- parameters ------------------------------------------------------------------------------------------
+    def param_table(self, vid: str) -> list[tuple[str, str, str, float, type]]:
+        """The parameters a tool lists: (MAVLink name of 16 characters at most, group, field, value as set through
+        the gcs, its type) for each numeric controller (``C_``) and supervisor (``S_``) parameter."""
         given = self.gcs.params.get(vid, {})
         ctrl = controller_params(**given.get("controller", {}))
         sup = SupervisorParams(**given.get("supervisor", {}))
-        rows = []
-        for prefix, model in (("C_", ctrl), ("S_", sup)):
+        rows, names = [], set()
+        for prefix, group, model in (("C_", "controller", ctrl), ("S_", "supervisor", sup)):
             for name, value in model.model_dump().items():
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     continue
-                rows.append(((prefix + name).upper()[:16], float(value)))
+                short = (prefix + name).upper()[:16]
+                k = 1
+                while short in names:  # two long names alike in their first 16 characters
+                    short = f"{(prefix + name).upper()[:14]}{k:02d}"
+                    k += 1
+                names.add(short)
+                rows.append((short, group, name, float(value), type(value)))
         return rows
 
-    def _params(self, msg, addr) -> None:
+    def _param_value(self, sysid: int, rows, i: int, addr) -> None:
+        name, _, _, value, _ = rows[i]
+        self._emit(M.MAVLink_param_value_message(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, len(rows), i),
+                   sysid, addr)
+
+    def _params(self, msg, addr, peer: _Peer) -> None:
         vid = self._vehicle_of(msg.target_system)
         if vid is None:
             return
         rows = self.param_table(vid)
-        if msg.get_type() == "PARAM_REQUEST_READ":
-            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
-            pick = [(i, r) for i, r in enumerate(rows) if (msg.param_index >= 0 and i == msg.param_index)
-                    or (msg.param_index < 0 and r[0] == name)]
+        kind = msg.get_type()
+        name = "" if kind == "PARAM_REQUEST_LIST" else str(msg.param_id).rstrip("\x00")
+        if kind == "PARAM_REQUEST_LIST":
+            pick = range(len(rows))
+        elif kind == "PARAM_REQUEST_READ" and msg.param_index >= 0:
+            pick = [msg.param_index] if msg.param_index < len(rows) else []
         else:
-            pick = list(enumerate(rows))
-        for i, (name, value) in pick:
-            self._emit(M.MAVLink_param_value_message(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, len(rows), i),
-                       msg.target_system, addr)
+            pick = [i for i, r in enumerate(rows) if r[0] == name]
+        if kind == "PARAM_SET":
+            if not pick:
+                return self._text(msg.target_system, M.MAV_SEVERITY_WARNING, f"param {name[:16]}: no such parameter",
+                                  addr)
+            if self.key is None or not peer.signed:
+                self.counts["unsigned_commands"] += 1
+                self._text(msg.target_system, M.MAV_SEVERITY_WARNING,
+                           f"param {name} refused: read-only link (not signed with the gcs's key)", addr)
+                return self._param_value(msg.target_system, rows, pick[0], addr)
+            self._workers.submit(self._set_param, msg, vid, rows, pick[0], addr)
+            return
+        for i in pick:
+            self._param_value(msg.target_system, rows, i, addr)
+
+    def _set_param(self, msg, vid: str, rows, i: int, addr) -> None:
+        """PARAM_SET through the gcs's parameter route (its bounds, the vehicle's own check, on the ground only):
+        PARAM_VALUE with the new value, or with the old one and a STATUSTEXT naming why."""
+        from fastapi import HTTPException
+
+        from gcs.api.deps import Control
+        from gcs.api.parameters import params_set
+        from gcs.server import ParamsRequest
+
+        name, group, field_name, _, kind = rows[i]
+        value = msg.param_value
+        try:
+            if not math.isfinite(value):
+                raise ValueError(f"{value} is not a finite number")
+            typed = int(round(value)) if kind is int else float(value)
+            console = Control(self.gcs, f"mavlink-{addr[0]}")
+            params_set(vid, console, ParamsRequest(**{group: {field_name: typed}}))
+        except HTTPException as err:
+            detail = err.detail if isinstance(err.detail, dict) else {"message": str(err.detail)}
+            self._text(msg.target_system, M.MAV_SEVERITY_WARNING, f"param {name} refused: {detail.get('message')}",
+                       addr)
+        except Exception as err:  # noqa: BLE001
+            self._text(msg.target_system, M.MAV_SEVERITY_WARNING, f"param {name} refused: {err}", addr)
+        self._param_value(msg.target_system, self.param_table(vid), i, addr)

@@ -123,7 +123,7 @@ def test_an_unsigned_link_is_read_only(rig):
     try:
         ack, texts = command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == M.MAV_RESULT_DENIED, ack
-        assert any("read-only" in t for t in texts), texts
+        assert "read-only" in "".join(texts), texts
         time.sleep(1.0)
         with Client(rig.url, token=rig.viewer) as c:
             assert c.mode("x1") == "disarmed"
@@ -157,6 +157,66 @@ def test_a_signed_link_arms_takes_off_and_lands_the_vehicle(rig):
         # The command went through the gcs as a console of its own: the lease names the tool's address.
         with rig.http(rig.operator) as h:
             holder = h.get("/api/vehicles").json()[0]["controlled_by"]
-        assert holder and holder.startswith("mavlink-127.0.0.1-"), holder
+        assert holder == "mavlink-127.0.0.1", holder
     finally:
         conn.close()
+
+
+def param(conn, name: str, value: float | None = None, timeout: float = 5.0):
+    """PARAM_SET (or PARAM_REQUEST_READ without a value): the PARAM_VALUE that answers, and STATUSTEXTs meanwhile."""
+    if value is None:
+        conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+    else:
+        conn.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+    texts = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None or m.get_srcSystem() != 1:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.param_id == name:
+            return m, texts
+    raise AssertionError(f"no PARAM_VALUE for {name} within {timeout} s (texts {texts})")
+
+
+def test_parameters_listed_set_within_bounds_and_refused_outside(rig):
+    """The controller's and supervisor's parameters as PARAM_VALUEs (MAVProxy's `param show`); PARAM_SET on a
+    signed link goes through the gcs's parameter route: in bounds it is applied (REST shows it), out of bounds
+    the old value comes back with a STATUSTEXT naming the limit; an unsigned link cannot set one."""
+    conn = connect(rig, signed=True)
+    try:
+        conn.mav.param_request_list_send(1, 1)
+        listed = {}
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is not None and m.get_srcSystem() == 1:
+                listed[m.param_id] = m.param_value
+                if len(listed) == m.param_count:
+                    break
+        with Client(rig.url, token=rig.viewer) as c:
+            rest = c.get("/vehicles/x1/params")
+        assert listed["C_KP_XY"] == pytest.approx(rest["controller"]["kp_xy"], rel=1e-6)
+        assert listed["S_GCS_TIMEOUT"] == pytest.approx(rest["supervisor"]["gcs_timeout"], rel=1e-6)
+        assert len(listed) >= 20, sorted(listed)
+        old = listed["S_GCS_TIMEOUT"]
+        got, texts = param(conn, "S_GCS_TIMEOUT", 0.8)
+        assert got.param_value == pytest.approx(0.8, rel=1e-6), (got, texts)
+        with Client(rig.url, token=rig.viewer) as c:
+            assert c.get("/vehicles/x1/params")["supervisor"]["gcs_timeout"] == pytest.approx(0.8)
+        got, texts = param(conn, "S_GCS_TIMEOUT", 50.0)  # the bound is 10 s
+        assert got.param_value == pytest.approx(0.8, rel=1e-6)
+        said = "".join(texts)  # one STATUSTEXT in 50-character chunks
+        assert "gcs_timeout" in said and "less than or equal to 10" in said, texts
+        got, texts = param(conn, "S_GCS_TIMEOUT", old)
+        assert got.param_value == pytest.approx(old, rel=1e-6)
+    finally:
+        conn.close()
+    unsigned = connect(rig, signed=False)
+    try:
+        got, texts = param(unsigned, "S_GCS_TIMEOUT", 2.0)
+        assert got.param_value == pytest.approx(old, rel=1e-6) and "read-only" in "".join(texts), (got, texts)
+    finally:
+        unsigned.close()
