@@ -22,8 +22,11 @@ What a tool sees (docs/gcs.md, MAVLink endpoint, has the tables):
   STATUSTEXT saying why). A packet with a wrong signature is dropped.
 - PARAM_REQUEST_LIST, PARAM_REQUEST_READ: the controller's and supervisor's parameters; PARAM_SET (signed links
   only) through the gcs's parameter route: its bounds, the vehicle's own check, on the ground only; a refused
-  value is answered with the old one and a STATUSTEXT naming why. MISSION_REQUEST_LIST: an empty mission.
-  Anything else gets UNSUPPORTED.
+  value is answered with the old one and a STATUSTEXT naming why.
+- The mission protocol: an upload of waypoints (signed links only) becomes a minimum-snap trajectory from where
+  the vehicle is through them, planned and validated by the gcs like any upload (infeasible: MISSION_ACK
+  INVALID and a STATUSTEXT naming the violation); MISSION_START or DO_SET_MODE AUTO.MISSION flies it. A download
+  returns the last accepted mission. Anything else gets UNSUPPORTED.
 
 The endpoint runs in its own thread; a command's round trip to the vehicle runs beside it (the telemetry never
 waits on a vehicle). Nothing a tool sends can stop it: every packet is parsed and handled under one guard.
@@ -75,6 +78,8 @@ SET_MODE_VERBS = {"loiter": "hold", "land": "land", "mission": "start"}
 """DO_SET_MODE's AUTO sub-modes the gcs carries out, as xwing's verbs."""
 SEVERITY = {"error": M.MAV_SEVERITY_ERROR, "warning": M.MAV_SEVERITY_WARNING, "info": M.MAV_SEVERITY_INFO}
 STATUSTEXT_CHARS = 50
+MAX_MISSION_ITEMS = 200
+"""A longer mission is refused (MAV_MISSION_NO_SPACE): the planner's own waypoint limit is far above."""
 
 
 def custom_mode(mode: str | None) -> int:
@@ -117,6 +122,15 @@ class _Peer:
 
 
 @dataclass
+class _Upload:
+    """A mission upload in progress from one tool to one vehicle."""
+
+    count: int
+    items: list = field(default_factory=list)
+    started: float = field(default_factory=time.monotonic)
+
+
+@dataclass
 class _System:
     sysid: int
     intervals: dict[int, float] = field(default_factory=dict)
@@ -124,6 +138,10 @@ class _System:
     next: dict[int, float] = field(default_factory=dict)
     events_sent: int = 0
     boot: float = field(default_factory=time.monotonic)
+    mission: list = field(default_factory=list)
+    """The last mission accepted (MISSION_ITEM_INTs), what a download gets."""
+    uploads: dict = field(default_factory=dict)
+    """Tool address -> _Upload in progress."""
 
 
 class MavlinkEndpoint:
@@ -385,11 +403,8 @@ class MavlinkEndpoint:
             self._command(msg, addr, peer)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self._params(msg, addr, peer)
-        elif kind == "MISSION_REQUEST_LIST":
-            vid = self._vehicle_of(msg.target_system)
-            if vid is not None:
-                self._emit(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                           getattr(msg, "mission_type", 0), 0), msg.target_system, addr)
+        elif kind.startswith("MISSION_"):
+            self._mission(msg, addr, peer)
 
     def _ack(self, msg, result: int, addr) -> None:
         self._emit(M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
@@ -474,6 +489,128 @@ class MavlinkEndpoint:
     def _autopilot_version(self):
         caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
         return M.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+
+    # ---- missions ------------------------------------------------------------------------------------------
+    def _mission(self, msg, addr, peer: _Peer) -> None:
+        """The mission protocol: an upload of waypoints becomes a minimum-snap trajectory through them, planned
+        and validated by the gcs like any upload (signed links only); a download returns the last accepted."""
+        vid = self._vehicle_of(msg.target_system)
+        if vid is None or getattr(msg, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
+            if vid is not None:
+                self._mission_ack(msg, M.MAV_MISSION_UNSUPPORTED, addr)
+            return
+        s = self.systems[vid]
+        kind = msg.get_type()
+        if kind == "MISSION_REQUEST_LIST":
+            self._emit(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), len(s.mission),
+                                                       0), s.sysid, addr)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if 0 <= msg.seq < len(s.mission):
+                item = s.mission[msg.seq]
+                self._emit(M.MAVLink_mission_item_int_message(msg.get_srcSystem(), msg.get_srcComponent(), *item),
+                           s.sysid, addr)
+        elif kind == "MISSION_COUNT":
+            if self.key is None or not peer.signed:
+                self.counts["unsigned_commands"] += 1
+                self._text(s.sysid, M.MAV_SEVERITY_WARNING, "mission upload refused: read-only link (not signed "
+                                                            "with the gcs's key)", addr)
+                return self._mission_ack(msg, M.MAV_MISSION_DENIED, addr)
+            if msg.count > MAX_MISSION_ITEMS:
+                self._text(s.sysid, M.MAV_SEVERITY_WARNING, f"mission of {msg.count} items refused: at most "
+                                                            f"{MAX_MISSION_ITEMS}", addr)
+                return self._mission_ack(msg, M.MAV_MISSION_NO_SPACE, addr)
+            if msg.count == 0:
+                return self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, addr)
+            s.uploads[addr] = _Upload(msg.count)
+            self._request_item(msg, s, 0, addr)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            up = s.uploads.get(addr)
+            if up is None or msg.seq != len(up.items):
+                return
+            if kind == "MISSION_ITEM":  # the float form: degrees as they are
+                item = (msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1, msg.param2,
+                        msg.param3, msg.param4, int(round(msg.x * 1e7)), int(round(msg.y * 1e7)), msg.z)
+            else:
+                item = (msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1, msg.param2,
+                        msg.param3, msg.param4, msg.x, msg.y, msg.z)
+            up.items.append(item)
+            if len(up.items) < up.count:
+                return self._request_item(msg, s, len(up.items), addr)
+            del s.uploads[addr]
+            self._workers.submit(self._plan_mission, msg, vid, up.items, addr)
+        elif kind == "MISSION_CLEAR_ALL":
+            s.mission = []
+            self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, addr)
+
+    def _request_item(self, msg, s: _System, seq: int, addr) -> None:
+        self._emit(M.MAVLink_mission_request_int_message(msg.get_srcSystem(), msg.get_srcComponent(), seq, 0),
+                   s.sysid, addr)
+
+    def _mission_ack(self, msg, result: int, addr) -> None:
+        self._emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result, 0),
+                   msg.target_system, addr)
+
+    def mission_waypoints(self, items, start) -> dict:
+        """The waypoint file (docs/planner.md) of a mission's items, starting where the vehicle is (``start``,
+        ENU [m]): each NAV_WAYPOINT in a global frame (altitude relative to the origin or AMSL) or local NED;
+        DO_CHANGE_SPEED sets the speed limit; takeoff, land and return items are the vehicle's own (skipped).
+        ValueError naming the item for anything else."""
+        points, v_max = [list(start)], None
+        for seq, frame, command, _cur, _auto, _p1, p2, _p3, _p4, x, y, z in items:
+            if command == M.MAV_CMD_DO_CHANGE_SPEED:
+                if math.isfinite(p2) and p2 > 0:
+                    v_max = float(p2)
+                continue
+            if command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                continue
+            if command != M.MAV_CMD_NAV_WAYPOINT:
+                raise ValueError(f"mission item {seq}: command {command} is not supported (waypoints, speed)")
+            if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                         M.MAV_FRAME_GLOBAL):
+                lat0, lon0, alt0 = self.origin
+                north = math.radians(x * 1e-7 - lat0) * EARTH_RADIUS
+                east = math.radians(y * 1e-7 - lon0) * EARTH_RADIUS * math.cos(math.radians(lat0))
+                up = z if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) else z - alt0
+                points.append([east, north, up])
+            elif frame == M.MAV_FRAME_LOCAL_NED:
+                points.append([float(y), float(x), -float(z)])
+            else:
+                raise ValueError(f"mission item {seq}: frame {frame} is not supported (global or local NED)")
+            if math.dist(points[-1], points[-2]) < 0.01:  # a waypoint where the vehicle already is
+                points.pop()
+        if len(points) < 2:
+            raise ValueError("the mission has no waypoint")
+        wp = {"name": "mavlink-mission", "yaw": "fixed", "waypoints": [{"position": p} for p in points]}
+        if v_max is not None:
+            wp["v_max"] = v_max
+        return wp
+
+    def _plan_mission(self, msg, vid: str, items, addr) -> None:
+        from fastapi import HTTPException
+
+        from gcs.api.control import upload
+        from gcs.api.deps import Control
+        from gcs.server import UploadRequest
+
+        s = self.systems[vid]
+        try:
+            state = (self.gcs.fleet.get(vid).state or {})
+            wp = self.mission_waypoints(items, state.get("position", (0.0, 0.0, 0.0)))
+            reply = upload(vid, Control(self.gcs, f"mavlink-{addr[0]}"), UploadRequest(waypoints=wp))
+            s.mission = list(items)
+            self._text(s.sysid, M.MAV_SEVERITY_INFO, f"mission planned: {len(wp['waypoints'])} waypoints, "
+                                                     f"{reply['duration']:.1f} s; MISSION_START flies it", addr)
+            return self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, addr)
+        except HTTPException as err:
+            d = err.detail if isinstance(err.detail, dict) else {"message": str(err.detail)}
+            why = "; ".join(v.get("message", "") for v in d.get("violations", [])[:3]) or d.get("message", "refused")
+            result = M.MAV_MISSION_INVALID if err.status_code == 422 else M.MAV_MISSION_DENIED
+        except ValueError as err:
+            why, result = str(err), M.MAV_MISSION_UNSUPPORTED
+        except Exception as err:  # noqa: BLE001
+            why, result = str(err), M.MAV_MISSION_ERROR
+        self._text(s.sysid, M.MAV_SEVERITY_WARNING, f"mission refused: {why}", addr)
+        self._mission_ack(msg, result, addr)
 
     # ---- parameters ------------------------------------------------------------------------------------------
     def param_table(self, vid: str) -> list[tuple[str, str, str, float, type]]:

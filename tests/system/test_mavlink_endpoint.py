@@ -220,3 +220,76 @@ def test_parameters_listed_set_within_bounds_and_refused_outside(rig):
         assert got.param_value == pytest.approx(old, rel=1e-6) and "read-only" in "".join(texts), (got, texts)
     finally:
         unsigned.close()
+
+
+def upload_mission(conn, items: list[tuple], timeout: float = 20.0):
+    """pymavlink's side of the mission protocol (QGroundControl's): MISSION_COUNT, an item per request, the
+    final MISSION_ACK; ``items`` are (frame, command, param2, x, y, z). Returns (the ack, the STATUSTEXTs)."""
+    conn.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    texts = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"],
+                            blocking=True, timeout=0.5)
+        if m is None or m.get_srcSystem() != 1:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.get_type() == "MISSION_ACK":
+            return m, "".join(texts)
+        else:
+            frame, command, p2, x, y, z = items[m.seq]
+            conn.mav.mission_item_int_send(1, 1, m.seq, frame, command, 0, 1, 0, p2, 0, 0, x, y, z,
+                                           M.MAV_MISSION_TYPE_MISSION)
+    raise AssertionError(f"no MISSION_ACK within {timeout} s ({texts})")
+
+
+def test_a_mission_of_six_waypoints_becomes_a_trajectory_that_flies_within_10_cm(rig):
+    """A QGroundControl-style mission (global frame, altitudes relative to home) uploaded with the mission
+    protocol on a signed link: planned by the gcs from where the vehicle holds, started with MISSION_START,
+    flown within 10 cm; an infeasible one (a waypoint outside the geofence) is refused with the violation named,
+    and a download returns the accepted mission."""
+    lat0, lon0, _ = DEFAULT_ORIGIN
+
+    def wp(east: float, north: float, up: float):
+        lat = lat0 + math.degrees(north / EARTH_RADIUS)
+        lon = lon0 + math.degrees(east / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+        return (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0.0, int(round(lat * 1e7)),
+                int(round(lon * 1e7)), up)
+
+    conn = connect(rig, signed=True)
+    try:
+        with Client(rig.url, token=rig.viewer) as c:
+            c.wait_ready("x1", timeout=60)
+            assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == M.MAV_RESULT_ACCEPTED
+            assert command(conn, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_ACCEPTED
+            c.wait_mode("x1", "hold", timeout=30)
+            x0, y0, _ = c.vehicle("x1")["state"]["position"]
+            far = [wp(x0 + 1.0, y0, 1.2), wp(x0 + 40.0, y0, 1.2)]  # 40 m east: out of the +-10 m hall
+            ack, said = upload_mission(conn, far)
+            assert ack.type == M.MAV_MISSION_INVALID and "geofence" in said.lower(), (ack, said)
+            speed = (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 1.5, 0, 0, 0.0)
+            loop = [speed] + [wp(x0 + dx, y0 + dy, 1.2) for dx, dy in
+                              ((1.0, 0.0), (1.0, 1.0), (0.0, 1.5), (-1.0, 1.0), (-1.0, 0.0), (0.0, 0.0))]
+            ack, said = upload_mission(conn, loop)
+            assert ack.type == M.MAV_MISSION_ACCEPTED, (ack, said)
+            assert "mission planned: 7 waypoints" in said, said
+            conn.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+            count = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=3)
+            assert count is not None and count.count == len(loop)
+            assert command(conn, M.MAV_CMD_MISSION_START)[0].result == M.MAV_RESULT_ACCEPTED
+            errors, t_end = [], time.monotonic() + 60
+            while time.monotonic() < t_end:
+                v = c.vehicle("x1")
+                if v["mode"] == "tracking":
+                    errors.append(v["state"]["position_error"])
+                elif errors:
+                    break
+                time.sleep(0.05)
+            assert c.mode("x1") == "hold"
+            print(f"mission of 6 waypoints: {len(errors)} samples tracking, worst {100 * max(errors):.1f} cm")
+            assert len(errors) > 50 and max(errors) <= 0.10, (len(errors), max(errors))
+            assert command(conn, M.MAV_CMD_NAV_LAND)[0].result == M.MAV_RESULT_ACCEPTED
+            c.wait_mode("x1", "disarmed", timeout=40)
+    finally:
+        conn.close()
