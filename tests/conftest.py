@@ -61,3 +61,17 @@ def ag25():
 @pytest.fixture(scope="session")
 def quad():
     return get_airframe("quad")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's chromium through playwright (tests/browser_kit.py: its flags), one per test module."""
+    from browser_kit import CHROMIUM, CHROMIUM_ARGS
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()

@@ -519,10 +519,7 @@ function drawAttitude(ctx, att) {
     ctx.fillText("NO ATTITUDE", cx, cy + 24);
     return;
   }
-  ctx.save();
-  ctx.beginPath();
-  ctx.rect(AI.x, AI.y, AI.w, AI.h);
-  ctx.clip();
+  clipTo(ctx, AI);
   ctx.translate(cx, cy);
   ctx.rotate(-att.roll / RAD);
   // The roll pointer: in the rolled frame, before the pitch shift.
@@ -575,15 +572,20 @@ function drawAttitude(ctx, att) {
   ctx.restore();
 }
 
+/** Save the context and clip drawing to ``box`` (restore() ends it). @param {CanvasRenderingContext2D} ctx @param {Box} box */
+function clipTo(ctx, box) {
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(box.x, box.y, box.w, box.h);
+  ctx.clip();
+}
+
 /** Compass tape, the heading at its centre. @param {CanvasRenderingContext2D} ctx @param {number} heading [deg] */
 function drawHeading(ctx, heading) {
   if (!finite(heading)) return;
   const cx = HDG.x + HDG.w / 2;
   const half = HDG.w / 2 / HDG_PX_PER_DEG + 10;
-  ctx.save();
-  ctx.beginPath();
-  ctx.rect(HDG.x, HDG.y, HDG.w, HDG.h);
-  ctx.clip();
+  clipTo(ctx, HDG);
   ctx.strokeStyle = C.text;
   ctx.fillStyle = C.text;
   ctx.lineWidth = 1;
@@ -615,10 +617,7 @@ function drawAltitude(ctx, z) {
   if (!finite(z)) return;
   const cy = ALT.y + ALT.h / 2;
   const half = ALT.h / 2 / ALT_PX_PER_M + 0.5;
-  ctx.save();
-  ctx.beginPath();
-  ctx.rect(ALT.x, ALT.y, ALT.w, ALT.h);
-  ctx.clip();
+  clipTo(ctx, ALT);
   const yGround = cy + z * ALT_PX_PER_M;
   if (yGround < ALT.y + ALT.h) {
     ctx.fillStyle = C.ground;

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser_kit import CHROMIUM, CHROMIUM_ARGS, decode_png, distinct_colours
+from browser_kit import decode_png, distinct_colours
 from gcs_rig import GcsRig
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
 pytestmark = [pytest.mark.sitl, pytest.mark.browser]
 
@@ -62,16 +62,6 @@ def rig(tmp_path_factory):
         yield r
     finally:
         r.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def shot(page: Page, name: str) -> None:

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import websockets
-from browser_kit import CHROMIUM, CHROMIUM_ARGS, decode_png
+from browser_kit import decode_png
 from gcs_rig import GcsRig, ws_auth
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
 from gcs.client import Client
 
@@ -47,16 +47,6 @@ def rig(tmp_path_factory):
         yield r
     finally:
         r.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def shot(page: Page, name: str) -> None:
