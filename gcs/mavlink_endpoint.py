@@ -60,14 +60,14 @@ PEER_TIMEOUT = 10.0
 MAX_PEERS = 8
 COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
 GCS_SYSTEM = 255
-RATES = {M.MAVLINK_MSG_ID_HEARTBEAT: 5.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+RATES = {M.MAVLINK_MSG_ID_HEARTBEAT: 10.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 10.0,
          M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
          M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
          M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
          M.MAVLINK_MSG_ID_HOME_POSITION: 0.2}
 """The telemetry streams and their default rates [Hz]; SET_MESSAGE_INTERVAL sets each per vehicle. The heartbeat at
-5 Hz, not MAVLink's customary 1 Hz: tools take the armed state and the mode from it, and an operator's tool
-should see a failsafe within 0.2 s (it is a few bytes per vehicle)."""
+10 Hz, not MAVLink's customary 1 Hz: tools take the armed state and the mode from it, and an operator's tool
+should see a failsafe within 0.1 s (it is 21 bytes per vehicle)."""
 MAX_RATE = 50.0
 PX4_AUTO = 4
 PX4_SUB = {"ready": 1, "takeoff": 2, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
@@ -276,7 +276,7 @@ class MavlinkEndpoint:
                 period = s.intervals.get(msgid, 1.0 / rate)
                 if period <= 0 or now < s.next.get(msgid, 0.0):
                     continue
-                s.next[msgid] = now + period
+                s.next[msgid] = max(s.next.get(msgid, 0.0) + period, now)  # on its grid: the rate exact
                 msg = self._message(msgid, v, s)
                 if msg is not None:
                     self._emit(msg, s.sysid)

@@ -817,6 +817,12 @@ function renewView3dSession() {
 /** The 3D view's frame rate under which the 2D map takes over [fps]; ``?min3dfps=N`` in the console's address
  * sets another (a test forces the switch with a rate no renderer reaches). */
 const MIN_3D_FPS = Number(new URLSearchParams(location.search).get("min3dfps")) || 10;
+/** The console's own thread may be held up this long (p95 over VIEW3D_SLOW_MS) by the 3D view drawing on it [ms]:
+ * beyond, the 2D map takes over, however many frames the view draws (the state shown would be late). ``?max3dlag=N``
+ * sets another. */
+const MAX_3D_LAG_MS = Number(new URLSearchParams(location.search).get("max3dlag")) || 40;
+/** The page's timer that measures how late its own thread runs [ms]. */
+const LAG_PERIOD_MS = 50;
 /** The 3D view gets this long after it loads before its rate counts [ms]: the first frames compile shaders. */
 const VIEW3D_WARMUP_MS = 5000;
 /** ... and must stay below MIN_3D_FPS this long [ms] before the map takes over. */
@@ -926,6 +932,27 @@ function hideSoftwareGlToast(frame, onSoftware) {
   sweep();
 }
 
+/** @type {number[]} how late the page's lag timer fired [ms], over the last VIEW3D_SLOW_MS */
+const lags = [];
+
+/** The page's own thread, measured: a timer every LAG_PERIOD_MS notes how late it fires (a frame of the 3D view,
+ * or anything else, holding the thread up). */
+function watchLag() {
+  let due = performance.now() + LAG_PERIOD_MS;
+  setInterval(() => {
+    const now = performance.now();
+    lags.push(Math.max(0, now - due));
+    due = now + LAG_PERIOD_MS;
+    while (lags.length > VIEW3D_SLOW_MS / LAG_PERIOD_MS) lags.shift();
+  }, LAG_PERIOD_MS);
+}
+
+/** The p95 of the page's lag over the last VIEW3D_SLOW_MS [ms]. */
+function lagP95() {
+  const sorted = [...lags].sort((a, b) => a - b);
+  return sorted.length ? sorted[Math.min(sorted.length - 1, Math.floor(0.95 * sorted.length))] : 0;
+}
+
 function initView3d() {
   const frame = iframe("view3d");
   const toggle = input("view3d-toggle");
@@ -994,15 +1021,18 @@ function initView3d() {
       fpsBadge.textContent = `${fps.toFixed(0)} fps${software ? " · software WebGL" : ""}`;
       fpsBadge.dataset.fps = String(fps);
       fpsBadge.className = `small-text ${fps < MIN_3D_FPS ? "warn-text" : "muted"}`;
+      const lag = lagP95();
+      fpsBadge.dataset.lagMs = String(lag);
       if (now - loadedAt < VIEW3D_WARMUP_MS || document.hidden) return;
-      if (fps >= MIN_3D_FPS) {
+      if (fps >= MIN_3D_FPS && lag <= MAX_3D_LAG_MS) {
         slowSince = 0;
         return;
       }
       if (!slowSince) slowSince = now;
       if (now - slowSince < VIEW3D_SLOW_MS) return;
-      paused.textContent = `3D view paused: it drew ${fps.toFixed(1)} fps (below ${MIN_3D_FPS}); the 2D map stands ` +
-        "in (tick show to try 3D again)";
+      const why = fps < MIN_3D_FPS ? `it drew ${fps.toFixed(1)} fps (below ${MIN_3D_FPS})`
+        : `it held this page up by ${lag.toFixed(0)} ms (p95, above ${MAX_3D_LAG_MS})`;
+      paused.textContent = `3D view paused: ${why}; the 2D map stands in (tick show to try 3D again)`;
       logEvent({ wall: Date.now() / 1000, level: "warning", topic: "console", text: paused.textContent });
       show(false, false);
     });
@@ -1040,6 +1070,7 @@ const trajectory = new TrajectoryPanel({
 });
 
 async function main() {
+  watchLag();
   map.start();
   instruments.start();
   initView3d();

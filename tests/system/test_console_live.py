@@ -173,10 +173,11 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
     and within 50 ms of this test's own measurement of the same stream, the plots redraw at >= 10 Hz, the sim
     keeps real time (trajectory time over wall time >= 0.98), no FC-link loss and no failsafe.
 
-    The console as an operator opens it: the 3D view on, and handed over to the 2D map if it draws fewer than
-    10 fps for 5 s (on this 2-core machine without a GPU it draws 10-11 fps and stays; on one 4x slower the map
-    takes over). ``XWING_CONSOLE_QUERY=&min3dfps=1`` keeps the 3D view on whatever it draws: the heaviest case,
-    measured in docs/console.md."""
+    The console as an operator opens it: the 3D view on, handed over to the 2D map when it draws fewer than 10 fps
+    or holds the page's thread up by more than 40 ms (p95) for 5 s. On this 2-core machine without a GPU it draws
+    10-11 fps holding the page up by 30-60 ms: it stays in some runs and hands over in others (the readings say
+    which). ``XWING_CONSOLE_QUERY=&min3dfps=1&max3dlag=100000`` keeps the 3D view on: the heaviest case, measured
+    in docs/console.md."""
     context, page, errors = open_console(browser, rig, os.environ.get("XWING_CONSOLE_QUERY", ""))
     probe = None
     try:
@@ -239,9 +240,9 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
 
 def test_the_3d_view_shows_the_vehicle_unobstructed(rig, browser):
     """The vehicle's ring shows in the 3D frame (its pixels counted in a screenshot of the frame), viser's own
-    panel covers <= 10 % of the frame, and no notice is shown over the scene (``?min3dfps=1``: the 3D view stays
-    whatever it draws, a slow machine's too)."""
-    context, page, errors = open_console(browser, rig, "&min3dfps=1")
+    panel covers <= 10 % of the frame, and no notice is shown over the scene (``?min3dfps=1&max3dlag=100000``: the
+    3D view stays however slowly it draws and however long it holds the page up, a slow machine's too)."""
+    context, page, errors = open_console(browser, rig, "&min3dfps=1&max3dlag=100000")
     try:
         page.frame_locator("#view3d").locator("canvas").first.wait_for(timeout=90_000)
         check_the_3d_view(page)

@@ -89,7 +89,7 @@ def test_telemetry_comes_at_its_rates_and_agrees_with_the_rest_state(rig):
         assert rates.get(name, 0) >= 8.0, (name, rates)
     for name in ("SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD"):
         assert rates.get(name, 0) >= 0.7, (name, rates)
-    assert rates.get("HEARTBEAT", 0) >= 4.0, rates  # 5 Hz: armed state and mode within 0.2 s
+    assert rates.get("HEARTBEAT", 0) >= 9.0, rates  # 10 Hz: armed state and mode within 0.1 s
     hb = got["HEARTBEAT"][-1][1]
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # the vehicle sits disarmed
