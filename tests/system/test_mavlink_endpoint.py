@@ -225,14 +225,18 @@ def test_parameters_listed_set_within_bounds_and_refused_outside(rig):
 def upload_mission(conn, items: list[tuple], timeout: float = 20.0):
     """pymavlink's side of the mission protocol (QGroundControl's): MISSION_COUNT, an item per request, the
     final MISSION_ACK; ``items`` are (frame, command, param2, x, y, z). Returns (the ack, the STATUSTEXTs)."""
-    conn.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
     texts = []
     end = time.monotonic() + timeout
+    asked, resend = False, 0.0
     while time.monotonic() < end:
+        if not asked and time.monotonic() >= resend:  # unanswered: sent again, as QGroundControl does
+            conn.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+            resend = time.monotonic() + 2.0
         m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"],
                             blocking=True, timeout=0.5)
         if m is None or m.get_srcSystem() != 1:
             continue
+        asked = asked or m.get_type() != "STATUSTEXT"
         if m.get_type() == "STATUSTEXT":
             texts.append(m.text)
         elif m.get_type() == "MISSION_ACK":
