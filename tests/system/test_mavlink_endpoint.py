@@ -141,7 +141,7 @@ def test_a_signed_link_arms_takes_off_and_lands_the_vehicle(rig):
             c.wait_ready("x1", timeout=60)
             ack, texts = command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
-            assert c.mode("x1") == "armed"
+            c.wait_mode("x1", "armed", timeout=5)  # the REST status follows at the vehicle's 5 Hz
             ack, texts = command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
             assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
             c.wait_mode("x1", "hold", timeout=30)
