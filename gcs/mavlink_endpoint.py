@@ -49,6 +49,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from flight.control.params import controller_params  # noqa: E402
 from flight.rotation import matrix_to_quat, quat_to_matrix  # noqa: E402
 from flight.supervisor import SupervisorParams  # noqa: E402
+from gcs.server import console_limits  # noqa: E402
 
 M = mavlink
 EARTH_RADIUS = 6_378_137.0
@@ -363,15 +364,12 @@ class MavlinkEndpoint:
         return lat, lon, alt0 + z
 
     def _remaining(self, v, tel) -> int:
-        lim_cells = None
-        try:
-            from flight.airframe import get_airframe
-
-            lim_cells = get_airframe((v.status or {}).get("airframe")).params.battery.cells
-        except Exception:  # noqa: BLE001 - an airframe this gcs does not know: no estimate
+        """The battery's remaining % as the console estimates it (the limits' cells and cell span), -1 without."""
+        supervisor = self.gcs.params.get(v.id, {}).get("supervisor", {})
+        lim = console_limits(v.id, (v.status or {}).get("airframe"), supervisor)
+        if not lim.cells:
             return -1
-        sp = SupervisorParams(**self.gcs.params.get(v.id, {}).get("supervisor", {}))
-        share = (tel["battery_voltage"] / lim_cells - sp.battery_low_cell) / (4.2 - sp.battery_low_cell)
+        share = (tel["battery_voltage"] / lim.cells - lim.cell_empty) / (lim.cell_full - lim.cell_empty)
         return int(max(0.0, min(1.0, share)) * 100)
 
     def _sys_status(self, status: dict, tel: dict):
