@@ -268,11 +268,17 @@ class MavlinkEndpoint:
 
     def _telemetry(self, now: float) -> None:
         fleet = self.gcs.fleet
+        # Nobody to send to (a udpin endpoint no tool has spoken to lately): nothing is packed, the systems are
+        # still numbered and their events counted, so a tool that comes gets only what happens from then on.
+        listening = self.kind == "udpout" or any(now - p.last < PEER_TIMEOUT for p in list(self.peers.values()))
         for vid in fleet.ids():
             v = fleet.get(vid)
             if v is None or v.status is None:
                 continue
             s = self._system(vid)
+            if not listening:
+                s.events_sent = len(v.events)
+                continue
             for msgid, rate in RATES.items():
                 period = s.intervals.get(msgid, 1.0 / rate)
                 if period <= 0 or now < s.next.get(msgid, 0.0):
