@@ -16,6 +16,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from gcs.client import Client
+from sim.sensors import SensorParams
 
 pytestmark = pytest.mark.sitl
 
@@ -79,7 +80,11 @@ def test_mavsdk_telemetry_updates_and_agrees_with_the_rest_state(linked):
     w, qx, qy, qz = st["q_wxyz"]
     roll = math.degrees(math.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy)))
     assert abs(last["attitude"].roll_deg - roll) <= 0.5, (last["attitude"], roll)
-    assert abs(last["battery"].voltage_v - battery_v) <= 0.05, (last["battery"], battery_v)
+    # each reading carries the ESC's voltage noise (sigma 0.02 V, sim/sensors.py): MAVSDK's mean over 4 s against
+    # one REST reading differs by that sigma; 5 sigma is the bound (a 0.05 V bound failed once in CI at 0.06)
+    mean_v = sum(b.voltage_v for b in seen["battery"]) / len(seen["battery"])
+    noise = SensorParams().esc_voltage_noise
+    assert abs(mean_v - battery_v) <= 5 * noise * math.sqrt(1 + 1 / len(seen["battery"])), (mean_v, battery_v)
     assert last["armed"] is False
     assert last["mode"] == FlightMode.READY  # disarmed on the ground: PX4's AUTO.READY
 
