@@ -39,6 +39,10 @@ from flight.traj.trajectory import Trajectory, TrajectoryFormatError
 IMU_PERIOD = 0.002
 TICK_BUDGET = IMU_PERIOD
 """A control tick that takes longer than one IMU period is an overrun (counted, worst kept, in the status)."""
+STATE_PERIOD = 0.01
+"""State on the bus at 100 Hz (docs/logs.md) [s]."""
+TELEMETRY_PERIOD = 0.02
+"""Telemetry at 50 Hz [s]."""
 
 EVENT_LEVELS = {"failsafe": "warning", "security": "warning", "error": "error"}
 """The level of a supervisor event by its kind (the rest are info)."""
@@ -271,13 +275,22 @@ class FlightProcess:
             if self.publish_errors == 1:
                 print(f"xwing flight: publishing failed ({err}); flying on", flush=True)
 
+    def _due(self, name: str, t: float, period: float) -> bool:
+        """True once per ``period`` on a fixed grid: the next slot is a period after the last one, not after the
+        tick that served it (with 2 ms ticks, "now + period" published state at 89 Hz, not 100). A loop that fell
+        more than a period behind starts a new grid rather than bursting to catch up."""
+        slot = self._next[name]
+        if t < slot:
+            return False
+        self._next[name] = slot + period if t - slot < period else t + period
+        return True
+
     def _publish(self, t: float) -> None:
         nx = self._next
         ap = self.ap
         est = ap.est
         bus = self.bus
-        if t >= nx["state"]:
-            nx["state"] = t + 0.01
+        if self._due("state", t, STATE_PERIOD):
             ref = ap.reference_now()
             if ref is not None and not all(map(math.isfinite, (*ref.position, *ref.velocity, ref.yaw))):
                 ref = None  # a broken reference is the supervisor's business; the wire carries finite numbers
@@ -287,8 +300,7 @@ class FlightProcess:
                 omega_body=tuple(est.w), ref_position=rp, ref_velocity=ref.velocity if ref else (0.0, 0.0, 0.0),
                 ref_yaw=ref.yaw if ref else 0.0, position_error=math.dist(rp, est.p), mode=ap.mode.value,
                 traj_time=(ap.fc_now - ap.ref_t0) if ref else None)))
-        if t >= nx["tel"]:
-            nx["tel"] = t + 0.02
+        if self._due("tel", t, TELEMETRY_PERIOD):
             o = ap.last_out if (ap.last_out is not None and ap.last_out.valid) else None
             if t >= nx["loop"]:  # sorting 2500 tick times costs ~0.2 ms: twice a second is enough
                 nx["loop"] = t + 0.5

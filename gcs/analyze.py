@@ -60,6 +60,8 @@ def read_log(path: str | Path) -> FlightLog:
             if isinstance(r, Schema):
                 schemas[r.id] = r
             elif isinstance(r, Channel):
+                if r.message_encoding != "json":
+                    continue  # Foxglove's protobuf channels (gcs/foxglove.py): the JSON ones hold the same
                 channels[r.id] = r
                 kind = r.topic.rsplit("/", 1)[-1]
                 log.topics.setdefault(kind, [])

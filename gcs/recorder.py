@@ -5,10 +5,14 @@ with their JSON Schemas (flight/schemas.py): ``xwing/<id>/state``, ``telemetry``
 ``cmd`` (every command the gcs sent and the vehicle's reply) and ``trajectory`` (what was loaded). The
 airframe, controller and the parameters set through the gcs are MCAP metadata records at the start.
 
-Crash safety: the file is written without chunks, so every message is a complete record on its own, and
-the file is flushed to the OS at least every ``FLUSH_PERIOD``; a ``kill -9`` of the gcs loses at most that
-much and leaves a file every MCAP stream reader reads up to the last complete record (only the summary at
-the end is missing). A clean stop writes the summary too. The standard reader's default call
+Beside them, Foxglove's well-known schemas (gcs/foxglove.py): ``xwing/<id>/foxglove/pose`` (PoseInFrame),
+``tf`` (FrameTransform ``world`` -> ``<id>``), ``thrust`` and ``reference`` (SceneUpdate), so Foxglove's 3D panel
+shows the flight as it opens the file.
+
+The file is chunked, zstd-compressed and indexed (the official readers' default). Crash safety: the chunk in
+progress is closed and the file flushed to the OS at least every ``FLUSH_PERIOD``, so a ``kill -9`` of the gcs
+loses at most that much and leaves complete chunks that every MCAP stream reader reads (only the summary at the
+end is missing). A clean stop writes the summary too. The standard reader's default call
 (``mcap.reader.make_reader(f).iter_messages()``) needs that summary, so a cut file is repaired on the first
 listing of its folder (:func:`repair_cut_logs`, from ``xwing logs`` and ``GET /api/logs``): its complete
 records are rewritten into a chunked, indexed file of the same name, the original kept beside it as
@@ -27,9 +31,10 @@ from struct import error as struct_error
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from flight import schemas as S
+from gcs import foxglove as fox
 
 FLUSH_PERIOD = 0.5
 """Longest time a received message waits in the process before it reaches the OS [s]."""
@@ -48,6 +53,7 @@ class _Flight:
     last_flush: float = 0.0
     stop_at: float | None = None
     messages: int = 0
+    converter: fox.Converter | None = None
 
 
 class Recorder:
@@ -62,6 +68,8 @@ class Recorder:
         self.flights: dict[str, _Flight] = {}
         self.done: list[Path] = []
         self._armed: dict[str, bool] = {}
+        self._status: dict[str, bytes] = {}
+        """The newest status of each vehicle (a new flight's Foxglove converter learns the airframe from it)."""
         self._lock = threading.Lock()
         self._schemas = {name: json.dumps(s).encode() for name, s in S.json_schemas().items()}
 
@@ -74,6 +82,7 @@ class Recorder:
                     armed = bool(json.loads(payload).get("armed"))
                 except ValueError:
                     return
+                self._status[vid] = payload
                 was = self._armed.get(vid, False)
                 self._armed[vid] = armed
                 if armed and not was:
@@ -87,6 +96,7 @@ class Recorder:
             if f is None:
                 return
             self._write(f, f"xwing/{vid}/{kind}", payload, now)
+            self._write_foxglove(f, vid, kind, payload, now)
             if f.stop_at is not None and now >= f.stop_at:
                 self._close(vid)
 
@@ -104,7 +114,9 @@ class Recorder:
         with self._lock:
             f = self.flights.get(vid)
             if f is not None:
-                self._write(f, f"xwing/{vid}/trajectory", json.dumps(trajectory).encode(), time.time())
+                data = json.dumps(trajectory).encode()
+                self._write(f, f"xwing/{vid}/trajectory", data, time.time())
+                self._write_foxglove(f, vid, "trajectory", data, time.time())
 
     # ---- files --------------------------------------------------------------------------------------
     def _open(self, vid: str, now: float) -> None:
@@ -114,7 +126,7 @@ class Recorder:
             n += 1
             path = path.with_name(f"{path.stem.split('.')[0]}.{n}.mcap")
         fh = open(path, "wb")  # noqa: SIM115 - closed by _close
-        w = Writer(fh, use_chunking=False)
+        w = Writer(fh, compression=CompressionType.ZSTD)
         w.start(profile="", library="xwing")
         channels = {}
         for kind, schema in CHANNELS.items():
@@ -129,16 +141,25 @@ class Recorder:
 
         sid = w.register_schema("Trajectory", "jsonschema", json.dumps(trajectory_schema()).encode())
         channels[f"xwing/{vid}/trajectory"] = w.register_channel(f"xwing/{vid}/trajectory", "json", sid)
+        for kind in fox.KINDS:
+            sc = fox.schema(kind)
+            sid = w.register_schema(sc.name, sc.encoding, sc.data)
+            channels[fox.topic(vid, kind)] = w.register_channel(fox.topic(vid, kind), "protobuf", sid)
         try:
             meta = dict(self.meta(vid))
         except Exception:  # noqa: BLE001 - a flight is recorded even when its metadata cannot be gathered
             meta = {}
         traj = meta.pop("trajectory", None)
         w.add_metadata("xwing", {"vehicle": vid, "started": f"{now:.3f}", **{k: str(v) for k, v in meta.items()}})
-        f = self.flights[vid] = _Flight(path, fh, w, channels, last_flush=now)
+        f = self.flights[vid] = _Flight(path, fh, w, channels, last_flush=now, converter=fox.Converter())
+        last = self._status.get(vid)
+        if last is not None:
+            f.converter.convert(vid, "status", last, now)  # the airframe, for the thrust arrows
         if traj is not None:  # loaded before arming
-            self._write(f, f"xwing/{vid}/trajectory", json.dumps(traj).encode(), now)
-        fh.flush()
+            data = json.dumps(traj).encode()
+            self._write(f, f"xwing/{vid}/trajectory", data, now)
+            self._write_foxglove(f, vid, "trajectory", data, now)
+        w.flush()
 
     def _schemas_obj(self, name: str) -> dict:
         return json.loads(self._schemas[name])
@@ -152,8 +173,14 @@ class Recorder:
         f.writer.add_message(ch, log_time=ns, data=payload, publish_time=ns, sequence=f.seq)
         f.messages += 1
         if now - f.last_flush >= FLUSH_PERIOD:
-            f.fh.flush()
+            f.writer.flush()  # closes the chunk in progress: complete on disk for any stream reader
             f.last_flush = now
+
+    def _write_foxglove(self, f: _Flight, vid: str, kind: str, payload: bytes, now: float) -> None:
+        if f.converter is None or kind not in ("state", "telemetry", "status", "trajectory"):
+            return
+        for k, msg in f.converter.convert(vid, kind, payload, now):
+            self._write(f, fox.topic(vid, k), msg.encode(), now)
 
     def _close(self, vid: str) -> None:
         f = self.flights.pop(vid)
@@ -166,8 +193,9 @@ class Recorder:
         now = time.time()
         with self._lock:
             for vid, f in list(self.flights.items()):
-                f.fh.flush()
-                f.last_flush = now
+                if now - f.last_flush >= FLUSH_PERIOD:
+                    f.writer.flush()
+                    f.last_flush = now
                 if f.stop_at is not None and now >= f.stop_at:
                     self._close(vid)
 

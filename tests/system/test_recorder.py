@@ -126,23 +126,58 @@ def test_flight_recorded_arm_to_disarm_with_schemas_and_analyzed(tmp_path):
     topics = {ch.topic: ch for ch in channels.values()}
     assert {f"xwing/x1/{k}" for k in ("state", "telemetry", "status", "events", "cmd", "trajectory")} <= set(topics)
     for ch in channels.values():
-        assert ch.message_encoding == "json" and schemas[ch.schema_id].encoding == "jsonschema"
-        json.loads(schemas[ch.schema_id].data)
+        sc = schemas[ch.schema_id]
+        if ch.topic.startswith("xwing/x1/foxglove/"):  # Foxglove's well-known schemas, from foxglove-sdk
+            assert ch.message_encoding == "protobuf" and sc.encoding == "protobuf", ch
+            assert sc.name.startswith("foxglove."), sc.name
+        else:
+            assert ch.message_encoding == "json" and sc.encoding == "jsonschema", ch
+            json.loads(sc.data)
     meta = [r for r in recs if isinstance(r, Metadata)]
     assert meta and meta[0].metadata["airframe"] == "xwing-naca0015" and meta[0].metadata["vehicle"] == "x1"
     by_topic: dict[str, list] = {}
     for m in msgs:
         by_topic.setdefault(channels[m.channel_id].topic, []).append(m)
-    flight_s = t_disarm - t_arm
-    n_state = len(by_topic["xwing/x1/state"])
-    # State at 100 Hz nominal (85-100 Hz seen under load) over the flight.
-    assert 0.7 * 100 * flight_s < n_state < 1.2 * 100 * (flight_s + 1.5), (n_state, flight_s)
+    # The recorded rates are docs/logs.md's within 5 %, over the armed flight less a second at each end: state
+    # and its Foxglove pose and transform at 100 Hz, telemetry and the thrust arrows at 50 Hz.
+    rates = {}
+    for name, want in (("state", 100), ("foxglove/pose", 100), ("foxglove/tf", 100), ("telemetry", 50),
+                       ("foxglove/thrust", 50)):
+        ts = [m.log_time / 1e9 for m in by_topic[f"xwing/x1/{name}"]]
+        inner = [t for t in ts if t_arm + 1.0 <= t <= t_disarm - 1.0]
+        rates[name] = (len(inner) - 1) / (inner[-1] - inner[0])
+        assert abs(rates[name] - want) <= 0.05 * want, (name, rates)
+    print("recorded rates [Hz]:", {k: round(v, 1) for k, v in rates.items()})
+    assert len(by_topic["xwing/x1/foxglove/reference"]) == 1  # the circle, once, as a line
     verbs = [json.loads(m.data)["request"]["verb"] for m in by_topic["xwing/x1/cmd"]]
     assert verbs == ["arm", "takeoff", "load", "start", "land"], verbs
     states = [json.loads(m.data) for m in by_topic["xwing/x1/status"]]
     assert states[-1]["armed"] is False and any(st["armed"] for st in states)
     # The summary of a cleanly closed file: the footer magic is there.
     assert data.endswith(b"\x89MCAP0\r\n")
+    _foxglove_readable(data, by_topic)
+
+
+def _foxglove_readable(data: bytes, by_topic: dict) -> None:
+    """The official reader's default calls: chunked (zstd) and indexed, the foxglove.* schemas listed, and the
+    poses decoded (mcap-protobuf-support, as a Foxglove user's script would) equal the JSON states."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    reader = make_reader(io.BytesIO(data), decoder_factories=[DecoderFactory()])
+    summary = reader.get_summary()
+    names = {sc.name for sc in summary.schemas.values()}
+    assert {"foxglove.PoseInFrame", "foxglove.FrameTransform", "foxglove.SceneUpdate"} <= names, names
+    assert summary.chunk_indexes and {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
+    states = {m.log_time: json.loads(m.data) for m in by_topic["xwing/x1/state"]}
+    poses = list(reader.iter_decoded_messages(topics=["xwing/x1/foxglove/pose"]))
+    assert len(poses) == len(states)
+    for _schema, _channel, msg, pose in poses[:: max(1, len(poses) // 50)]:
+        st = states[msg.log_time]
+        p, q = pose.pose.position, pose.pose.orientation
+        assert pose.frame_id == "world"
+        assert math.dist((p.x, p.y, p.z), st["position"]) < 1e-9
+        assert math.dist((q.w, q.x, q.y, q.z), st["q_wxyz"]) < 1e-9
 
 
 def test_kill_9_of_the_gcs_loses_at_most_the_last_second(tmp_path):
