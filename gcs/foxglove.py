@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import foxglove
+from fastapi import WebSocket  # at module level: FastAPI resolves the route's annotation here
 from foxglove import messages as fm
 
 WORLD = "world"
@@ -61,14 +62,14 @@ def _stamp(t: float) -> fm.Timestamp:
     return fm.Timestamp(sec=int(sec), nsec=min(int((t - sec) * 1e9), 999_999_999))
 
 
-def _quat_x_to(axis) -> fm.Quaternion:
-    """The rotation taking +x onto the unit vector ``axis`` (a Foxglove arrow points along its +x)."""
+def quat_x_to(axis) -> tuple[float, float, float, float]:
+    """The rotation (x, y, z, w) taking +x onto the unit vector ``axis`` (a Foxglove arrow points along +x)."""
     ax, ay, az = axis
-    w = 1.0 + ax  # half-way quaternion: (1 + x.a, x cross a) normalised
+    w = 1.0 + ax  # the half-way quaternion (1 + x.a, x cross a), normalised
     if w < 1e-9:
-        return fm.Quaternion(x=0.0, y=0.0, z=1.0, w=0.0)  # opposite to +x: half a turn about z
+        return (0.0, 0.0, 1.0, 0.0)  # opposite to +x: half a turn about z
     n = math.sqrt(w * w + az * az + ay * ay)
-    return fm.Quaternion(x=0.0, y=-az / n, z=ay / n, w=w / n)
+    return (0.0, -az / n, ay / n, w / n)
 
 
 def _finite(values) -> bool:
@@ -118,8 +119,10 @@ class Converter:
         arrows = []
         for (pos, axis), f, sat in zip(motors, thrust, saturated, strict=False):
             length = ARROW_BASE + ARROW_SPAN * max(0.0, f) / max(max_thrust, 1e-9)
+            qx, qy, qz, qw = quat_x_to(axis)
             arrows.append(fm.ArrowPrimitive(
-                pose=fm.Pose(position=fm.Vector3(x=pos[0], y=pos[1], z=pos[2]), orientation=_quat_x_to(axis)),
+                pose=fm.Pose(position=fm.Vector3(x=pos[0], y=pos[1], z=pos[2]),
+                             orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw)),
                 shaft_length=0.75 * length, shaft_diameter=0.012, head_length=0.25 * length, head_diameter=0.03,
                 color=RED if sat else GREEN))
         entity = fm.SceneEntity(timestamp=stamp, frame_id=vid, id=f"{vid}-thrust", frame_locked=True,
@@ -238,11 +241,53 @@ class LiveServer:
         self.server.stop()
 
 
+FOXGLOVE_SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+"""What Foxglove clients offer; passed through (foxglove-sdk's server speaks the first and refuses the older name)."""
+
+
+def mount_live(app, port: int, tokens, path: str = "/foxglove") -> None:
+    """The live server's WebSocket at ``path`` on the gcs's port, behind a token.
+
+    Foxglove's app cannot send a header, so its connection URL carries the token: ``ws://HOST:PORT/foxglove?token=
+    VIEWER`` (a viewer token reads, it commands nothing; an operator token in a URL is refused, as every API
+    route refuses tokens in URLs). Scripts may send ``Authorization: Bearer TOKEN`` (viewer or operator) instead.
+    Without a good token the upgrade is answered 403 (close 1008) before anything reaches the server; with one,
+    frames are relayed both ways with Foxglove's subprotocol."""
+    import websockets
+    from websockets.exceptions import WebSocketException
+
+    from gcs.auth import VIEWER
+    from gcs.server import header_token
+    from gcs.viser_proxy import relay
+
+    async def socket(ws: WebSocket) -> None:
+        header = header_token(ws.headers.get("authorization"), ws.headers.get("x-xwing-token"))
+        query = ws.query_params.get("token")
+        ok = tokens.role(header) is not None if header else tokens.role(query) == VIEWER
+        if not ok:
+            await ws.close(code=1008, reason="a token is needed")
+            return
+        offered = [p for p in (ws.scope.get("subprotocols") or ()) if p in FOXGLOVE_SUBPROTOCOLS]
+        try:
+            upstream = await websockets.connect(f"ws://127.0.0.1:{port}/", subprotocols=offered or None, proxy=None,
+                                                compression=None, max_size=16 * 1024 * 1024, open_timeout=10.0)
+        except (OSError, TimeoutError, WebSocketException):
+            await ws.close(code=1011)
+            return
+        try:
+            await ws.accept(subprotocol=upstream.subprotocol)
+            await relay(ws, upstream)
+        finally:
+            await upstream.close()
+
+    app.add_api_websocket_route(path, socket)
+
+
 # ---- converting an older log --------------------------------------------------------------------------------
 def export(src: Path, dst: Path, progress: Callable[[int], None] | None = None) -> dict[str, int]:
     """Copy the log ``src`` into ``dst`` (chunked, zstd, indexed) with the Foxglove channels added from its
-    state, telemetry, status and trajectory messages. Returns messages written per topic kind. Raises ValueError
-    for a file that is not MCAP."""
+    state, telemetry, status and trajectory messages (``progress(n)`` every 5000 messages read). Returns messages
+    written per topic kind. Raises ValueError for a file that is not MCAP."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
@@ -261,6 +306,7 @@ def export(src: Path, dst: Path, progress: Callable[[int], None] | None = None) 
             channels: dict[int, tuple[int, str, str]] = {}
             added: dict[str, int] = {}
             fox_schemas: dict[str, int] = {}
+            read = 0
 
             def fox_channel(vid: str, kind: str) -> int:
                 name = topic(vid, kind)
@@ -292,8 +338,9 @@ def export(src: Path, dst: Path, progress: Callable[[int], None] | None = None) 
                                 w.add_message(fox_channel(vid, k), log_time=r.log_time, data=msg.encode(),
                                               publish_time=r.log_time)
                                 counts[k] = counts.get(k, 0) + 1
-                        if progress is not None and sum(counts.values()) % 5000 == 0:
-                            progress(sum(counts.values()))
+                        read += 1
+                        if progress is not None and read % 5000 == 0:
+                            progress(read)
                     elif isinstance(r, Metadata):
                         w.add_metadata(r.name, r.metadata)
             except (McapError, EOFError, AssertionError, KeyError):

@@ -69,6 +69,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     p.add_argument("--hall-origin", metavar="LAT,LON,ALT",
                    help="the hall's origin for MAVLink's global positions [deg, deg, m AMSL] (default "
                         "47.397742,8.545594,488)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="a live Foxglove WebSocket server: open ws://127.0.0.1:PORT/foxglove?token=VIEWER_TOKEN in "
+                        "Foxglove (pose, transforms, thrust, trajectory, state, telemetry; docs/logs.md)")
     p.add_argument("--insecure-bus", action="store_true",
                    help="no bus key: vehicles obey anyone on the Zenoh network (bench use only)")
     p.set_defaults(func=run)
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
                 "controller": args.controller, "zenoh_mode": args.zenoh_mode or "peer", "scene": not args.no_3d,
                 "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
                 "origins": args.origin or [], "allowed_hosts": args.allowed_host or [],
-                "insecure_bus": args.insecure_bus}
+                "insecure_bus": args.insecure_bus, "foxglove": args.foxglove}
     if args.bus_key_file:
         kw["bus_key_file"] = args.bus_key_file
     if args.mavlink:

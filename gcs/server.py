@@ -83,6 +83,8 @@ class Gcs:
     log_dirs: list[Path] = field(default_factory=list)
     recorder: Any = None
     """gcs.recorder.Recorder, or None."""
+    foxglove: Any = None
+    """gcs.foxglove.LiveServer, or None (``--foxglove``)."""
     started: float = field(default_factory=time.time)
     replays: replay.ReplaySessions = field(default_factory=replay.ReplaySessions)
     """The consoles' replay sessions (one per ``/api/replay`` WebSocket)."""

@@ -142,6 +142,38 @@ def cmd_logs(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_logs_export(args: argparse.Namespace) -> int:
+    """``xwing logs export LOG --foxglove``: a copy of the log with Foxglove's schemas added (gcs/foxglove.py)."""
+    import sys
+    from pathlib import Path
+
+    from gcs.foxglove import export
+
+    if not args.foxglove:
+        raise UsageError("export: give --foxglove (the format to add; the only one so far)")
+    src = Path(args.log)
+    if not src.is_file():
+        raise UsageError(f"LOG: '{args.log}' is not a file")
+    dst = Path(args.output) if args.output else src.with_name(src.name.removesuffix(".mcap") + ".foxglove.mcap")
+    if dst.resolve() == src.resolve():
+        raise UsageError("-o: the output must not be the log itself (the original is kept)")
+    try:
+        counts = export(src, dst, progress=lambda n: print(f"\rread {n} messages", end="", file=sys.stderr, flush=True))
+    except ValueError as err:
+        dst.unlink(missing_ok=True)
+        raise UsageError(str(err)) from None
+    except OSError as err:
+        dst.unlink(missing_ok=True)
+        raise UsageError(f"cannot write '{dst}': {err.strerror}") from None
+    print("", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"output": str(dst), "messages": counts}, indent=2))
+    else:
+        print(table(["topic", "messages"], [[k, str(v)] for k, v in sorted(counts.items())]))
+        print(f"wrote {dst}")
+    return EXIT_OK
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from gcs.analyze import LogError, analyze, read_log, report_html
 
@@ -217,11 +249,22 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         pl.set_defaults(func=cmd_plan)
         return pl
     if command == "logs":
-        lg = argparse.ArgumentParser(prog="xwing logs",
-                                     description="Flights recorded by the gcs, arm to disarm, in HOME/logs.")
+        lg = argparse.ArgumentParser(
+            prog="xwing logs", formatter_class=raw,
+            description="Flights recorded by the gcs, arm to disarm, in HOME/logs; `export` converts one.",
+            epilog="examples:\n  xwing logs\n"
+                   "  xwing logs export ~/.xwing/logs/x1-20261215-101500.mcap --foxglove  (writes ...foxglove.mcap)")
         lg.add_argument("--home", help="gcs home (default $XWING_HOME or ~/.xwing)")
         lg.add_argument("--json", action="store_true")
         lg.set_defaults(func=cmd_logs)
+        sub = lg.add_subparsers(dest="action", metavar="{export}")
+        ex = sub.add_parser("export", help="a copy of a log with Foxglove's schemas added (pose, transforms, thrust, "
+                                           "trajectory), chunked and indexed")
+        ex.add_argument("log", help="an MCAP flight log (older ones too)")
+        ex.add_argument("--foxglove", action="store_true", help="add Foxglove's well-known schemas (docs/logs.md)")
+        ex.add_argument("-o", "--output", help="where to write (default LOG with .foxglove.mcap)")
+        ex.add_argument("--json", action="store_true", help="print the counts as JSON")
+        ex.set_defaults(func=cmd_logs_export)
         return lg
     if command == "analyze":
         an = argparse.ArgumentParser(

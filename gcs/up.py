@@ -78,6 +78,7 @@ class GcsSettings(BaseModel):
                                                             "HOME/gcs-mavlink.key, created 0600)")
     hall_origin: tuple[float, float, float] = Field(DEFAULT_ORIGIN, description="lat, lon [deg], alt [m AMSL] of "
                                                                                 "the hall's origin")
+    foxglove: bool = Field(False, description="a live Foxglove WebSocket server at /foxglove (gcs/foxglove.py)")
 
     @field_validator("mavlink")
     @classmethod
@@ -138,6 +139,7 @@ class GroundStation:
         self.mavlink: list[MavlinkEndpoint] = []
         self.app = None
         self.recorder: Recorder | None = None
+        self.foxglove = None
         self.planner: PlanWorkers | None = None
         self._closing = threading.Event()
         self._known: set[str] = set()
@@ -191,6 +193,12 @@ class GroundStation:
                 self.mavlink.append(MavlinkEndpoint(gcs, url, key, s.hall_origin).start())
                 print(f"xwing gcs: MAVLink endpoint {url} (commands only from links signed with {key_path})",
                       flush=True)
+        if s.foxglove:
+            from gcs.foxglove import LiveServer, mount_live
+
+            self.foxglove = gcs.foxglove = LiveServer()
+            mount_live(self.app, self.foxglove.port, self.tokens)
+            self.fleet.add_listener(self.foxglove.on_message)
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
 
@@ -257,6 +265,8 @@ class GroundStation:
         server = uvicorn.Server(config)
         print(f"xwing gcs: console at {self.console_url()}", flush=True)
         print(f"xwing gcs: viewer link  http://127.0.0.1:{self.settings.port}/?token={self.tokens.viewer}")
+        if self.foxglove is not None:
+            print(f"xwing gcs: Foxglove live at ws://127.0.0.1:{self.settings.port}/foxglove?token={self.tokens.viewer}")
         print(f"xwing gcs: API docs at http://127.0.0.1:{self.settings.port}/docs; "
               f"process logs in {self.run_dir}", flush=True)
         if open_browser:
@@ -269,8 +279,11 @@ class GroundStation:
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         try:
             server.run()
+        except KeyboardInterrupt:
+            pass  # Ctrl-C: uvicorn shut down and re-raised it; a stop, not a crash (no traceback)
         finally:
             self.close()
+        print("xwing gcs: stopped", flush=True)
         return 0
 
     def close(self) -> None:
@@ -289,6 +302,9 @@ class GroundStation:
             self.scene = None
         if self.recorder is not None:
             self.recorder.close()
+        if self.foxglove is not None:
+            self.foxglove.close()
+            self.foxglove = None
         if self.planner is not None:
             self.planner.close()
             self.planner = None

@@ -161,7 +161,7 @@ def mount_viser(
             return
         try:
             await websocket.accept(subprotocol=upstream.subprotocol)
-            await _pump(websocket, upstream)
+            await relay(websocket, upstream)
         finally:
             await upstream.close()
 
@@ -218,7 +218,7 @@ async def _http_get(port: int, target: str, accept_encoding: str) -> tuple[int, 
             await writer.wait_closed()
 
 
-async def _pump(client: WebSocket, upstream: ClientConnection) -> None:
+async def relay(client: WebSocket, upstream: ClientConnection) -> None:
     """Copy messages both ways until one side closes, then close the other with the same code."""
 
     async def client_to_upstream() -> tuple[str, int | None, str]:

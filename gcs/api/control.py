@@ -3,6 +3,8 @@ upload and the gcs heartbeat. Every route needs the operator token and control o
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter
 
 from flight import schemas as S
@@ -96,6 +98,8 @@ def upload(vid: str, ctl: Commander, req: UploadRequest) -> dict:
     gcs.trajectories[vid] = resp
     if gcs.recorder is not None:
         gcs.recorder.on_trajectory(vid, resp["trajectory"])
+    if gcs.foxglove is not None:
+        gcs.foxglove.on_trajectory(vid, resp["trajectory"], time.time())
     if gcs.scene is not None:
         gcs.scene.set_path(vid, resp["preview"]["position"])
     return {**reply, "name": resp["name"], "duration": resp["duration"], "report": report, "preview": resp["preview"]}
