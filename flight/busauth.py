@@ -71,7 +71,11 @@ def load_key(path: str | Path) -> bytes:
     mode = path.stat().st_mode & 0o777
     if mode & 0o077:
         raise BusKeyError(f"{path}: permissions {oct(mode)} let others read the bus key; chmod 600 it")
-    return _parse_key(path.read_text(), path)
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise BusKeyError(f"{path}: not a key file (a key is {KEY_BYTES * 2} hex digits on one line)") from None
+    return _parse_key(text, path)
 
 
 def ensure_key(path: str | Path) -> bytes:

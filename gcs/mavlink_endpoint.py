@@ -384,13 +384,20 @@ class MavlinkEndpoint:
                    | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL)
+        # Every xwing vehicle flies in a geofence its supervisor enforces: present and enabled, unhealthy while
+        # the vehicle is outside it or a breach is latched (a tool that tracks the bit, as MAVProxy's fence
+        # module does, otherwise announces "fence breach" at the first SYS_STATUS without it).
+        sensors |= M.MAV_SYS_STATUS_GEOFENCE
         health = sensors
         failing = " ".join(status.get("arming_failures", [])).lower()
         for words, bit in ((("fc", "imu"), M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL),
                            (("mocap", "estimate"), M.MAV_SYS_STATUS_SENSOR_VISION_POSITION),
-                           (("battery",), M.MAV_SYS_STATUS_SENSOR_BATTERY)):
+                           (("battery",), M.MAV_SYS_STATUS_SENSOR_BATTERY),
+                           (("geofence",), M.MAV_SYS_STATUS_GEOFENCE)):
             if any(w in failing for w in words):
                 health &= ~bit
+        if "geofence" in status.get("latched", []):
+            health &= ~M.MAV_SYS_STATUS_GEOFENCE
         mv = int(tel.get("battery_voltage", 0.0) * 1000) if tel else 0
         ca = int(tel.get("battery_current", 0.0) * 100) if tel else -1
         return M.MAVLink_sys_status_message(sensors, sensors, health, 0, min(65535, mv), max(-1, min(32767, ca)),
