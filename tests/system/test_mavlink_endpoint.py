@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 from flight.busauth import load_key  # noqa: E402
 from gcs.client import Client  # noqa: E402
 from gcs.mavlink_endpoint import DEFAULT_ORIGIN, EARTH_RADIUS  # noqa: E402
+from sim.sensors import SensorParams  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 
@@ -115,7 +116,10 @@ def test_telemetry_comes_at_its_rates_and_agrees_with_the_rest_state(rig):
     d_yaw = (math.degrees(att.yaw) - (90.0 - math.degrees(yaw_enu)) + 180.0) % 360.0 - 180.0
     assert abs(d_yaw) <= 0.5, (att.yaw, yaw_enu)
     bat = got["BATTERY_STATUS"][-1][1]
-    assert abs(bat.voltages[0] * 1e-3 - tel["battery_voltage"]) <= 0.05, (bat.voltages[0], tel["battery_voltage"])
+    # Two single readings, each with the ESC's voltage noise (sigma 0.02 V, sim/sensors.py): 5 sigma of their
+    # difference is 0.14 V (0.05 V failed at 0.0500 once).
+    noise = SensorParams().esc_voltage_noise
+    assert abs(bat.voltages[0] * 1e-3 - tel["battery_voltage"]) <= 5 * noise * math.sqrt(2), (bat.voltages[0], tel)
 
 
 def test_an_unsigned_link_is_read_only(rig):
