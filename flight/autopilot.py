@@ -110,6 +110,8 @@ class Autopilot:
         self.voltage = 0.0
         self.current = 0.0
         self.fc_armed = False
+        self.fc_failsafe = False
+        """The FC's heartbeat says it flies its own failsafe."""
         self.last_accel = (0.0, 0.0, GRAVITY)
         self._peak_force_sq = 0.0
         """The largest squared specific force since the supervisor's last pass [m^2/s^4]."""
@@ -163,12 +165,21 @@ class Autopilot:
         if self.voltage <= 0.0:
             self.voltage = voltage
 
-    def fc_heartbeat(self, t: float, armed: bool) -> None:
+    def fc_heartbeat(self, t: float, armed: bool, failsafe: bool = False) -> None:
         """The FC's heartbeat and its own armed flag: armed while the autopilot is disarmed (a MAVLink tool on the
         FC's link, a stale FC state) is disarmed at once and reported; arming waits until both agree. The FC
-        disarmed by itself (restarted, its own failsafe) while flying: disarmed here too."""
+        disarmed by itself (restarted, its own failsafe) while flying: disarmed here too.
+
+        ``failsafe``: the FC flies its own failsafe (its motor commands stopped for its timeout: this process
+        was restarted or stalled; docs/fc-contract.md). Armed in it is never disarmed from here, whatever this
+        process's mode: the FC is descending and a disarm would drop the vehicle; it disarms on the ground."""
         self.fc_hb_t = t
-        behind_back = armed and not self.armed
+        if failsafe != self.fc_failsafe:
+            self.sup.events.append((t, "failsafe", "the FC flies its own failsafe (no motor commands for its "
+                                                   "timeout): level, descending, it disarms on the ground"
+                                    if failsafe else "the FC's own failsafe ended"))
+            self.fc_failsafe = failsafe
+        behind_back = armed and not self.armed and not failsafe
         if behind_back and not self.fc_armed:
             self.sup.events.append((t, "error", "the FC reports armed while the flight process is "
                                                 f"{self.sup.mode.value}: disarming the FC"))

@@ -75,6 +75,8 @@ class HeartbeatMsg(NamedTuple):
     armed: bool
     system_id: int
     component_id: int
+    failsafe: bool = False
+    """system_status CRITICAL or EMERGENCY: the FC flies its own failsafe (PX4's convention)."""
 
 
 class AckMsg(NamedTuple):
@@ -159,11 +161,13 @@ class MavCodec:
     def _pack(self, name: str, values) -> bytes:
         return self._enc.pack(name, values, time.time())
 
-    def heartbeat(self, armed: bool, onboard: bool = True) -> bytes:
+    def heartbeat(self, armed: bool, onboard: bool = True, failsafe: bool = False) -> bytes:
+        """``failsafe``: the FC flies its own failsafe (system_status CRITICAL, as PX4 reports one)."""
         base = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         kind = mavlink.MAV_TYPE_ONBOARD_CONTROLLER if onboard else mavlink.MAV_TYPE_QUADROTOR
+        state = mavlink.MAV_STATE_CRITICAL if failsafe else mavlink.MAV_STATE_ACTIVE
         # custom_mode, type, autopilot, base_mode, system_status, mavlink_version
-        return self._pack("HEARTBEAT", (0, kind, mavlink.MAV_AUTOPILOT_GENERIC, base, mavlink.MAV_STATE_ACTIVE, 3))
+        return self._pack("HEARTBEAT", (0, kind, mavlink.MAV_AUTOPILOT_GENERIC, base, state, 3))
 
     def imu(self, t: float, accel_flu, gyro_flu) -> bytes:
         a = flu_to_frd(accel_flu)
@@ -247,7 +251,8 @@ class MavCodec:
             rem = v[17] / 100.0 if v[17] >= 0 else math.nan
             return BatteryMsg(v[3] / 1000.0, v[13] / 100.0, rem)
         if name == "HEARTBEAT":
-            return HeartbeatMsg(bool(v[3] & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), fr.sysid, fr.compid)
+            return HeartbeatMsg(bool(v[3] & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), fr.sysid, fr.compid,
+                                v[4] in (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY))
         if name == "COMMAND_ACK":
             return AckMsg(v[0], v[1] == mavlink.MAV_RESULT_ACCEPTED, v[1])
         if name == "SET_ACTUATOR_CONTROL_TARGET":
@@ -361,8 +366,9 @@ class UdpLink:
         self._targets: tuple = (peer,) if peer is not None else ()
         self._expiry = math.inf
 
-    def hear(self, addr: tuple[str, int], now: float) -> None:
-        """``addr`` sent a valid packet at ``now`` (monotonic s): it gets the streams for PEER_TTL more.
+    def hear(self, addr: tuple[str, int], now: float) -> bool:
+        """``addr`` sent a valid packet at ``now`` (monotonic s): it gets the streams for PEER_TTL more. True
+        when ``addr`` is a new peer.
 
         Several peers at once: a restarted flight process gets the FC back at once, and a second tool on the
         link (a MAVLink console that armed the FC behind the flight process's back) does not take the stream
@@ -374,6 +380,7 @@ class UdpLink:
             while len(self._heard) > MAX_PEERS:
                 del self._heard[min(self._heard, key=self._heard.get)]
             self._retarget(now)
+        return fresh
 
     def _retarget(self, now: float) -> None:
         self._heard = {a: t for a, t in self._heard.items() if now - t <= PEER_TTL}

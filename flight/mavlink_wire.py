@@ -119,12 +119,18 @@ class Encoder:
         sg = self.signing
         body = bytes((STX, len(payload), SIGNED if sg else 0, 0, self.seq, self.sysid, self.compid)) + d.id3 + payload
         self.seq = (self.seq + 1) & 0xFF
-        frame = body + crc16(body[1:], d.crc_extra).to_bytes(2, "little")
-        if sg is None:
-            return frame
-        sg.timestamp = max(sg.timestamp + 1, int((wall_time - EPOCH_2015) * 100000))
-        tail = bytes((sg.link_id,)) + sg.timestamp.to_bytes(6, "little")
-        return frame + tail + hashlib.sha256(sg.key + frame + tail).digest()[:6]
+        return seal(body, d.crc_extra, sg, wall_time)
+
+
+def seal(body: bytes, crc_extra: int, signing: Signing | None, wall_time: float) -> bytes:
+    """A frame from its ``body`` (STX up to the payload's end, the signed flag already set when signing): the CRC,
+    then with ``signing`` the link id, the next timestamp and the signature."""
+    frame = body + crc16(body[1:], crc_extra).to_bytes(2, "little")
+    if signing is None:
+        return frame
+    signing.timestamp = max(signing.timestamp + 1, int((wall_time - EPOCH_2015) * 100000))
+    tail = bytes((signing.link_id,)) + signing.timestamp.to_bytes(6, "little")
+    return frame + tail + hashlib.sha256(signing.key + frame + tail).digest()[:6]
 
 
 class Decoder:

@@ -32,6 +32,7 @@ from flight.mavlink_bridge import (
     MavCodec,
     open_link,
 )
+from flight.mavlink_wire import DEFS, mavlink
 from flight.onboard_log import OnboardLog
 from flight.supervisor import Mode
 from flight.traj.trajectory import Trajectory, TrajectoryFormatError
@@ -350,6 +351,8 @@ class FlightProcess:
         sock = self.link.sock
         ap = self.ap
         self.link.send(self.codec.heartbeat(False))
+        # The FC's heartbeat at once (its armed state, its failsafe), not within its 1 s period.
+        self.link.send(self.codec.command(mavlink.MAV_CMD_REQUEST_MESSAGE, DEFS["HEARTBEAT"].id))
         end = None if duration is None else self.now() + duration
         last_energy_t = self.now()
         while self.running and (end is None or self.now() < end):
@@ -374,7 +377,7 @@ class FlightProcess:
                     last_energy_t = now
                 elif isinstance(msg, HeartbeatMsg):
                     with self.lock:
-                        ap.fc_heartbeat(self.now(), msg.armed)
+                        ap.fc_heartbeat(self.now(), msg.armed, msg.failsafe)
                         self._effects()
                 elif isinstance(msg, BatteryMsg):
                     ap.battery(msg.voltage)

@@ -1,13 +1,17 @@
 """The flight-controller emulator: the simulator's side of the MAVLink contract (docs/fc-contract.md).
 
-It arms and disarms on COMMAND_LONG, answers every COMMAND_LONG with a COMMAND_ACK (MAV_RESULT_UNSUPPORTED
-for what it does not do), honours REQUEST_MESSAGE and SET_MESSAGE_INTERVAL for its streams, takes
-SET_ACTUATOR_CONTROL_TARGET motor commands, stops the motors when none arrived for ``command_timeout``
-(100 ms), and produces the FC's streams from the plant: HIGHRES_IMU at 500 Hz (the mean of the plant's 1 kHz
-samples since the last one), ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at 1 Hz on the
-wall clock (and at once when the armed state changes). Time is an argument (plant time for the streams and the
-command timeout, the wall clock for the heartbeat, which the flight process checks against the wall clock); the
-caller owns the socket.
+It arms and disarms on COMMAND_LONG, answers every COMMAND_LONG with a COMMAND_ACK (MAV_RESULT_UNSUPPORTED for what
+it does not do), honours REQUEST_MESSAGE and SET_MESSAGE_INTERVAL for its streams, takes SET_ACTUATOR_CONTROL_TARGET
+motor commands and, when none arrived for ``command_timeout`` (100 ms) while armed, flies its own failsafe
+(sim/fc_failsafe.py: level, heading held, descend, disarm on the ground; HEARTBEAT system_status CRITICAL
+meanwhile). The flight process's commands take over again if they come back from the same link within
+``resume_window`` (1 s: a stalled loop); after that, or from another link (a restarted flight process), they are
+ignored until the FC has landed and disarmed or is told to disarm. Without a failsafe factory the motors stop at the
+timeout (the contract's minimum). It produces the FC's streams from the plant: HIGHRES_IMU at 500 Hz (the mean of
+the plant's 1 kHz samples since the last one), ESC_TELEMETRY_1_TO_4 at 500 Hz, BATTERY_STATUS at 10 Hz, HEARTBEAT at
+1 Hz on the wall clock (and at once when the armed state or the failsafe changes). Time is an argument (plant time
+for the streams and the command timeout, the wall clock for the heartbeat, which the flight process checks against
+the wall clock); the caller owns the socket.
 """
 
 from __future__ import annotations
@@ -18,7 +22,10 @@ from flight.mavlink_bridge import ArmCmdMsg, CommandMsg, MavCodec, MotorCmdMsg
 from flight.mavlink_wire import DEFS, mavlink
 
 COMMAND_TIMEOUT = 0.1
-"""Motors stop when no motor command arrived for this long [s] (the contract's 100 ms)."""
+"""The FC's failsafe takes over when no motor command arrived for this long [s] (the contract's 100 ms)."""
+RESUME_WINDOW = 1.0
+"""Commands from the same link within this long after the timeout end the failsafe [s] (PX4's COM_OF_LOSS_T
+default: the time an offboard link may be lost before its loss action is final)."""
 STREAMS = {DEFS["HIGHRES_IMU"].id: "imu", DEFS["ESC_TELEMETRY_1_TO_4"].id: "esc",
            DEFS["BATTERY_STATUS"].id: "bat", DEFS["HEARTBEAT"].id: "hb"}
 """The FC's messages by MAVLink id: what REQUEST_MESSAGE and SET_MESSAGE_INTERVAL may name."""
@@ -31,12 +38,28 @@ MAX_PERIOD = 60.0
 
 class FcEmulator:
     def __init__(self, codec: MavCodec, imu_rate: float = 500.0, esc_rate: float = 500.0,
-                 command_timeout: float = COMMAND_TIMEOUT):
+                 command_timeout: float = COMMAND_TIMEOUT, failsafe=None, resume_window: float = RESUME_WINDOW):
+        """``failsafe(q_wxyz, last_commands, voltage)``: a new :class:`sim.fc_failsafe.FcDescend` (None: the
+        motors stop at the timeout)."""
         self.codec = codec
         self.armed = False
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.last_command_t = -math.inf
         self.command_timeout = command_timeout
+        self.failsafe_factory = failsafe
+        self.resume_window = resume_window
+        self.descend = None
+        """The failsafe flying now (an FcDescend), or None."""
+        self._descend_t = 0.0
+        self._command_peer = None
+        """Where the newest motor command came from; the failsafe resumes only that link's."""
+        self._lost_peer = None
+        self.failsafe_engaged = 0
+        self.failsafe_resumed = 0
+        self.failsafe_ended: list[str] = []
+        """How each failsafe that disarmed ended: 'landed' or 'upset'."""
+        self.ignored_commands = 0
+        """Motor commands ignored while the failsafe flies (another link, or after the resume window)."""
         self.period: dict[str, float | None] = {**DEFAULT_PERIOD, "imu": 1.0 / imu_rate, "esc": 1.0 / esc_rate}
         """Each stream's period [s] (None: off, by SET_MESSAGE_INTERVAL -1)."""
         self._defaults = dict(self.period)
@@ -53,22 +76,34 @@ class FcEmulator:
         """Fault: drop everything in both directions."""
         self._timed_out = False
 
-    def receive(self, data: bytes, now: float) -> list[bytes]:
-        """Handle bytes from the flight process; returns replies (acks) to send."""
+    def receive(self, data: bytes, now: float, peer=None) -> list[bytes]:
+        """Handle bytes from the flight process (``peer``: the address they came from); returns replies (acks)."""
         if self.link_lost:
             return []
         out = []
         for msg in self.codec.feed(data):
             if isinstance(msg, MotorCmdMsg):
-                if all(math.isfinite(c) for c in msg.controls):
-                    self.commands = tuple(min(1.0, max(0.0, c)) for c in msg.controls)
-                    self.last_command_t = now
+                if not all(math.isfinite(c) for c in msg.controls):
+                    continue
+                if self.descend is not None:
+                    if peer != self._lost_peer or now - self._descend_t > self.resume_window:
+                        self.ignored_commands += 1
+                        continue
+                    self._end_failsafe(None)  # the same link back in time: a stall, not a loss
+                    self.failsafe_resumed += 1
+                self.commands = tuple(min(1.0, max(0.0, c)) for c in msg.controls)
+                self.last_command_t = now
+                self._command_peer = peer
             elif isinstance(msg, ArmCmdMsg):
+                if msg.arm and self.descend is not None:
+                    out.append(self.codec.ack(400, False))  # not while its own failsafe flies
+                    continue
                 if msg.arm != self.armed:
                     self._next_heartbeat = -math.inf  # tell the peer the new state now, not within a second
                 self.armed = msg.arm
                 if not msg.arm:
                     self.commands = (0.0, 0.0, 0.0, 0.0)
+                    self._end_failsafe(None)
                 out.append(self.codec.ack(400, True))
             elif isinstance(msg, CommandMsg):
                 out.append(self.codec.ack(msg.command, False, self._command(msg)))
@@ -104,14 +139,47 @@ class FcEmulator:
         if self.link_lost or wall < self._next_heartbeat:
             return None
         self._next_heartbeat = wall + (self.period["hb"] or 1.0)
-        return self.codec.heartbeat(self.armed, onboard=False)
+        return self.codec.heartbeat(self.armed, onboard=False, failsafe=self.descend is not None)
 
-    def motor_output(self, now: float) -> tuple[tuple[float, float, float, float], bool]:
-        """(commands, spinning) for the plant at ``now``: zero and stopped when disarmed or timed out."""
+    def heartbeat_now(self) -> None:
+        """The next :meth:`heartbeat` call sends one, whatever the period."""
+        self._next_heartbeat = -math.inf
+
+    def _end_failsafe(self, how: str | None) -> None:
+        if self.descend is None:
+            return
+        self.descend = None
+        self._next_heartbeat = -math.inf  # the new state at once
+        if how is not None:
+            self.failsafe_ended.append(how)
+            self.armed = False
+            self.commands = (0.0, 0.0, 0.0, 0.0)
+
+    def motor_output(self, now: float, plant=None) -> tuple[tuple[float, float, float, float], bool]:
+        """(commands, spinning) for the plant at ``now``: the flight process's while fresh; after the timeout
+        the failsafe's (with a factory and the ``plant`` to read), else zero and stopped; zero when disarmed."""
+        if self.descend is not None:
+            if not self.armed:
+                self._end_failsafe(None)
+            else:
+                u = self.descend.step(max(0.0, now - self._descend_last), plant.q, plant.w, plant.v[2],
+                                      plant.battery.voltage)
+                self._descend_last = now
+                if self.descend.done:
+                    self._end_failsafe(self.descend.done)
+                    return (0.0, 0.0, 0.0, 0.0), False
+                return u, True
         fresh = (now - self.last_command_t) <= self.command_timeout
         if self.armed and not fresh and not self._timed_out and self.last_command_t > -math.inf:
             self.timeouts += 1
             self._timed_out = True
+            if self.failsafe_factory is not None and plant is not None:
+                self.descend = self.failsafe_factory(tuple(plant.q), self.commands, plant.battery.voltage)
+                self._descend_t = self._descend_last = now
+                self._lost_peer = self._command_peer
+                self.failsafe_engaged += 1
+                self._next_heartbeat = -math.inf
+                return self.motor_output(now, plant)
         if fresh:
             self._timed_out = False
         if self.armed and fresh:

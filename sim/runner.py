@@ -18,6 +18,7 @@ from flight.bus import Bus
 from flight.mavlink_bridge import FC_COMPONENT_ID, FC_SYSTEM_ID, MavCodec, UdpLink
 from flight.rotation import quat_from_euler, quat_yaw
 from sim.fc_emulator import FcEmulator
+from sim.fc_failsafe import FcDescend
 from sim.plant import Plant, PlantConfig
 from sim.sensors import SensorParams
 from sim.wind import Gust, Wind, WindParams
@@ -54,7 +55,8 @@ class SimProcess:
         p = self.plant
         p.set_state(position=(start[0], start[1], p.rest_height))
         self.link = UdpLink(fc_bind)
-        self.fc = FcEmulator(MavCodec(FC_SYSTEM_ID, FC_COMPONENT_ID, signing_key))
+        self.fc = FcEmulator(MavCodec(FC_SYSTEM_ID, FC_COMPONENT_ID, signing_key),
+                             failsafe=lambda q, last, volts: FcDescend(airframe, q, last, volts))
         self.bus = bus
         self.lock = threading.Lock()
         self.running = True
@@ -150,13 +152,14 @@ class SimProcess:
         fc, link = self.fc, self.link
         for pkt, addr in link.recv_from_all():
             before = fc.codec.stats.received
-            for reply in fc.receive(pkt, self.plant.t):
+            for reply in fc.receive(pkt, self.plant.t, addr):
                 link.send(reply)
             if fc.codec.stats.received > before:
                 # Answer every peer that sent a valid (with signing: signed) packet lately, not the first one
                 # ever heard: a restarted flight process gets the FC back on its new port, and a second tool
                 # does not take the stream from the flight process.
-                link.hear(addr, time.monotonic())
+                if link.hear(addr, time.monotonic()):
+                    fc.heartbeat_now()  # a new peer (a restarted flight process) learns the FC's state at once
 
     def run(self, duration: float | None = None) -> None:
         p = self.plant
@@ -169,7 +172,7 @@ class SimProcess:
         last_command_t = fc.last_command_t
         while self.running:
             self._receive()
-            if fc.armed and fc.last_command_t == last_command_t and self.sync_wait > 0.0:
+            if fc.armed and fc.descend is None and fc.last_command_t == last_command_t and self.sync_wait > 0.0:
                 t_wait = time.perf_counter()
                 deadline = t_wait + self.sync_wait
                 while fc.last_command_t == last_command_t:
@@ -189,7 +192,7 @@ class SimProcess:
             last_command_t = fc.last_command_t
             with self.lock:
                 for _ in range(2):
-                    u, spinning = fc.motor_output(p.t)
+                    u, spinning = fc.motor_output(p.t, p)
                     self.applied = u if spinning else (0.0, 0.0, 0.0, 0.0)
                     if self._held is not None:
                         self._hold_attitude()

@@ -61,9 +61,9 @@ class Rig:
         key = ["--bus-key-file", str(key_file)]
         self.sim_argv = [*py, "sim", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_sim}", *key, *sim_args]
         self.sim = subprocess.Popen(self.sim_argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.fl = subprocess.Popen([*py, "flight", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_fl}",
-                                    "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *key, *flight_args],
-                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.fl_argv = [*py, "flight", "--fc", fc, "--zenoh-listen", f"tcp/127.0.0.1:{self.p_fl}",
+                        "--zenoh-connect", f"tcp/127.0.0.1:{self.p_sim}", *key, *flight_args]
+        self.fl = subprocess.Popen(self.fl_argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.bus = Bus(connect=[f"tcp/127.0.0.1:{self.p_sim}", f"tcp/127.0.0.1:{self.p_fl}"],
                        auth=BusAuth(load_key(key_file), "gcs"))
         self.log = {k: [] for k in ("status", "state", "telemetry", "events", "truth")}
@@ -98,6 +98,13 @@ class Rig:
         r = self.bus.query("xwing/x1/sim/control", json.dumps(kw).encode(), timeout=5.0)
         assert r, f"no reply to sim/control {kw}"
         return json.loads(r[0])
+
+    def restart_flight(self):
+        """kill -9 the flight process and start a new one on the same ports (a companion computer's crash and
+        reboot): it comes up disarmed, with a new FC socket."""
+        self.fl.kill()
+        self.fl.communicate(timeout=10)
+        self.fl = subprocess.Popen(self.fl_argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def restart_sim(self):
         """kill -9 the sim and start a new one on the same ports: a fresh plant, on the ground, FC disarmed."""
@@ -260,25 +267,109 @@ def test_kill_stops_the_motors_within_20_ms(rig, record_property):
     assert rig.mode() == "killed"
 
 
-def test_kill_9_of_the_flight_process_stops_the_motors_within_the_fc_timeout(rig, record_property):
+def _tilt_deg(q) -> float:
+    w, x, y, z = q
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def _fc_landing(rig, i0: int, timeout: float = 15.0) -> dict:
+    """After truth sample ``i0``: wait until the FC has landed and stopped its motors; how it came down."""
+    assert rig.wait(lambda: any(m["on_ground"] and m["motor_command"] == [0.0, 0.0, 0.0, 0.0]
+                                for _, m in rig.log["truth"][i0:]), timeout), rig.log["truth"][-1][1]
+    after = [m for _, m in rig.log["truth"][i0:]]
+    end = next(k for k, m in enumerate(after) if m["on_ground"] and m["motor_command"] == [0.0, 0.0, 0.0, 0.0])
+    down = after[:end + 1]
+    return {"min_vz": min(m["velocity"][2] for m in down), "max_tilt_deg": max(_tilt_deg(m["q_wxyz"]) for m in down),
+            "drift_m": math.dist(down[0]["position"][:2], down[-1]["position"][:2]),
+            "seconds": down[-1]["t"] - down[0]["t"]}
+
+
+NO_FALL_VZ = -0.8
+"""No fall: the FC's descent is 0.5 m/s; a fall from 1.2 m hits at 4.9 m/s [m/s]."""
+
+
+def test_kill_9_of_the_flight_process_hands_the_vehicle_to_the_fc_failsafe(rig, record_property):
+    """The flight process dies hovering: the FC's own failsafe takes over at its 100 ms timeout (its commands,
+    not the last held ones, from then), levels, descends and disarms on the ground: no fall."""
     rig.airborne()
     i0 = len(rig.log["truth"])
-    t_before = rig.log["truth"][-1][1]["t"]
     os.kill(rig.fl.pid, signal.SIGKILL)
-    assert rig.wait(lambda: _sim_time_of_zero_motors(rig, i0) is not None, 2.0)
-    t_zero = _sim_time_of_zero_motors(rig, i0)
-    record_property("kill9_to_zero_s", t_zero - t_before)
-    # The contract's timeout runs from the last motor command the FC received, which is not the moment of the
-    # kill: datagrams already sent are still read, and on a starved host the truth the test saw last may be
-    # tens of ms old. The FC holds each command until the next one, so the last truth whose motor command
-    # changed is within one truth period before the last command received.
-    truth = [m for _, m in rig.log["truth"] if m["t"] < t_zero]
-    t_last = next(truth[i]["t"] for i in range(len(truth) - 1, 0, -1)
-                  if truth[i]["motor_command"] != truth[i - 1]["motor_command"])
-    record_property("last_command_to_zero_s", t_zero - t_last)
-    # On the plant's clock: the FC emulator's 100 ms timeout plus one truth period on either side.
-    assert t_zero - t_last <= 0.100 + 0.010 + 0.005, [(m["t"], m["motor_command"]) for m in truth[-15:]]
-    assert t_zero - t_last >= 0.100 - 0.010  # the motors ran on until the timeout, not stopped by something else
+    landing = _fc_landing(rig, i0)
+    truth = [m for _, m in rig.log["truth"][i0:]]
+    # The flight process's commands change every tick; after the kill the FC holds the last one until its
+    # timeout (a run of equal truth samples), then its failsafe's own commands follow.
+    k_held = next(k for k in range(1, len(truth) - 6)
+                  if all(truth[k + d]["motor_command"] == truth[k]["motor_command"] for d in range(1, 6)))
+    k_fc = next(k for k in range(k_held + 1, len(truth)) if truth[k]["motor_command"] != truth[k_held]["motor_command"])
+    takeover = truth[k_fc]["t"] - truth[k_held]["t"]
+    print(f"FC failsafe after the flight process's kill: took over {takeover * 1e3:.0f} ms after the last "
+          f"command, landed in {landing['seconds']:.1f} s, slowest {landing['min_vz']:.2f} m/s, tilt max "
+          f"{landing['max_tilt_deg']:.1f} deg, drift {landing['drift_m']:.2f} m")
+    record_property("fc_takeover_s", takeover)
+    record_property("fc_landing_min_vz", landing["min_vz"])
+    # On the plant's clock: the 100 ms timeout plus one truth period on either side.
+    assert 0.100 - 0.012 <= takeover <= 0.100 + 0.010 + 0.005, [(m["t"], m["motor_command"]) for m in truth[:20]]
+    assert landing["min_vz"] >= NO_FALL_VZ and landing["max_tilt_deg"] <= 20.0, landing
+
+
+def _link_back(rig, t_start: float, timeout: float = 30.0) -> tuple[float, float]:
+    """After a restart at ``t_start`` (monotonic): (seconds until the new flight process's first status, seconds
+    from it to the first status with the FC link and the IMU fresh: the link back)."""
+    def first(pred):
+        return next((w for w, st in rig.log["status"] if w > t_start and pred(st)), None)
+
+    assert rig.wait(lambda: first(lambda st: True) is not None, timeout), "no status from the new process"
+    up = first(lambda st: True)
+    fresh = lambda st: (st["fc_link_age"] is not None and st["fc_link_age"] < 1.5 and  # noqa: E731
+                        st["imu_age"] is not None and st["imu_age"] < 0.1)
+    assert rig.wait(lambda: first(fresh) is not None, timeout), rig.last("status")
+    return up - t_start, first(fresh) - up
+
+
+def test_restarting_either_end_of_the_fc_link_five_times_mid_hover(rig, record_property):
+    """Five times: hovering, the flight process is killed and started again; the FC's failsafe lands the
+    vehicle without a fall, the new process hears the FC at once, and the next flight takes off. Then five
+    times: hovering, the sim (the FC) is killed and started again; the flight process hears the new FC at once,
+    lands or disarms (the new plant sits on the ground) and flies again."""
+    rows = []
+    for n in range(5):
+        rig.airborne()
+        time.sleep(1.0)
+        i0 = len(rig.log["truth"])
+        t0 = time.monotonic()
+        rig.restart_flight()
+        landing = _fc_landing(rig, i0)
+        up_s, back_s = _link_back(rig, t0)
+        rows.append(("flight", n + 1, up_s, back_s, landing["min_vz"], landing["max_tilt_deg"]))
+        assert landing["min_vz"] >= NO_FALL_VZ and landing["max_tilt_deg"] <= 20.0, (n, landing)
+        assert back_s <= 1.0, (n, back_s)
+        assert rig.ready(), rig.last("status")  # both disarmed, checks pass: the next flight can go
+    for n in range(5):
+        rig.airborne()
+        t0 = time.monotonic()
+        rig.restart_sim()
+
+        def aged(w, st, t0=t0):
+            return w > t0 and st["fc_link_age"] is not None and st["fc_link_age"] > 0.5
+
+        assert rig.wait(lambda: any(aged(w, st) for w, st in rig.log["status"]), 10.0)  # the old FC went quiet
+        lost = next(w for w, st in rig.log["status"] if aged(w, st))
+
+        def fresh(w, st, lost=lost):
+            return w > lost and st["fc_link_age"] < 0.5 and st["imu_age"] is not None and st["imu_age"] < 0.1
+
+        assert rig.wait(lambda: any(fresh(w, st) for w, st in rig.log["status"]), 30.0), rig.last("status")
+        truth_up = next(w for w, _ in rig.log["truth"] if w > t0)  # the new sim's first truth
+        back = next(w for w, st in rig.log["status"] if fresh(w, st))
+        rows.append(("sim", n + 1, truth_up - t0, back - truth_up, None, None))
+        assert back - truth_up <= 1.0, (n, back - truth_up)
+        assert rig.wait(lambda: rig.mode() in ("disarmed", "killed"), 15.0), rig.last("status")
+        if rig.mode() == "killed" or rig.last("status")["latched"]:
+            assert rig.cmd("reset")["accepted"], rig.last("status")
+    for end, n, up_s, back_s, vz, tilt in rows:
+        extra = f", slowest {vz:.2f} m/s, tilt {tilt:.1f} deg" if vz is not None else ""
+        print(f"restart {n} of the {end}: up in {up_s:.2f} s, FC link back {back_s:.2f} s after{extra}")
+    record_property("fc_link_back_max_s", max(r[3] for r in rows))
 
 
 def test_malformed_commands_are_rejected_with_a_reason(rig):
@@ -293,6 +384,7 @@ def test_malformed_commands_are_rejected_with_a_reason(rig):
 
 def test_fc_link_loss_is_reported_and_lands(rig, record_property):
     rig.airborne()
+    i0 = len(rig.log["truth"])
     assert rig.sim_control(link_lost=True)["accepted"]
     assert rig.wait(lambda: any("FC link lost" in e["text"] for _, e in rig.log["events"]), 3.0)
     assert rig.wait(lambda: rig.mode() == "failsafe-land", 1.0)
@@ -301,8 +393,10 @@ def test_fc_link_loss_is_reported_and_lands(rig, record_property):
     # the vehicle drops and the mocap-estimate divergence (0.5 m) may fire first.
     record_property("land_at_imu_age_s", first["imu_age"])
     assert first["imu_age"] <= 0.5 + 0.03
-    # Without commands the emulator's timeout stops the motors: the vehicle falls from 1.2 m.
-    assert rig.wait(lambda: rig.log["truth"][-1][1]["motor_command"] == [0, 0, 0, 0], 1.0)
+    # Without commands the FC's own failsafe flies it down (level, descending) and disarms on the ground.
+    landing = _fc_landing(rig, i0)
+    print(f"the FC's failsafe after the link's loss: {landing}")
+    assert landing["min_vz"] >= NO_FALL_VZ and landing["max_tilt_deg"] <= 20.0, landing
 
 
 def test_sixty_seconds_of_real_time_flight_no_missed_imu_and_a_loop_that_keeps_up(rig, record_property):
