@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "flight": ("flight.main", "flight", "the onboard flight process"),
     "sim": ("sim.main", "sim", "real-time simulator playing the flight controller over MAVLink"),
     "router": ("gcs.router", "flight", "a Zenoh router for places without zenohd"),
+    "mavlink-sign": ("gcs.mavlink_sign", "gcs", "sign a MAVLink tool's packets for the gcs's endpoint (MAVSDK cannot)"),
     "plan": ("gcs.tools", "gcs", "plan a minimum-snap trajectory and check it against an airframe"),
     "logs": ("gcs.tools", "gcs", "list the recorded flights (MCAP)"),
     "analyze": ("gcs.tools", "gcs", "a flight's numbers from its log; a self-contained HTML report"),
