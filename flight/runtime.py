@@ -343,7 +343,10 @@ class FlightProcess:
                 trajectory=ap.trajectory.metadata.get("name") if ap.trajectory else None,
                 tick_overruns=self.tick_overruns, tick_worst_ms=1e3 * self.tick_worst, tick_errors=ap.tick_errors,
                 imu_backlog=self.imu_backlog, bus_auth=bus.auth is not None, bus_refused=self._bus_refused())))
-        if t >= nx["hb"]:
+        # 1 Hz, but 10 Hz while the FC is silent: a restarted FC answers the peers it hears, so it hears this
+        # process within 0.1 s of its start, not within a second.
+        silent = ap.imu_t is None or t - ap.imu_t > 0.2
+        if t >= nx["hb"] or (silent and t >= nx["hb"] - 0.9):
             nx["hb"] = t + 1.0
             self.link.send(self.codec.heartbeat(ap.armed))
 

@@ -312,6 +312,29 @@ def test_kill_9_of_the_flight_process_hands_the_vehicle_to_the_fc_failsafe(rig, 
     assert landing["min_vz"] >= NO_FALL_VZ and landing["max_tilt_deg"] <= 20.0, landing
 
 
+def _fc_answers(port: int, timeout: float = 30.0) -> float:
+    """The monotonic time the FC on ``port`` first answers a REQUEST_MESSAGE for its heartbeat (polled every
+    20 ms from a socket of the test's own)."""
+    from flight.mavlink_bridge import AckMsg, HeartbeatMsg, MavCodec
+    from flight.mavlink_wire import DEFS, mavlink
+
+    codec = MavCodec(255, 190)
+    probe = codec.command(mavlink.MAV_CMD_REQUEST_MESSAGE, DEFS["HEARTBEAT"].id)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(0.02)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            s.sendto(probe, ("127.0.0.1", port))
+            try:
+                data = s.recv(65535)
+            except (TimeoutError, ConnectionRefusedError):
+                continue
+            if any(isinstance(m, (AckMsg, HeartbeatMsg)) for m in codec.feed(data)):
+                return time.monotonic()
+    raise AssertionError(f"the FC on port {port} did not answer within {timeout} s")
+
+
 def _link_back(rig, t_start: float, timeout: float = 30.0) -> tuple[float, float]:
     """After a restart at ``t_start`` (monotonic): (seconds until the new flight process's first status, seconds
     from it to the first status with the FC link and the IMU fresh: the link back)."""
@@ -348,6 +371,7 @@ def test_restarting_either_end_of_the_fc_link_five_times_mid_hover(rig, record_p
         rig.airborne()
         t0 = time.monotonic()
         rig.restart_sim()
+        fc_up = _fc_answers(rig.fc_port)  # the new FC is up: it answers a REQUEST_MESSAGE
 
         def aged(w, st, t0=t0):
             return w > t0 and st["fc_link_age"] is not None and st["fc_link_age"] > 0.5
@@ -359,10 +383,9 @@ def test_restarting_either_end_of_the_fc_link_five_times_mid_hover(rig, record_p
             return w > lost and st["fc_link_age"] < 0.5 and st["imu_age"] is not None and st["imu_age"] < 0.1
 
         assert rig.wait(lambda: any(fresh(w, st) for w, st in rig.log["status"]), 30.0), rig.last("status")
-        truth_up = next(w for w, _ in rig.log["truth"] if w > t0)  # the new sim's first truth
         back = next(w for w, st in rig.log["status"] if fresh(w, st))
-        rows.append(("sim", n + 1, truth_up - t0, back - truth_up, None, None))
-        assert back - truth_up <= 1.0, (n, back - truth_up)
+        rows.append(("sim", n + 1, fc_up - t0, back - fc_up, None, None))
+        assert back - fc_up <= 1.0, (n, back - fc_up)
         assert rig.wait(lambda: rig.mode() in ("disarmed", "killed"), 15.0), rig.last("status")
         if rig.mode() == "killed" or rig.last("status")["latched"]:
             assert rig.cmd("reset")["accepted"], rig.last("status")
