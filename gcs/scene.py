@@ -48,6 +48,10 @@ PROP_MAX_STEP = math.radians(40.0)
 three-bladed prop never appears to turn backwards, whatever the update rate."""
 CAMERA_POSITION = (-4.8, -3.4, 2.2)
 """Default eye point [m], about 6 m from the origin, looking at it from behind-left and above."""
+FOLLOW_INTERVAL = 0.1
+"""Each viewer's camera moves with its vehicle at most this often [s] (the console draws the 3D view at <= 12 fps)."""
+FOLLOW_AUTO, FOLLOW_NONE = "first live vehicle", "none"
+"""A viewer's follow choices beside the vehicles' ids: the first live vehicle (the default), or a free camera."""
 CAMERA_FOV_DEG = 40.0
 """Vertical field of view [deg]: narrow enough that a 1.1 m vehicle near the origin fills a fair part."""
 
@@ -212,6 +216,17 @@ class _Vehicle:
     next_trail: float = -math.inf
     trail_color: tuple[int, int, int] = _TRAIL_COLOR
     path_color: tuple[int, int, int] = _PATH_COLOR
+    replay: bool = False
+
+
+@dataclass
+class _Viewer:
+    """One browser's 3D view: which vehicle its camera follows (its own choice, in viser's panel)."""
+
+    client: viser.ClientHandle
+    dropdown: object
+    target: str = FOLLOW_AUTO
+    next_move: float = -math.inf
 
 
 class Scene:
@@ -247,6 +262,64 @@ class Scene:
             cell_color=(190, 190, 190), section_color=(120, 120, 120), shadow_opacity=0.2,
         )
         s.scene.add_frame("/origin", axes_length=0.3, axes_radius=0.01)
+        # The camera follows a vehicle: each viewer picks it in viser's panel ("Follow"), by default the first
+        # live vehicle. Only the point looked at moves with it; the viewer's own orbit and zoom stay.
+        self._viewers: dict[int, _Viewer] = {}
+        s.on_client_connect(self._connect)
+        s.on_client_disconnect(self._disconnect)
+
+    def _follow_options(self) -> tuple[str, ...]:
+        return (FOLLOW_AUTO, FOLLOW_NONE, *self._vehicles)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            dropdown = client.gui.add_dropdown("Follow", options=self._follow_options(), initial_value=FOLLOW_AUTO)
+            viewer = self._viewers[client.client_id] = _Viewer(client, dropdown)
+
+        @dropdown.on_update
+        def _(_event) -> None:
+            with self._lock:
+                viewer.target = str(dropdown.value)
+                viewer.next_move = -math.inf
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._viewers.pop(client.client_id, None)
+
+    def _refresh_follow_options(self) -> None:
+        options = self._follow_options()
+        for viewer in self._viewers.values():
+            if viewer.target not in options:
+                viewer.target = FOLLOW_AUTO
+            try:
+                viewer.dropdown.options = options
+                viewer.dropdown.value = viewer.target
+            except Exception:  # noqa: BLE001 - a viewer leaving meanwhile
+                continue
+
+    def _resolve(self, target: str) -> str | None:
+        if target == FOLLOW_NONE:
+            return None
+        if target == FOLLOW_AUTO:
+            return next((vid for vid, v in self._vehicles.items() if not v.replay), None)
+        return target if target in self._vehicles else None
+
+    def _follow(self, vehicle_id: str, p: Vec3, now: float) -> None:
+        for viewer in list(self._viewers.values()):
+            if now < viewer.next_move or self._resolve(viewer.target) != vehicle_id:
+                continue
+            viewer.next_move = now + FOLLOW_INTERVAL
+            cam = viewer.client.camera
+            try:
+                look = cam.look_at
+                # Moving the eye moves the point looked at by the same offset (viser's camera): the view
+                # translates with the vehicle and keeps the viewer's angle and distance.
+                eye = cam.position
+                cam.position = tuple(float(eye[i]) + p[i] - float(look[i]) for i in range(3))
+            except Exception:  # noqa: BLE001 - a viewer that left meanwhile never stops the pose update
+                continue
 
     @property
     def port(self) -> int:
@@ -321,14 +394,16 @@ class Scene:
                 frame=frame, props=props, thrust=thrust, mass=airframe.mass, motor_positions=positions,
                 thrust_axes=axes, prop_tilts=tilts, spins=[m.spin for m in airframe.motors],
                 trail_color=_REPLAY_TRAIL_COLOR if replay else _TRAIL_COLOR,
-                path_color=_REPLAY_PATH_COLOR if replay else _PATH_COLOR,
+                path_color=_REPLAY_PATH_COLOR if replay else _PATH_COLOR, replay=replay,
             )
+            self._refresh_follow_options()
 
     def remove_vehicle(self, vehicle_id: str) -> None:
         """Remove a vehicle with its trail, aero vector and planned path; unknown ids are ignored."""
         with self._lock:
             self._check_open()
             self._remove_locked(vehicle_id)
+            self._refresh_follow_options()
 
     def update_state(
         self,
@@ -361,6 +436,8 @@ class Scene:
                     self._draw_details(vehicle_id, v, now, p, krpm, thrust, aero)
                     v.last_detail = now
                 self._extend_trail(vehicle_id, v, now, p)
+            if self._viewers:
+                self._follow(vehicle_id, p, now)
 
     def pose(self, vehicle_id: str) -> tuple[Vec3, tuple[float, float, float, float]]:
         """Where the scene shows a vehicle: position [m] and q_wxyz; KeyError for an unknown vehicle."""

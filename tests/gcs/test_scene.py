@@ -531,3 +531,43 @@ def test_a_fleet_shares_the_view_each_vehicle_labelled_and_moved_alone(local_sce
     where = {vid: tuple(node(scene, f"/vehicles/{vid}").position) for vid in ("x1", "x2", "x3")}
     assert np.allclose(where["x1"], (0.0, 0.0, 1.0)) and np.allclose(where["x3"], (2.0, 0.0, 1.0))
     assert np.allclose(where["x2"], (1.0, 4.0, 2.0))
+
+
+@pytest.mark.browser
+def test_each_viewers_camera_follows_the_first_live_vehicle_and_keeps_its_angle(stack, browser):
+    """A viewer (Chromium on the proxied view, as the console's frame is) follows the first live vehicle by
+    default: when the vehicle moves, its camera moves by the same offset, at most every 0.1 s, so the point looked
+    at is the vehicle and the eye keeps its angle and distance; the browser's own camera report (viser's client
+    sends it back) agrees. 'none' leaves the camera where it is."""
+    scene = stack.scene
+    page = browser.new_page()
+    try:
+        page.goto(f"{stack.origin}/session", timeout=60_000)
+        end = time.monotonic() + 60.0
+        while not scene.server.get_clients() and time.monotonic() < end:
+            time.sleep(0.1)
+        (client,) = scene.server.get_clients().values()
+        scene.update_state("x1", (0.0, 0.0, 0.8), POSE)
+        time.sleep(0.5)
+        eye0, look0 = np.array(client.camera.position), np.array(client.camera.look_at)
+        assert np.linalg.norm(look0 - (0.0, 0.0, 0.8)) < 1e-6, look0
+        reported = []
+        client.camera.on_update(lambda cam: reported.append(np.array(cam.look_at)))
+        for k in range(1, 13):  # 0.6 s of poses at 20 Hz along a line
+            scene.update_state("x1", (0.1 * k, 0.05 * k, 0.8), POSE)
+            time.sleep(0.05)
+        last = np.array(scene.pose("x1")[0])
+        time.sleep(1.0)  # the browser's camera report comes back
+        look, eye = np.array(client.camera.look_at), np.array(client.camera.position)
+        viewer = next(iter(scene._viewers.values()))
+        viewer.target = "none"
+        scene.update_state("x1", (1.5, 1.5, 0.8), POSE)
+        still = np.array(client.camera.look_at)
+    finally:
+        page.close()
+        scene._viewers.clear()
+    # The point looked at is the vehicle's pose, at most one camera move (0.1 s, 2 poses: 0.22 m) behind.
+    assert np.linalg.norm(look - last) <= 0.23, (look, last)
+    assert np.allclose(eye - look, eye0 - look0, atol=1e-3), (eye - look, eye0 - look0)  # angle and distance kept
+    assert reported and np.linalg.norm(reported[-1] - look) < 1e-3, (reported[-3:], look)  # the browser's own
+    assert np.allclose(still, look)  # 'none': a free camera
