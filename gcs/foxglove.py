@@ -253,12 +253,9 @@ def mount_live(app, port: int, tokens, path: str = "/foxglove") -> None:
     route refuses tokens in URLs). Scripts may send ``Authorization: Bearer TOKEN`` (viewer or operator) instead.
     Without a good token the upgrade is answered 403 (close 1008) before anything reaches the server; with one,
     frames are relayed both ways with Foxglove's subprotocol."""
-    import websockets
-    from websockets.exceptions import WebSocketException
-
     from gcs.auth import VIEWER
     from gcs.server import header_token
-    from gcs.viser_proxy import relay
+    from gcs.viser_proxy import proxy_websocket
 
     async def socket(ws: WebSocket) -> None:
         header = header_token(ws.headers.get("authorization"), ws.headers.get("x-xwing-token"))
@@ -268,17 +265,7 @@ def mount_live(app, port: int, tokens, path: str = "/foxglove") -> None:
             await ws.close(code=1008, reason="a token is needed")
             return
         offered = [p for p in (ws.scope.get("subprotocols") or ()) if p in FOXGLOVE_SUBPROTOCOLS]
-        try:
-            upstream = await websockets.connect(f"ws://127.0.0.1:{port}/", subprotocols=offered or None, proxy=None,
-                                                compression=None, max_size=16 * 1024 * 1024, open_timeout=10.0)
-        except (OSError, TimeoutError, WebSocketException):
-            await ws.close(code=1011)
-            return
-        try:
-            await ws.accept(subprotocol=upstream.subprotocol)
-            await relay(ws, upstream)
-        finally:
-            await upstream.close()
+        await proxy_websocket(ws, f"ws://127.0.0.1:{port}/", offered, 16 * 1024 * 1024)
 
     app.add_api_websocket_route(path, socket)
 

@@ -147,28 +147,34 @@ def mount_viser(
             return
         path = websocket.path_params.get("path", "")
         url = f"ws://{UPSTREAM_HOST}:{target_port}/{quote(path, safe=_PATH_SAFE)}"
-        try:
-            upstream = await websockets.connect(
-                url,
-                subprotocols=list(websocket.scope.get("subprotocols", [])) or None,
-                proxy=None,  # never route loopback traffic through an HTTP(S)_PROXY from the environment
-                compression=None,
-                max_size=MAX_BODY,
-                open_timeout=HTTP_TIMEOUT,
-            )
-        except (OSError, TimeoutError, WebSocketException):
-            await websocket.close(code=1011)
-            return
-        try:
-            await websocket.accept(subprotocol=upstream.subprotocol)
-            await relay(websocket, upstream)
-        finally:
-            await upstream.close()
+        await proxy_websocket(websocket, url, list(websocket.scope.get("subprotocols", [])), MAX_BODY)
 
     app.add_api_route(prefix, redirect, methods=["GET"], include_in_schema=False)
     app.add_api_route(prefix + "/{path:path}", static, methods=["GET"], include_in_schema=False)
     app.add_api_websocket_route(prefix, socket)
     app.add_api_websocket_route(prefix + "/{path:path}", socket)
+
+
+async def proxy_websocket(client: WebSocket, url: str, subprotocols: list[str], max_size: int) -> None:
+    """Open ``url`` upstream with the client's ``subprotocols``, accept the client with the one upstream chose
+    and :func:`relay` until either side closes; close 1011 (before accept) if upstream cannot be reached."""
+    try:
+        upstream = await websockets.connect(
+            url,
+            subprotocols=subprotocols or None,
+            proxy=None,  # never route loopback traffic through an HTTP(S)_PROXY from the environment
+            compression=None,
+            max_size=max_size,
+            open_timeout=HTTP_TIMEOUT,
+        )
+    except (OSError, TimeoutError, WebSocketException):
+        await client.close(code=1011)
+        return
+    try:
+        await client.accept(subprotocol=upstream.subprotocol)
+        await relay(client, upstream)
+    finally:
+        await upstream.close()
 
 
 def _norm_origin(origin: str) -> str:

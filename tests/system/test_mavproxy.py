@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -33,7 +34,8 @@ class MavProxy:
             raise AssertionError("mavproxy.py is not installed (pyproject's test extra installs MAVProxy)")
         self.proc = subprocess.Popen([MAVPROXY, f"--master={master}", "--target-system=1", "--nowait",
                                       "--state-basedir", str(state_dir)], cwd=state_dir, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})  # its replies as it prints them
         self.lines: list[str] = []
         self._lock = threading.Lock()
         threading.Thread(target=self._read, daemon=True).start()
