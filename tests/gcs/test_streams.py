@@ -17,12 +17,15 @@ from gcs.streams import StreamHub
 from tests.gcs_rig import free_port
 
 
-def _vehicle(bus: Bus, stop: threading.Event, events_every: int = 50) -> None:
-    """x1 at its real rates: state 100 Hz, telemetry 50 Hz, status 5 Hz, an event every ``events_every`` states."""
+def _vehicle(bus: Bus, stop: threading.Event, events_every: int = 50, sent: list | None = None) -> None:
+    """x1 at its real rates: state 100 Hz, telemetry 50 Hz, status 5 Hz, an event every ``events_every`` states
+    (``sent``: the monotonic time of each state is appended: a busy machine publishes fewer)."""
     seq = 0
     while not stop.is_set():
         seq += 1
         now = time.time()
+        if sent is not None:
+            sent.append(time.monotonic())
         common = {"vehicle": "x1", "seq": seq, "t": float(seq), "wall": now}
         bus.publish("xwing/x1/state", S.encode(S.State(
             **common, position=(0, 0, 1), velocity=(0, 0, 0), q_wxyz=(1, 0, 0, 0), omega_body=(0, 0, 0),
@@ -44,7 +47,8 @@ def test_viewers_get_the_newest_frames_at_their_rate_and_every_event_in_order():
     fleet = Fleet(gcs_bus, heartbeat=False)
     vbus = Bus(connect=[ep], auth=BusAuth(key, "flight.x1"))
     stop = threading.Event()
-    pub = threading.Thread(target=_vehicle, args=(vbus, stop), daemon=True)
+    sent: list[float] = []
+    pub = threading.Thread(target=_vehicle, args=(vbus, stop, 50, sent), daemon=True)
 
     async def watch(hub, rate, stall_at=None, seconds=4.0):
         viewer = hub.viewer("x1", rate)
@@ -96,14 +100,20 @@ def test_viewers_get_the_newest_frames_at_their_rate_and_every_event_in_order():
         return [m["seq"] for _, m in got if m["kind"] == "event"]
 
     r_fast, r_slow = rate(fast), rate(slow)
+    s_fast = states(fast)
+    window = [t for t in sent if s_fast[0][0] <= t <= s_fast[-1][0]]
+    r_sent = (len(window) - 1) / (window[-1] - window[0])  # what x1 published meanwhile (100/s on a quiet host)
     # After the stall: the first state it gets is the newest one (its seq within a few of the fast viewer's at
     # that moment), not the backlog of the second it missed.
     t_resume = next(w for (w, _), (w2, _) in zip(states(stalled), states(stalled)[1:], strict=False) if w2 - w > 0.9)
     after = [m for w, m in states(stalled) if w > t_resume + 0.9][0]
     newest = max(m["seq"] for w, m in states(fast) if w <= t_resume + 1.0 + 0.05)
-    print(f"rates: {r_fast:.1f}/s (asked 50), {r_slow:.1f}/s (asked 10); stalled viewer resumed at state "
+    print(f"rates: {r_fast:.1f}/s (asked 50), {r_slow:.1f}/s (asked 10) of {r_sent:.1f}/s published; stalled "
+          f"viewer resumed at state "
           f"{after['seq']} (newest {newest}), {st_viewer.dropped} superseded; events {events(fast)}")
-    assert 40 <= r_fast <= 63 and 8 <= r_slow <= 12.6, (r_fast, r_slow)
+    # Each viewer at its rate, or at what was published when that is less (a busy host published 27/s once).
+    assert 0.8 * min(50.0, r_sent) <= r_fast <= 63 and 0.8 * min(10.0, r_sent) <= r_slow <= 12.6, (
+        r_fast, r_slow, r_sent)
     assert newest - after["seq"] <= 5, (after["seq"], newest)
     # Every event, in order, to every viewer (the stalled one too).
     assert events(fast) and events(fast) == sorted(events(fast))
