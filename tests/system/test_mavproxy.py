@@ -13,8 +13,11 @@ import os
 import re
 import shutil
 import subprocess
+import sys
+import sysconfig
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from gcs_rig import GcsRig, free_port
@@ -23,7 +26,9 @@ from gcs.client import Client
 
 pytestmark = pytest.mark.sitl
 PASSPHRASE = "xwing-mavproxy-test"
-MAVPROXY = shutil.which("mavproxy.py")
+_SCRIPT = Path(sysconfig.get_path("scripts")) / "mavproxy.py"
+MAVPROXY = str(_SCRIPT) if _SCRIPT.is_file() else shutil.which("mavproxy.py")
+"""The script pip installed beside this interpreter (a PATH without it, or a shim not yet rehashed, still works)."""
 
 
 class MavProxy:
@@ -32,7 +37,7 @@ class MavProxy:
     def __init__(self, master: str, state_dir):
         if MAVPROXY is None:
             raise AssertionError("mavproxy.py is not installed (pyproject's test extra installs MAVProxy)")
-        self.proc = subprocess.Popen([MAVPROXY, f"--master={master}", "--target-system=1", "--nowait",
+        self.proc = subprocess.Popen([sys.executable, MAVPROXY, f"--master={master}", "--target-system=1", "--nowait",
                                       "--state-basedir", str(state_dir)], cwd=state_dir, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})  # its replies as it prints them
