@@ -44,6 +44,8 @@ STATE_PERIOD = 0.01
 """State on the bus at 100 Hz (docs/logs.md) [s]."""
 TELEMETRY_PERIOD = 0.02
 """Telemetry at 50 Hz [s]."""
+HEARTBEAT_PERIOD, HEARTBEAT_PERIOD_SILENT = 1.0, 0.1
+"""The heartbeat to the FC [s]: 1 Hz, 10 Hz while no IMU sample came for 0.2 s (a restarted FC hears it soon)."""
 
 EVENT_LEVELS = {"failsafe": "warning", "security": "warning", "error": "error"}
 """The level of a supervisor event by its kind (the rest are info)."""
@@ -84,7 +86,8 @@ class FlightProcess:
         self.energy = 0.0
         self.publish_errors = 0
         self._last_status = None
-        self._next = {"state": 0.0, "tel": 0.0, "status": 0.0, "hb": 0.0, "loop": 0.0}
+        self._next = {"state": 0.0, "tel": 0.0, "status": 0.0, "loop": 0.0}
+        self._hb_sent = -math.inf
         self._loop_pct = (0.0, 0.0)
         """Control tick time p50, p99 [ms] over the last 2500 ticks."""
         self.keys = {k: S.key(vehicle, k) for k in ("state", "telemetry", "status", "events")}
@@ -346,8 +349,8 @@ class FlightProcess:
         # 1 Hz, but 10 Hz while the FC is silent: a restarted FC answers the peers it hears, so it hears this
         # process within 0.1 s of its start, not within a second.
         silent = ap.imu_t is None or t - ap.imu_t > 0.2
-        if t >= nx["hb"] or (silent and t >= nx["hb"] - 0.9):
-            nx["hb"] = t + 1.0
+        if t - self._hb_sent >= (HEARTBEAT_PERIOD_SILENT if silent else HEARTBEAT_PERIOD):
+            self._hb_sent = t
             self.link.send(self.codec.heartbeat(ap.armed))
 
     def run(self, duration: float | None = None) -> None:

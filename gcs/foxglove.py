@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 
 import foxglove
@@ -37,6 +37,8 @@ WORLD = "world"
 KINDS = ("pose", "tf", "thrust", "reference")
 MESSAGE_TYPES = {"pose": fm.PoseInFrame, "tf": fm.FrameTransform, "thrust": fm.SceneUpdate,
                  "reference": fm.SceneUpdate}
+CONVERTED = ("status", "state", "telemetry", "trajectory")
+"""xwing's channels :meth:`Converter.convert` reads (status only for the vehicle's airframe)."""
 REFERENCE_STEP = 0.05
 """Sampling of the trajectory's line [s of trajectory time]."""
 REFERENCE_POINTS = 4000
@@ -149,6 +151,8 @@ class Converter:
 
     def convert(self, vid: str, kind: str, payload: bytes, wall: float) -> list[tuple[str, object]]:
         """One message of xwing's JSON channel ``kind``; [] for what has no Foxglove form or does not parse."""
+        if kind not in CONVERTED:
+            return []  # not even parsed
         try:
             d = json.loads(payload)
         except ValueError:
@@ -188,13 +192,13 @@ class LiveServer:
     feed it with :meth:`on_message` (a fleet listener) and :meth:`on_trajectory`. Nothing is encoded for a
     channel no client subscribed to."""
 
-    def __init__(self, json_schemas: dict[str, dict] | None = None):
+    def __init__(self):
         from flight import schemas as S
 
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name="xwing", host="127.0.0.1", port=0, context=self.context)
         self.port = self.server.port
-        self._schemas = json_schemas or S.json_schemas()
+        self._schemas = S.json_schemas()
         self._conv = Converter()
         self._channels: dict[str, object] = {}
         self._lock = threading.Lock()
@@ -275,22 +279,19 @@ def export(src: Path, dst: Path, progress: Callable[[int], None] | None = None) 
     """Copy the log ``src`` into ``dst`` (chunked, zstd, indexed) with the Foxglove channels added from its
     state, telemetry, status and trajectory messages (``progress(n)`` every 5000 messages read). Returns messages
     written per topic kind. Raises ValueError for a file that is not MCAP."""
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
+
+    from gcs.recorder import MAGIC, copy_records
 
     conv = Converter()
     counts: dict[str, int] = {}
     with open(src, "rb") as fin:
-        if fin.read(8) != b"\x89MCAP0\r\n":
+        if fin.read(len(MAGIC)) != MAGIC:
             raise ValueError(f"{src}: not an MCAP file")
         fin.seek(0)
         with open(dst, "wb") as fout:
             w = Writer(fout, compression=CompressionType.ZSTD)
             w.start(profile="", library="xwing (foxglove export)")
-            schema_ids: dict[int, int] = {}
-            channels: dict[int, tuple[int, str, str]] = {}
             added: dict[str, int] = {}
             fox_schemas: dict[str, int] = {}
             read = 0
@@ -304,42 +305,21 @@ def export(src: Path, dst: Path, progress: Callable[[int], None] | None = None) 
                     added[name] = w.register_channel(name, "protobuf", fox_schemas[kind])
                 return added[name]
 
-            try:
-                for r in StreamReader(fin).records:
-                    if isinstance(r, Schema):
-                        schema_ids[r.id] = w.register_schema(r.name, r.encoding, r.data)
-                    elif isinstance(r, Channel) and r.schema_id in schema_ids | {0: 0}:
-                        if r.topic.split("/")[-2:-1] == ["foxglove"]:
-                            continue  # already converted: written afresh below
-                        parts = r.topic.split("/")
-                        cid = w.register_channel(r.topic, r.message_encoding, schema_ids.get(r.schema_id, 0),
-                                                 r.metadata)
-                        channels[r.id] = (cid, parts[1] if len(parts) == 3 else "", parts[-1])
-                    elif isinstance(r, Message) and r.channel_id in channels:
-                        cid, vid, kind = channels[r.channel_id]
-                        w.add_message(cid, log_time=r.log_time, data=r.data, publish_time=r.publish_time,
-                                      sequence=r.sequence)
-                        counts[kind] = counts.get(kind, 0) + 1
-                        if vid and r.data[:1] == b"{":
-                            for k, msg in conv.convert(vid, kind, r.data, r.log_time / 1e9):
-                                w.add_message(fox_channel(vid, k), log_time=r.log_time, data=msg.encode(),
-                                              publish_time=r.log_time)
-                                counts[k] = counts.get(k, 0) + 1
-                        read += 1
-                        if progress is not None and read % 5000 == 0:
-                            progress(read)
-                    elif isinstance(r, Metadata):
-                        w.add_metadata(r.name, r.metadata)
-            except (McapError, EOFError, AssertionError, KeyError):
-                pass  # a cut file: everything before the cut is exported
+            def on_message(channel, message) -> None:
+                nonlocal read
+                parts = channel.topic.split("/")
+                vid, kind = (parts[1] if len(parts) == 3 else ""), parts[-1]
+                counts[kind] = counts.get(kind, 0) + 1
+                if vid and message.data[:1] == b"{":
+                    for k, msg in conv.convert(vid, kind, message.data, message.log_time / 1e9):
+                        w.add_message(fox_channel(vid, k), log_time=message.log_time, data=msg.encode(),
+                                      publish_time=message.log_time)
+                        counts[k] = counts.get(k, 0) + 1
+                read += 1
+                if progress is not None and read % 5000 == 0:
+                    progress(read)
+
+            # Foxglove channels an earlier export added are written afresh, not copied.
+            copy_records(fin, w, skip=lambda ch: ch.topic.split("/")[-2:-1] == ["foxglove"], on_message=on_message)
             w.finish()
     return counts
-
-
-def schema_names(path: Path) -> Iterable[str]:
-    """The schema names of an MCAP file, read with the official reader's default calls."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as fh:
-        summary = make_reader(fh).get_summary()
-    return sorted({s.name for s in summary.schemas.values()}) if summary else []

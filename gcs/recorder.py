@@ -53,7 +53,6 @@ class _Flight:
     last_flush: float = 0.0
     stop_at: float | None = None
     messages: int = 0
-    converter: fox.Converter | None = None
 
 
 class Recorder:
@@ -68,8 +67,8 @@ class Recorder:
         self.flights: dict[str, _Flight] = {}
         self.done: list[Path] = []
         self._armed: dict[str, bool] = {}
-        self._status: dict[str, bytes] = {}
-        """The newest status of each vehicle (a new flight's Foxglove converter learns the airframe from it)."""
+        self._fox = fox.Converter()
+        """Foxglove's messages from the recorded ones; it learns each vehicle's airframe from its statuses."""
         self._lock = threading.Lock()
         self._schemas = {name: json.dumps(s).encode() for name, s in S.json_schemas().items()}
 
@@ -79,10 +78,11 @@ class Recorder:
         with self._lock:
             if kind == "status":
                 try:
-                    armed = bool(json.loads(payload).get("armed"))
-                except ValueError:
+                    status = json.loads(payload)
+                    armed = bool(status.get("armed"))
+                except (ValueError, AttributeError):
                     return
-                self._status[vid] = payload
+                self._fox.on_status(vid, status)
                 was = self._armed.get(vid, False)
                 self._armed[vid] = armed
                 if armed and not was:
@@ -151,10 +151,7 @@ class Recorder:
             meta = {}
         traj = meta.pop("trajectory", None)
         w.add_metadata("xwing", {"vehicle": vid, "started": f"{now:.3f}", **{k: str(v) for k, v in meta.items()}})
-        f = self.flights[vid] = _Flight(path, fh, w, channels, last_flush=now, converter=fox.Converter())
-        last = self._status.get(vid)
-        if last is not None:
-            f.converter.convert(vid, "status", last, now)  # the airframe, for the thrust arrows
+        f = self.flights[vid] = _Flight(path, fh, w, channels, last_flush=now)
         if traj is not None:  # loaded before arming
             data = json.dumps(traj).encode()
             self._write(f, f"xwing/{vid}/trajectory", data, now)
@@ -177,9 +174,9 @@ class Recorder:
             f.last_flush = now
 
     def _write_foxglove(self, f: _Flight, vid: str, kind: str, payload: bytes, now: float) -> None:
-        if f.converter is None or kind not in ("state", "telemetry", "status", "trajectory"):
-            return
-        for k, msg in f.converter.convert(vid, kind, payload, now):
+        if kind == "status":
+            return  # read in on_message already (the airframe)
+        for k, msg in self._fox.convert(vid, kind, payload, now):
             self._write(f, fox.topic(vid, k), msg.encode(), now)
 
     def _close(self, vid: str) -> None:
@@ -236,31 +233,42 @@ def repair(path: Path) -> int:
     path = Path(path)
     cut = path.with_name(path.name + ".cut")
     tmp = path.with_name(path.name + ".repairing")
-    kept = 0
     with open(path, "rb") as src, open(tmp, "wb") as out:
         w = Writer(out)
         w.start(profile="", library="xwing (repaired)")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        try:
-            for r in StreamReader(src, record_size_limit=RECORD_LIMIT).records:
-                if isinstance(r, Schema):
-                    schema_ids[r.id] = w.register_schema(r.name, r.encoding, r.data)
-                elif isinstance(r, Channel) and r.schema_id in schema_ids | {0: 0}:
-                    channel_ids[r.id] = w.register_channel(r.topic, r.message_encoding,
-                                                           schema_ids.get(r.schema_id, 0), r.metadata)
-                elif isinstance(r, Message) and r.channel_id in channel_ids:
-                    w.add_message(channel_ids[r.channel_id], log_time=r.log_time, data=r.data,
-                                  publish_time=r.publish_time, sequence=r.sequence)
-                    kept += 1
-                elif isinstance(r, Metadata):
-                    w.add_metadata(r.name, r.metadata)
-        except (McapError, EOFError, ValueError, AssertionError, KeyError, struct_error):
-            pass  # the cut: everything before it is kept
+        kept = copy_records(src, w)
         w.finish()
     path.rename(cut)
     tmp.rename(path)
     return kept
+
+
+def copy_records(src, w: Writer, skip=None, on_message=None) -> int:
+    """Every complete record of the MCAP stream ``src`` into the started writer ``w``: schemas, channels (but those
+    ``skip(channel)`` names), messages and metadata, up to a cut if there is one. ``on_message(channel, message)``
+    after each message copied. Returns the messages copied."""
+    copied = 0
+    schema_ids: dict[int, int] = {}
+    channels: dict[int, tuple[int, Channel]] = {}
+    try:
+        for r in StreamReader(src, record_size_limit=RECORD_LIMIT).records:
+            if isinstance(r, Schema):
+                schema_ids[r.id] = w.register_schema(r.name, r.encoding, r.data)
+            elif isinstance(r, Channel) and r.schema_id in schema_ids | {0: 0} and not (skip and skip(r)):
+                channels[r.id] = (w.register_channel(r.topic, r.message_encoding, schema_ids.get(r.schema_id, 0),
+                                                     r.metadata), r)
+            elif isinstance(r, Message) and r.channel_id in channels:
+                cid, ch = channels[r.channel_id]
+                w.add_message(cid, log_time=r.log_time, data=r.data, publish_time=r.publish_time,
+                              sequence=r.sequence)
+                copied += 1
+                if on_message is not None:
+                    on_message(ch, r)
+            elif isinstance(r, Metadata):
+                w.add_metadata(r.name, r.metadata)
+    except (McapError, EOFError, ValueError, AssertionError, KeyError, struct_error):
+        pass  # the cut: everything before it is kept
+    return copied
 
 
 def repair_cut_logs(log_dir: Path, busy: set[Path] | frozenset = frozenset()) -> list[tuple[str, int]]:

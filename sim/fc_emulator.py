@@ -50,16 +50,11 @@ class FcEmulator:
         self.resume_window = resume_window
         self.descend = None
         """The failsafe flying now (an FcDescend), or None."""
-        self._descend_t = 0.0
+        self._descend_t = self._descend_last = 0.0
+        """When the failsafe took over, and its last step [s, plant time]."""
         self._command_peer = None
         """Where the newest motor command came from; the failsafe resumes only that link's."""
         self._lost_peer = None
-        self.failsafe_engaged = 0
-        self.failsafe_resumed = 0
-        self.failsafe_ended: list[str] = []
-        """How each failsafe that disarmed ended: 'landed' or 'upset'."""
-        self.ignored_commands = 0
-        """Motor commands ignored while the failsafe flies (another link, or after the resume window)."""
         self.period: dict[str, float | None] = {**DEFAULT_PERIOD, "imu": 1.0 / imu_rate, "esc": 1.0 / esc_rate}
         """Each stream's period [s] (None: off, by SET_MESSAGE_INTERVAL -1)."""
         self._defaults = dict(self.period)
@@ -87,10 +82,8 @@ class FcEmulator:
                     continue
                 if self.descend is not None:
                     if peer != self._lost_peer or now - self._descend_t > self.resume_window:
-                        self.ignored_commands += 1
-                        continue
+                        continue  # another link, or too late: the failsafe flies on
                     self._end_failsafe(None)  # the same link back in time: a stall, not a loss
-                    self.failsafe_resumed += 1
                 self.commands = tuple(min(1.0, max(0.0, c)) for c in msg.controls)
                 self.last_command_t = now
                 self._command_peer = peer
@@ -99,7 +92,7 @@ class FcEmulator:
                     out.append(self.codec.ack(400, False))  # not while its own failsafe flies
                     continue
                 if msg.arm != self.armed:
-                    self._next_heartbeat = -math.inf  # tell the peer the new state now, not within a second
+                    self.heartbeat_now()  # tell the peer the new state now, not within a second
                 self.armed = msg.arm
                 if not msg.arm:
                     self.commands = (0.0, 0.0, 0.0, 0.0)
@@ -116,7 +109,7 @@ class FcEmulator:
             if stream is None:
                 return mavlink.MAV_RESULT_UNSUPPORTED
             if stream == "hb":
-                self._next_heartbeat = -math.inf
+                self.heartbeat_now()
             else:
                 self._requested.add(stream)
             return mavlink.MAV_RESULT_ACCEPTED
@@ -146,12 +139,12 @@ class FcEmulator:
         self._next_heartbeat = -math.inf
 
     def _end_failsafe(self, how: str | None) -> None:
+        """``how``: 'landed' or 'upset' (the FC disarms), None (disarmed already, or resumed)."""
         if self.descend is None:
             return
         self.descend = None
-        self._next_heartbeat = -math.inf  # the new state at once
+        self.heartbeat_now()  # the new state at once
         if how is not None:
-            self.failsafe_ended.append(how)
             self.armed = False
             self.commands = (0.0, 0.0, 0.0, 0.0)
 
@@ -177,8 +170,7 @@ class FcEmulator:
                 self.descend = self.failsafe_factory(tuple(plant.q), self.commands, plant.battery.voltage)
                 self._descend_t = self._descend_last = now
                 self._lost_peer = self._command_peer
-                self.failsafe_engaged += 1
-                self._next_heartbeat = -math.inf
+                self.heartbeat_now()
                 return self.motor_output(now, plant)
         if fresh:
             self._timed_out = False

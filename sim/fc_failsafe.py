@@ -56,7 +56,6 @@ class FcDescend:
         idle = carried < 0.5 * airframe.mass * GRAVITY
         self.g_inv = np.linalg.inv(np.array(airframe.allocation_matrix(), float))
         self.J = np.array(airframe.inertia, float)
-        self.max_thrust = airframe.max_thrust
         self.yaw0 = _yaw(q_wxyz)
         self.idle = idle
         self.t = 0.0
@@ -96,6 +95,6 @@ class FcDescend:
         a_up = GRAVITY + K_VZ * (-DESCENT_RATE - v_up)
         thrust = self.af.mass * a_up / max(bz[2], 0.5)
         f = self.g_inv @ np.array([thrust, *tau])
-        cap = self.af.thrust_map.max_thrust(max(voltage, 1e-3))
         tm = self.af.thrust_map
+        cap = tm.max_thrust(max(voltage, 1e-3))
         return tuple(tm.command_for_thrust(min(max(fi, 0.0), cap), voltage) for fi in f)
