@@ -557,7 +557,10 @@ def test_each_viewers_camera_follows_the_first_live_vehicle_and_keeps_its_angle(
             scene.update_state("x1", (0.1 * k, 0.05 * k, 0.8), POSE)
             time.sleep(0.05)
         last = np.array(scene.pose("x1")[0])
-        time.sleep(1.0)  # the browser's camera report comes back
+        look = np.array(client.camera.look_at)
+        end = time.monotonic() + 15.0  # the browser's camera report comes back (a busy host's takes seconds)
+        while time.monotonic() < end and not (reported and np.linalg.norm(reported[-1] - look) < 1e-3):
+            time.sleep(0.1)
         look, eye = np.array(client.camera.look_at), np.array(client.camera.position)
         viewer = next(iter(scene._viewers.values()))
         viewer.target = "none"
