@@ -31,7 +31,15 @@ import zstandard
 from PIL import Image
 
 from flight.rotation import quat_from_euler, quat_multiply, rotate
-from gcs.scene import PROP_MAX_STEP, THRUST_SCALE, TRAIL_SECONDS, TRAIL_SETTLE_INTERVAL, Scene, wing_mesh
+from gcs.scene import (
+    FOLLOW_INTERVAL,
+    PROP_MAX_STEP,
+    THRUST_SCALE,
+    TRAIL_SECONDS,
+    TRAIL_SETTLE_INTERVAL,
+    Scene,
+    wing_mesh,
+)
 from gcs.viser_proxy import COOKIE, NO_SESSION_TEXT, ViserSessions, mount_viser
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -556,12 +564,13 @@ def test_each_viewers_camera_follows_the_first_live_vehicle_and_keeps_its_angle(
         for k in range(1, 13):  # 0.6 s of poses at 20 Hz along a line
             scene.update_state("x1", (0.1 * k, 0.05 * k, 0.8), POSE)
             time.sleep(0.05)
+        time.sleep(FOLLOW_INTERVAL + 0.05)
+        scene.update_state("x1", (1.2, 0.6, 0.8), POSE)  # the vehicle still, its poses still coming
         last = np.array(scene.pose("x1")[0])
-        look = np.array(client.camera.look_at)
+        look, eye = np.array(client.camera.look_at), np.array(client.camera.position)
         end = time.monotonic() + 15.0  # the browser's camera report comes back (a busy host's takes seconds)
         while time.monotonic() < end and not (reported and np.linalg.norm(reported[-1] - look) < 1e-3):
             time.sleep(0.1)
-        look, eye = np.array(client.camera.look_at), np.array(client.camera.position)
         viewer = next(iter(scene._viewers.values()))
         viewer.target = "none"
         scene.update_state("x1", (1.5, 1.5, 0.8), POSE)
@@ -569,8 +578,9 @@ def test_each_viewers_camera_follows_the_first_live_vehicle_and_keeps_its_angle(
     finally:
         page.close()
         scene._viewers.clear()
-    # The point looked at is the vehicle's pose, at most one camera move (0.1 s, 2 poses: 0.22 m) behind.
-    assert np.linalg.norm(look - last) <= 0.23, (look, last)
+    # Once a pose comes after the interval, the point looked at is the vehicle's. (While it moves, the server's
+    # camera state is what the browser last reported: a busy browser's lags, so it is not judged there.)
+    assert np.linalg.norm(look - last) <= 1e-6, (look, last)
     assert np.allclose(eye - look, eye0 - look0, atol=1e-3), (eye - look, eye0 - look0)  # angle and distance kept
     assert reported and np.linalg.norm(reported[-1] - look) < 1e-3, (reported[-3:], look)  # the browser's own
     assert np.allclose(still, look)  # 'none': a free camera
