@@ -44,11 +44,13 @@ x-xwing: &xwing
 
 x-sim: &sim
   <<: *xwing
+  ulimits: { nice: 30 }  # RLIMIT_NICE 30 lets the non-root user run at nice -10: --priority high
   image: xwing-sim:${XWING_TAG:-latest}
   build: { context: .., dockerfile: docker/sim.Dockerfile }
 
 x-flight: &flight
   <<: *xwing
+  ulimits: { nice: 30 }  # RLIMIT_NICE 30 lets the non-root user run at nice -10: --priority high
   image: xwing-flight:${XWING_TAG:-latest}
   build: { context: .., dockerfile: docker/flight.Dockerfile }
 

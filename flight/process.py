@@ -14,6 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from flight.airframe import DEFAULT_AIRFRAME
 
+PRIORITY_NICE = -10
+"""The nice value of a vehicle process at priority high: the CPU scheduler weighs it about 9x a default one, so
+a browser rendering 3D in software, a compile or a busy loop on the same cores waits for it (it still gets
+its share: this is a weight, not a real-time class, and a runaway loop cannot lock the machine)."""
+
 
 class LinkSettings(BaseModel):
     """What a vehicle process (``xwing sim``, ``xwing flight``) is told: which vehicle, its airframe and FC
@@ -33,6 +38,9 @@ class LinkSettings(BaseModel):
     signing_key_file: str | None = None
     bus_key_file: str | None = None
     insecure_bus: bool = False
+    priority: Literal["high", "normal"] = "high"
+    """The CPU scheduler's priority: high (nice PRIORITY_NICE) keeps the vehicle's real-time loops ahead of a
+    browser or a build on the same machine; ``raise_priority``."""
     duration: float | None = Field(None, gt=0.0, allow_inf_nan=False)
 
 
@@ -65,7 +73,39 @@ def add_link_arguments(parser: argparse.ArgumentParser) -> None:
                              "$XWING_BUS_KEY_FILE or ~/.xwing/bus.key; see docs/security.md)")
     parser.add_argument("--insecure-bus", action="store_true",
                         help="no bus key: obey commands from anyone on the Zenoh network (bench use only)")
+    parser.add_argument("--priority", choices=["high", "normal"], default="high",
+                        help=f"CPU priority: high (nice {PRIORITY_NICE}, where the system allows it; the default) "
+                             "keeps this real-time loop ahead of other work on the machine, e.g. a browser")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
+
+
+AUTOGROUP = "/proc/self/autogroup"
+
+
+def raise_priority(settings: LinkSettings, name: str) -> str:
+    """Run this process at ``settings.priority``; returns what was done, in words (the process prints it).
+
+    Call it before any thread starts (threads inherit it; Linux keeps a nice value per thread). Linux's
+    autogroup schedules each session as one group first, so a session leader (what ``xwing up`` starts) sets its
+    group's nice too; else a process run from a shell would raise the shell's whole session. Lowering a nice
+    value needs CAP_SYS_NICE (root) or an RLIMIT_NICE that allows it; without, the process runs at its present
+    priority and says so: never an error."""
+    if settings.priority == "normal":
+        return f"xwing {name}: priority normal"
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, PRIORITY_NICE)
+    except OSError as err:
+        return (f"xwing {name}: priority high refused ({err.strerror}: lowering the nice value needs root, "
+                "CAP_SYS_NICE or an RLIMIT_NICE that allows it): running at normal priority")
+    group = ""
+    if os.path.exists(AUTOGROUP) and os.getsid(0) == os.getpid():
+        try:
+            with open(AUTOGROUP, "w") as f:
+                f.write(str(PRIORITY_NICE))
+            group = " (its session's scheduling group too)"
+        except OSError as err:
+            group = f" (its session's scheduling group refused: {err.strerror})"
+    return f"xwing {name}: priority high: nice {PRIORITY_NICE}{group}"
 
 
 S = TypeVar("S", bound=BaseModel)

@@ -58,9 +58,10 @@ def simulate(s: SimSettings) -> int:
     """Run the simulator until a signal (or ``s.duration``)."""
     from flight.airframe import get_airframe
     from flight.mavlink_bridge import UdpLink
-    from flight.process import open_bus, run_until_signalled, signing_key
+    from flight.process import open_bus, raise_priority, run_until_signalled, signing_key
     from sim.runner import SimProcess
 
+    print(raise_priority(s, "sim"), flush=True)  # before any thread: they inherit it
     af = get_airframe(s.airframe)
     host, port = UdpLink.parse(s.fc)
     key = signing_key(s)

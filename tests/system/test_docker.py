@@ -27,6 +27,8 @@ import pytest
 import yaml
 import zenoh
 
+from flight.process import PRIORITY_NICE
+
 pytestmark = pytest.mark.docker
 
 REPO = Path(__file__).resolve().parents[2]
@@ -82,7 +84,7 @@ def _path(source: str) -> str:
 
 
 def normalize(doc: dict) -> dict[str, dict]:
-    """Services as {name: {image, build, command, ports, volumes}} whatever wrote ``doc``."""
+    """Services as {name: {image, build, command, ports, volumes, nice_limit}} whatever wrote ``doc``."""
     out = {}
     for name, svc in doc["services"].items():
         cmd = svc.get("command")
@@ -106,7 +108,10 @@ def normalize(doc: dict) -> dict[str, dict]:
         build = svc.get("build")
         if isinstance(build, dict):
             build = (str((DOCKER / build["context"]).resolve()), build.get("dockerfile", "Dockerfile"))
+        nice = (svc.get("ulimits") or {}).get("nice")
+        nice = int(nice["soft"]) if isinstance(nice, dict) else None if nice is None else int(nice)
         out[name] = {"image": svc.get("image"), "build": build, "ports": sorted(ports), "volumes": sorted(volumes),
+                     "nice_limit": nice,
                      "command": cmd if isinstance(cmd, list) or cmd is None else cmd.split()}
     return out
 
@@ -190,7 +195,7 @@ def test_compose_tools_and_pyyaml_agree():
     for name, services in res.items():
         assert set(services) == set(base), f"{name}: services {sorted(services)}"
         for svc, spec in services.items():
-            for field in ("image", "command", "ports", "volumes", "build"):
+            for field in ("image", "command", "ports", "volumes", "build", "nice_limit"):
                 assert spec[field] == base[svc][field], f"{name}: {svc}.{field}: {spec[field]} != {base[svc][field]}"
 
 
@@ -222,6 +227,10 @@ def test_every_vehicle_is_a_sim_and_a_flight_talking_mavlink_across_containers()
                 mounts = {t: s for s, t, _ in services[f"{vid}-{role}"]["volumes"]}
                 assert Path(mounts[CLIENT_SECRETS]).name == vid, f"{name}: {vid}-{role} mounts {mounts}"
             assert option(flight, "--geofence") == ["-10,-10,-1,10,10,8"]
+            # The images' user is not root: RLIMIT_NICE 30 lets it lower its nice value to -10, the priority
+            # high both processes ask for (flight/process.py raise_priority).
+            for role in ("sim", "flight"):
+                assert services[f"{vid}-{role}"]["nice_limit"] == 20 - PRIORITY_NICE, f"{name}: {vid}-{role}"
         assert len(seeds) == 3, f"{name}: the simulated vehicles share a seed: {seeds}"
 
 

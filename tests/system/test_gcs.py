@@ -344,3 +344,23 @@ def test_a_crashed_vehicle_process_is_reported_and_restarted(rig):
     texts = [e["text"] for e in c.get("/api/vehicles/x1/events").json()]
     assert any("sim process exited (code -9); restarting (1/3)" in t for t in texts), texts[-5:]
     rig.wait_vehicle("x1", ready=False)  # back online
+
+
+def test_the_vehicles_processes_run_ahead_of_other_work_on_the_machine(rig):
+    """``xwing up`` starts sim and flight at priority high: nice -10 (the test runs as root here, which may lower
+    it), each in its own session whose scheduling group (Linux autogroup) is at -10 too; the gcs stays at its own
+    priority. A browser, a compile or a busy loop then waits for the vehicle's real-time loops (issue 18: the sim
+    kept a real-time factor of 0.983 beside a busy loop with the console open, against 0.905 at nice 0)."""
+    import os
+
+    from flight.process import PRIORITY_NICE
+
+    assert os.geteuid() == 0, "this check needs root (CAP_SYS_NICE); CI runs as root"
+    procs = rig.http(rig.operator, "nice").get("/api/vehicles/x1").json()["processes"]["processes"]
+    for name in ("sim", "flight"):
+        pid = procs[name]["pid"]
+        assert os.getpriority(os.PRIO_PROCESS, pid) == PRIORITY_NICE, name
+        assert os.getsid(pid) == pid, name  # its own session: its own scheduling group
+        with open(f"/proc/{pid}/autogroup") as f:
+            assert f.read().split()[-1] == str(PRIORITY_NICE), name
+    assert os.getpriority(os.PRIO_PROCESS, rig.proc.pid) == 0
