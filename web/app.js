@@ -507,7 +507,6 @@ function onTelemetry(tel) {
   const en = app.energy;
   if (en.armed && en.e0 == null) en.e0 = tel.energy;
   en.epm = en.armed && en.e0 != null && en.dist >= EPM_MIN_DISTANCE ? (tel.energy - en.e0) / en.dist : en.epm;
-  feedInstruments();
   if (replay.active) return;
   const x = tel.wall * 1000;
   plots.add("thrust", x, tel.motor_thrust);
@@ -519,7 +518,8 @@ function onTelemetry(tel) {
   plots.add("indi", x, [norm(tel.indi_residual)]);
 }
 
-/** The instruments take the newest state with the newest telemetry (they draw at their own rate). */
+/** The instruments take the newest state with the newest telemetry, once per state: a redraw per telemetry
+ * too doubled their cost on the page's thread for bars at most one telemetry period (40 ms) fresher. */
 function feedInstruments() {
   const st = app.state;
   if (!st) return;

@@ -9,6 +9,8 @@
 export const WINDOW_MS = 30_000;
 /** Fastest redraw period [ms] (20 Hz). */
 export const MIN_PERIOD_MS = 50;
+/** A redraw is due this much before its period ends [ms]: half a 60 Hz frame. */
+const FRAME_SLACK_MS = 8;
 /** Share of the page's main thread the redraws may take; a slow machine gets fewer redraws, not a frozen page. */
 export const REDRAW_BUDGET = 0.2;
 /** Plotted sample spacing per plot [ms]: the 25 Hz stream's every second frame, ~400 points a trace. */
@@ -243,28 +245,35 @@ export class LivePlots {
   }
 
   /**
-   * Redraw whenever there is news, every MIN_PERIOD_MS or slower if a redraw costs more than the budget.
-   * @param {(hz: number) => void} [onRate] the redraw rate, after each redraw
+   * Redraw whenever there is news, every MIN_PERIOD_MS or slower if a redraw costs more than the budget, in an
+   * animation frame: the map and the instruments draw in the frame of the state that moved them, and a redraw
+   * of the plots in that frame too costs the compositor no frame of its own (a timer's redraw did: on a machine
+   * without a GPU each composited frame of the page is software work).
+   * @param {(hz: number) => void} [onRate] the redraw rate, whenever it changed
    */
   start(onRate) {
     /** @type {number[]} the redraws' times in the last RATE_WINDOW_MS [ms] */
     const draws = [];
+    let dueAt = 0;
     const loop = () => {
+      requestAnimationFrame(loop);
       const t0 = performance.now();
-      let cost = 0;
-      if (!document.hidden && this.dirty) {
+      if (this.dirty && t0 >= dueAt) {
         this.flush();
-        cost = performance.now() - t0;
+        const cost = performance.now() - t0;
         draws.push(t0);
+        // Due a little early: a period that ends just after a frame would otherwise wait for the next one.
+        dueAt = t0 + Math.max(MIN_PERIOD_MS, cost / REDRAW_BUDGET) - FRAME_SLACK_MS;
       }
       while (draws.length && draws[0] < t0 - RATE_WINDOW_MS) draws.shift();
       // The rate shown is the one achieved: redraws in the last two seconds.
-      this.rate = draws.length / (RATE_WINDOW_MS / 1000);
-      if (onRate) onRate(this.rate);
-      const period = Math.max(MIN_PERIOD_MS, cost / REDRAW_BUDGET);
-      setTimeout(loop, Math.max(0, period - cost));
+      const rate = draws.length / (RATE_WINDOW_MS / 1000);
+      if (rate !== this.rate) {
+        this.rate = rate;
+        if (onRate) onRate(rate);
+      }
     };
-    loop();
+    requestAnimationFrame(loop);
   }
 
   /** Draw the nine subplots now (if anything changed). */
