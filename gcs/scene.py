@@ -217,6 +217,8 @@ class _Vehicle:
     trail_color: tuple[int, int, int] = _TRAIL_COLOR
     path_color: tuple[int, int, int] = _PATH_COLOR
     replay: bool = False
+    pending: tuple | None = None
+    """Idle (no viewer): the newest (position, q_wxyz, motor_krpm, motor_thrust, aero_accel) not drawn yet."""
 
 
 @dataclass
@@ -235,8 +237,13 @@ class Scene:
     ``clock`` [s] drives the rate limits and the trail's age; tests pass a fake one.
     """
 
-    def __init__(self, port: int = 0, *, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, port: int = 0, *, clock: Callable[[], float] = time.monotonic,
+                 idle_without_viewers: bool = False):
+        """``idle_without_viewers``: with no browser connected, ``update_state`` only keeps the newest pose and
+        the trail's points, and the first viewer to connect gets them drawn (with no viewer, each pose sent to
+        viser cost the gcs about a sixth of its CPU for nobody: viser encodes and buffers every update)."""
         self._clock = clock
+        self._idle = idle_without_viewers
         self._lock = threading.Lock()
         self._vehicles: dict[str, _Vehicle] = {}
         self._closed = False
@@ -277,6 +284,7 @@ class Scene:
                 return
             dropdown = client.gui.add_dropdown("Follow", options=self._follow_options(), initial_value=FOLLOW_AUTO)
             viewer = self._viewers[client.client_id] = _Viewer(client, dropdown)
+            self._wake()
 
         @dropdown.on_update
         def _(_event) -> None:
@@ -428,6 +436,10 @@ class Scene:
             if v is None:
                 raise KeyError(f"unknown vehicle {vehicle_id!r}; call add_vehicle first")
             now = self._clock()
+            if self._idle and not self._viewers:
+                v.pending = (p, q, krpm, thrust, aero)
+                self._keep_trail_point(v, now, p)
+                return
             with self._server.atomic():
                 v.frame.position = p
                 v.frame.wxyz = q
@@ -445,7 +457,7 @@ class Scene:
             v = self._vehicles.get(vehicle_id)
             if v is None:
                 raise KeyError(f"unknown vehicle {vehicle_id!r}")
-            p, q = v.frame.position, v.frame.wxyz
+            p, q = (v.pending[0], v.pending[1]) if v.pending is not None else (v.frame.position, v.frame.wxyz)
             return (float(p[0]), float(p[1]), float(p[2])), (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
     def vehicle_ids(self) -> list[str]:
@@ -561,14 +573,36 @@ class Scene:
                 if v.aero.visible != visible:
                     v.aero.visible = visible
 
-    def _extend_trail(self, vehicle_id: str, v: _Vehicle, now: float, p: Vec3) -> None:
+    def _wake(self) -> None:
+        """A viewer came: draw what the idle scene kept (the newest pose and details, the whole trail)."""
+        now = self._clock()
+        with self._server.atomic():
+            for vid, v in self._vehicles.items():
+                if v.pending is None:
+                    continue
+                p, q, krpm, thrust, aero = v.pending
+                v.pending = None
+                v.frame.position = p
+                v.frame.wxyz = q
+                self._draw_details(vid, v, now, p, krpm, thrust, aero)
+                v.last_detail = now
+                v.next_settle = -math.inf  # the trail drawn whole, as settled
+                v.next_trail = -math.inf
+                self._extend_trail(vid, v, now, p)
+
+    @staticmethod
+    def _keep_trail_point(v: _Vehicle, now: float, p: Vec3) -> bool:
+        """Add ``p`` to the trail if its sample is due, dropping what is older than TRAIL_SECONDS."""
         if now < v.next_trail:
-            return
+            return False
         v.next_trail = _next_slot(v.next_trail, now, TRAIL_SAMPLE_INTERVAL)
         v.trail.append((now, p))
         while now - v.trail[0][0] > TRAIL_SECONDS:
             v.trail.popleft()
-        if len(v.trail) < 2:
+        return True
+
+    def _extend_trail(self, vehicle_id: str, v: _Vehicle, now: float, p: Vec3) -> None:
+        if not self._keep_trail_point(v, now, p) or len(v.trail) < 2:
             return
         if now >= v.next_settle:
             v.next_settle = now + TRAIL_SETTLE_INTERVAL

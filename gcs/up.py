@@ -161,7 +161,7 @@ class GroundStation:
             try:
                 from gcs.scene import Scene
 
-                self.scene = Scene()
+                self.scene = Scene(idle_without_viewers=True)
                 if s.geofence is not None and s.vehicles:
                     self.scene.set_geofence(s.geofence)
             except Exception as err:  # noqa: BLE001 - the console works without the 3D view

@@ -173,6 +173,56 @@ def test_props_turn_with_their_spin_and_never_more_than_the_step_limit(local_sce
             assert turn == pytest.approx(-m.spin * expected, abs=1e-6)
 
 
+def test_an_idle_scene_draws_nothing_until_a_viewer_connects_then_the_newest_pose_and_the_whole_trail(naca):
+    """``idle_without_viewers`` (the gcs's scene): with no browser connected, 10 s of poses move nothing in viser
+    (no update is encoded for nobody) but the scene knows the newest pose; a real viewer's WebSocket connecting
+    gets the vehicle at that pose (1e-9) and the trail of all 10 s (a point each 0.1 s, to 1e-6 m); after it
+    leaves, the scene is idle again."""
+    clock = FakeClock()
+    scene = Scene(clock=clock, idle_without_viewers=True)
+    try:
+        scene.add_vehicle("x1", naca)
+        frame = node(scene, "/vehicles/x1")
+        for i in range(300):  # 10 s at 30 Hz
+            clock.t += 1.0 / 30.0
+            scene.update_state("x1", (0.01 * i, 0.5, 1.0), POSE, motor_thrust=(5.0, 5.0, 5.0, 5.0))
+        assert np.allclose(frame.position, (0.0, 0.0, 0.0))  # not drawn
+        assert scene.trail_segments("x1") is None
+        assert scene.pose("x1")[0] == pytest.approx((2.99, 0.5, 1.0), abs=1e-9)
+
+        async def visit(seconds: float):
+            async with websockets.connect(f"ws://127.0.0.1:{scene.port}", subprotocols=[VIEWER_PROTOCOL],
+                                          proxy=None) as ws:
+                # viser counts a client connected at its first camera report, as a browser sends it.
+                await ws.send(msgspec.msgpack.encode({
+                    "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (3.0, -3.0, 2.0),
+                    "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640,
+                    "look_at": (0.0, 0.0, 0.0), "up_direction": (0.0, 0.0, 1.0)}))
+                end = time.monotonic() + seconds
+                while time.monotonic() < end:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(ws.recv(), 0.2)
+                    if np.allclose(frame.position, (2.99, 0.5, 1.0), atol=1e-9):
+                        return True
+                return False
+
+        assert asyncio.run(visit(10.0)), frame.position
+        segs = scene.trail_segments("x1")
+        assert segs is not None and 98 <= len(segs) <= 101, None if segs is None else len(segs)
+        assert segs[0, 0, 0] == pytest.approx(0.0, abs=0.011) and segs[-1, 1, 0] == pytest.approx(2.99, abs=1e-6)
+        assert np.allclose(segs[1:, 0], segs[:-1, 1])  # one connected polyline
+        end = time.monotonic() + 5.0
+        while scene._viewers and time.monotonic() < end:  # the viewer's leaving reaches viser's thread
+            time.sleep(0.05)
+        assert not scene._viewers
+        clock.t += 1.0
+        scene.update_state("x1", (5.0, 0.5, 1.0), POSE)
+        assert np.allclose(frame.position, (2.99, 0.5, 1.0), atol=1e-9)  # idle again: not drawn
+        assert scene.pose("x1")[0] == pytest.approx((5.0, 0.5, 1.0))
+    finally:
+        scene.close()
+
+
 def test_trail_is_decimated_and_bounded_to_the_last_minute(local_scene, naca):
     scene, clock = local_scene
     scene.add_vehicle("x1", naca)
