@@ -180,7 +180,7 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
     The console as an operator opens it: the 3D view on, handed over to the 2D map when it draws fewer than 10 fps
     or holds the page's thread up by more than 40 ms (p95) for 5 s. On this 2-core machine without a GPU it draws
     10-11 fps holding the page up by 30-60 ms: it stays in some runs and hands over in others (the readings say
-    which). ``XWING_CONSOLE_QUERY=&min3dfps=1&max3dlag=100000`` keeps the 3D view on: the heaviest case, measured
+    which). ``XWING_CONSOLE_QUERY=&min3dfps=0.1&max3dlag=100000`` keeps the 3D view on: the heaviest case, measured
     in docs/console.md."""
     opened = time.monotonic()
     context, page, errors = open_console(browser, rig, os.environ.get("XWING_CONSOLE_QUERY", ""))
