@@ -1,6 +1,7 @@
 """CPU of the real-time processes hovering, today's code beside an older revision's, in one run.
 
     python bench/bench_cpu.py [--baseline REV] [--seconds S] [--rounds N] [--no-3d] [--json]
+                              [--now-arg ARG ...] [--baseline-arg ARG ...]
 
 For each of the two trees (this checkout, and REV checked out in a temporary git worktree; default
 ``fef845c``, the code before issue 14's real-time work): a real ``xwing up --vehicles 1`` (gcs with its 3D
@@ -10,7 +11,8 @@ process's CPU time over S seconds (default 20) from /proc, as a share of one cor
 two trees run one after the other on the same machine, N rounds of the pair (default 2: now, baseline, now,
 baseline), and the figure is each process's ratio of the medians (absolute shares wander with the machine by a
 fifth from one minute to the next; a single pair's ratio moved 0.89 -> 0.94 with nothing changed). Issue 14's
-target: each process at most 1/3 of the baseline's share.
+target: each process at most 1/3 of the baseline's share. ``--baseline HEAD --baseline-arg=--vehicle-priority=normal``
+compares the vehicles' processes at priority high (the default) with normal, the same code.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def wait(pred, timeout: float, step: float = 0.2):
     return None
 
 
-def hover_cpu(tree: Path, seconds: float, scene: bool = True) -> dict:
+def hover_cpu(tree: Path, seconds: float, scene: bool = True, extra: list[str] | None = None) -> dict:
     """Shares of a core of gcs, sim and flight hovering, for the code in ``tree``."""
     home = Path(tempfile.mkdtemp(prefix="xwing-cpu-"))
     port = free_port()
@@ -65,7 +67,7 @@ def hover_cpu(tree: Path, seconds: float, scene: bool = True) -> dict:
     entry = "xwing" if (tree / "xwing" / "cli.py").exists() else "gcs.cli"  # the CLI's home before issue 15
     proc = subprocess.Popen([sys.executable, "-m", entry, "up", "--no-browser", "--home", str(home),
                              "--port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
-                             *([] if scene else ["--no-3d"])],
+                             *([] if scene else ["--no-3d"]), *(extra or [])],
                             cwd=tree, env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:
@@ -120,6 +122,11 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="measuring window hovering [s] (default 20)")
     ap.add_argument("--rounds", type=int, default=2, help="pairs of runs, alternating (default 2)")
     ap.add_argument("--no-3d", action="store_true", help="the gcs without its viser 3D scene")
+    ap.add_argument("--now-arg", action="append", default=[], metavar="ARG",
+                    help="an argument of this checkout's `xwing up` (repeatable), e.g. "
+                         "--now-arg=--vehicle-priority=normal")
+    ap.add_argument("--baseline-arg", action="append", default=[], metavar="ARG",
+                    help="an argument of the baseline's `xwing up` (repeatable)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     if not args.seconds > 0:
@@ -139,8 +146,8 @@ def main() -> int:
         for k in range(args.rounds):
             print(f"round {k + 1}/{args.rounds}: hovering {args.seconds:g} s each, this checkout, then "
                   f"{args.baseline} ...", file=sys.stderr)
-            nows.append(hover_cpu(REPO, args.seconds, not args.no_3d))
-            befores.append(hover_cpu(worktree, args.seconds, not args.no_3d))
+            nows.append(hover_cpu(REPO, args.seconds, not args.no_3d, args.now_arg))
+            befores.append(hover_cpu(worktree, args.seconds, not args.no_3d, args.baseline_arg))
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(worktree)], capture_output=True)
     def median(runs, k):

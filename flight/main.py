@@ -66,12 +66,14 @@ def run(args: argparse.Namespace) -> int:
 
 def fly(s: FlightSettings) -> int:
     """Run the flight process until a signal (or ``s.duration``)."""
+    from flight.process import open_bus, raise_priority, refuse_duplicate, run_until_signalled, signing_key
+
+    # First: the imports (the controller's numba cache) run at it, and every thread started later inherits it.
+    print(raise_priority(s, "flight"), flush=True)
     from flight.airframe import get_airframe
     from flight.mavlink_bridge import open_link
-    from flight.process import open_bus, raise_priority, refuse_duplicate, run_until_signalled, signing_key
     from flight.runtime import FlightProcess
 
-    print(raise_priority(s, "flight"), flush=True)  # before any thread: they inherit it
     af = get_airframe(s.airframe)
     link = open_link(s.fc)  # validates the URL before anything else starts
     link.close()

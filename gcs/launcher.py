@@ -82,12 +82,14 @@ class Launcher:
     def __init__(self, gcs_endpoint: str, run_dir: Path, on_event: Callable[[str, str, str], None] | None = None,
                  max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None,
                  router: Sequence[str] | None = None, bus_key_file: Path | None = None,
-                 mavlink_key_file: Path | None = None):
+                 mavlink_key_file: Path | None = None, priority: str = "high"):
         self.gcs_endpoint = gcs_endpoint
         self.bus_key_file = bus_key_file
         """The bus key every process started here seals and checks with (None: --insecure-bus)."""
         self.mavlink_key_file = mavlink_key_file
         """The MAVLink 2 signing key of the simulated FC links (None: unsigned)."""
+        self.priority = priority
+        """The CPU priority each process started here asks for (flight/process.py raise_priority)."""
         self.router = list(router) if router else None
         """Client mode: every process is a Zenoh client of these router endpoints (else peers of the gcs)."""
         self.run_dir = Path(run_dir)
@@ -116,6 +118,7 @@ class Launcher:
             procs, endpoints = [], [f"tcp/127.0.0.1:{p_fl}"]
             keys = (["--bus-key-file", str(self.bus_key_file)] if self.bus_key_file is not None
                     else ["--insecure-bus"])
+            keys += ["--priority", self.priority]
             signing = ["--signing-key-file", str(self.mavlink_key_file)] if self.mavlink_key_file is not None else []
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
                            "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub, *keys]

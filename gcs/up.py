@@ -79,6 +79,8 @@ class GcsSettings(BaseModel):
     hall_origin: tuple[float, float, float] = Field(DEFAULT_ORIGIN, description="lat, lon [deg], alt [m AMSL] of "
                                                                                 "the hall's origin")
     foxglove: bool = Field(False, description="a live Foxglove WebSocket server at /foxglove (gcs/foxglove.py)")
+    vehicle_priority: Literal["high", "normal"] = Field(
+        "high", description="the CPU priority of the simulated vehicles' sim and flight processes (--priority)")
 
     @field_validator("mavlink")
     @classmethod
@@ -171,7 +173,8 @@ class GroundStation:
         router = s.zenoh_connect if s.zenoh_mode == "client" else None
         self.launcher = Launcher(s.zenoh_listen[0] if s.zenoh_listen else "", self.run_dir,
                                  on_event=self._process_event, onboard_dir=s.home / "onboard", router=router,
-                                 bus_key_file=key_file, mavlink_key_file=mavlink_key)
+                                 bus_key_file=key_file, mavlink_key_file=mavlink_key,
+                                 priority=s.vehicle_priority)
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)

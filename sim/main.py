@@ -56,12 +56,14 @@ def run(args: argparse.Namespace) -> int:
 
 def simulate(s: SimSettings) -> int:
     """Run the simulator until a signal (or ``s.duration``)."""
+    from flight.process import open_bus, raise_priority, run_until_signalled, signing_key
+
+    # First: the imports (the plant's numba cache) run at it, and every thread started later inherits it.
+    print(raise_priority(s, "sim"), flush=True)
     from flight.airframe import get_airframe
     from flight.mavlink_bridge import UdpLink
-    from flight.process import open_bus, raise_priority, run_until_signalled, signing_key
     from sim.runner import SimProcess
 
-    print(raise_priority(s, "sim"), flush=True)  # before any thread: they inherit it
     af = get_airframe(s.airframe)
     host, port = UdpLink.parse(s.fc)
     key = signing_key(s)

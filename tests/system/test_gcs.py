@@ -356,9 +356,14 @@ def test_the_vehicles_processes_run_ahead_of_other_work_on_the_machine(rig):
     from flight.process import PRIORITY_NICE
 
     assert os.geteuid() == 0, "this check needs root (CAP_SYS_NICE); CI runs as root"
+    rig.wait_vehicle("x1")
     procs = rig.http(rig.operator, "nice").get("/api/vehicles/x1").json()["processes"]["processes"]
     for name in ("sim", "flight"):
         pid = procs[name]["pid"]
+        # A process restarted by an earlier test may still be starting: it raises its priority first thing.
+        end = time.monotonic() + 15.0
+        while os.getpriority(os.PRIO_PROCESS, pid) != PRIORITY_NICE and time.monotonic() < end:
+            time.sleep(0.1)
         assert os.getpriority(os.PRIO_PROCESS, pid) == PRIORITY_NICE, name
         assert os.getsid(pid) == pid, name  # its own session: its own scheduling group
         with open(f"/proc/{pid}/autogroup") as f:

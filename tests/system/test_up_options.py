@@ -1,4 +1,4 @@
-"""`xwing up` options that reach its simulated vehicles' processes: the hall's air density."""
+"""`xwing up` options that reach its simulated vehicles' processes: the hall's air density, their CPU priority."""
 
 from __future__ import annotations
 
@@ -23,5 +23,29 @@ def test_the_air_density_reaches_the_sims_and_a_bad_one_is_refused_naming_the_op
         argv = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
         i = argv.index(b"--air-density")
         assert float(argv[i + 1]) == 1.225, argv
+    finally:
+        rig.close()
+
+
+def test_vehicle_priority_normal_reaches_sim_and_flight_and_a_bad_one_is_refused(tmp_path):
+    """``--vehicle-priority normal``: the vehicle's sim and flight run at nice 0 in groups at 0 (the default, high,
+    is checked in test_gcs); an unknown value is exit code 2 naming the option."""
+    import os
+
+    r = subprocess.run([sys.executable, "-m", "xwing", "up", "--vehicle-priority", "max", "--no-browser", "--home",
+                        str(tmp_path / "refused")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--vehicle-priority" in r.stderr, r.stderr
+    rig = GcsRig(tmp_path / "home", extra=["--vehicle-priority", "normal"])
+    try:
+        v = rig.wait_vehicle("x1")
+        for name in ("sim", "flight"):
+            p = v["processes"]["processes"][name]
+            # Each process says what it did first thing; its log is in the run's folder.
+            (log,) = (rig.home / "runs").glob(f"*/{p['log']}")
+            assert f"xwing {name}: priority normal" in log.read_text(), name
+            pid = p["pid"]
+            assert os.getpriority(os.PRIO_PROCESS, pid) == 0, name
+            with open(f"/proc/{pid}/autogroup") as f:
+                assert f.read().split()[-1] == "0", name
     finally:
         rig.close()
