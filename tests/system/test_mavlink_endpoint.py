@@ -64,6 +64,12 @@ def collect(conn, seconds: float) -> dict[str, list]:
 def command(conn, cmd: int, *params: float, timeout: float = 10.0):
     """COMMAND_LONG to system 1: its final COMMAND_ACK (after any IN_PROGRESS) and the STATUSTEXTs meanwhile."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    # What queued while the test did not read (a REST loop, a sleep) first: a full receive buffer drops the
+    # datagrams that come next, and the ACKs come within milliseconds (a land's ACK was lost that way in CI's
+    # command, 2026-12-24, its STATUSTEXTs received seconds later).
+    end = time.monotonic() + 5.0
+    while conn.recv_match(blocking=False) is not None and time.monotonic() < end:
+        pass
     conn.mav.command_long_send(1, 1, cmd, 0, *p)
     texts = []
     end = time.monotonic() + timeout
