@@ -8,12 +8,15 @@ import os
 import signal
 import threading
 import time
-from typing import Literal, TypeVar
+from typing import Literal, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from flight.airframe import DEFAULT_AIRFRAME
 
+Priority = Literal["high", "normal"]
+"""A vehicle process's CPU priority (``raise_priority``); PRIORITIES its names, for command lines."""
+PRIORITIES = get_args(Priority)
 PRIORITY_NICE = -10
 """The nice value of a vehicle process at priority high: the CPU scheduler weighs it about 9x a default one, so
 a browser rendering 3D in software, a compile or a busy loop on the same cores waits for it (it still gets
@@ -38,7 +41,7 @@ class LinkSettings(BaseModel):
     signing_key_file: str | None = None
     bus_key_file: str | None = None
     insecure_bus: bool = False
-    priority: Literal["high", "normal"] = "high"
+    priority: Priority = "high"
     """The CPU scheduler's priority: high (nice PRIORITY_NICE) keeps the vehicle's real-time loops ahead of a
     browser or a build on the same machine; ``raise_priority``."""
     duration: float | None = Field(None, gt=0.0, allow_inf_nan=False)
@@ -73,7 +76,7 @@ def add_link_arguments(parser: argparse.ArgumentParser) -> None:
                              "$XWING_BUS_KEY_FILE or ~/.xwing/bus.key; see docs/security.md)")
     parser.add_argument("--insecure-bus", action="store_true",
                         help="no bus key: obey commands from anyone on the Zenoh network (bench use only)")
-    parser.add_argument("--priority", choices=["high", "normal"], default="high",
+    parser.add_argument("--priority", choices=PRIORITIES, default="high",
                         help=f"CPU priority: high (nice {PRIORITY_NICE}, where the system allows it; the default) "
                              "keeps this real-time loop ahead of other work on the machine, e.g. a browser")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")

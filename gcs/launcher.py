@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flight.airframe import DEFAULT_AIRFRAME
+from flight.process import Priority
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -82,7 +83,7 @@ class Launcher:
     def __init__(self, gcs_endpoint: str, run_dir: Path, on_event: Callable[[str, str, str], None] | None = None,
                  max_restarts: int = 3, python: str = sys.executable, onboard_dir: Path | None = None,
                  router: Sequence[str] | None = None, bus_key_file: Path | None = None,
-                 mavlink_key_file: Path | None = None, priority: str = "high"):
+                 mavlink_key_file: Path | None = None, priority: Priority = "high"):
         self.gcs_endpoint = gcs_endpoint
         self.bus_key_file = bus_key_file
         """The bus key every process started here seals and checks with (None: --insecure-bus)."""
@@ -116,12 +117,12 @@ class Launcher:
             # The hub every process of the vehicle connects to: the gcs (peer mode) or the router.
             hub = [a for ep in (self.router or [self.gcs_endpoint]) for a in ("--zenoh-connect", ep)]
             procs, endpoints = [], [f"tcp/127.0.0.1:{p_fl}"]
-            keys = (["--bus-key-file", str(self.bus_key_file)] if self.bus_key_file is not None
-                    else ["--insecure-bus"])
-            keys += ["--priority", self.priority]
+            # What both processes are told alike: the bus key (or none) and their CPU priority.
+            shared = (["--bus-key-file", str(self.bus_key_file)] if self.bus_key_file is not None
+                      else ["--insecure-bus"]) + ["--priority", self.priority]
             signing = ["--signing-key-file", str(self.mavlink_key_file)] if self.mavlink_key_file is not None else []
             flight_argv = [*py, "flight", "--vehicle", spec.id, "--airframe", spec.airframe,
-                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub, *keys]
+                           "--controller", spec.controller, "--zenoh-listen", f"tcp/127.0.0.1:{p_fl}", *hub, *shared]
             if self.onboard_dir is not None:
                 flight_argv += ["--log-dir", str(self.onboard_dir)]
             if spec.geofence is not None:
@@ -130,7 +131,7 @@ class Launcher:
                 p_sim = free_port()
                 fc = f"udp:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
                 sim_argv = [*py, "sim", "--vehicle", spec.id, "--airframe", spec.airframe, "--fc", fc,
-                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub, *keys,
+                            "--seed", str(spec.seed), "--zenoh-listen", f"tcp/127.0.0.1:{p_sim}", *hub, *shared,
                             *signing]
                 if spec.air_density is not None:
                     sim_argv += ["--air-density", repr(float(spec.air_density))]

@@ -12,7 +12,7 @@ import argparse
 from flight.airframe import DEFAULT_AIRFRAME, available_airframes
 from flight.cli_common import UsageError, airframe_arg, floats
 from flight.control.params import VARIANTS
-from flight.process import add_zenoh_arguments
+from flight.process import PRIORITIES, PRIORITY_NICE, add_zenoh_arguments
 
 COMMANDS = ("up", "gcs")
 
@@ -74,9 +74,10 @@ def build_parser(command: str) -> argparse.ArgumentParser:
                         "Foxglove (pose, transforms, thrust, trajectory, state, telemetry; docs/logs.md)")
     p.add_argument("--insecure-bus", action="store_true",
                    help="no bus key: vehicles obey anyone on the Zenoh network (bench use only)")
-    p.add_argument("--vehicle-priority", choices=["high", "normal"], default="high",
-                   help="CPU priority of the simulated vehicles' processes: high (nice -10 where the system allows it, "
-                        "the default: a browser or a build on this machine waits for them) or normal (docs/sitl.md)")
+    p.add_argument("--vehicle-priority", choices=PRIORITIES, default="high",
+                   help=f"CPU priority of the simulated vehicles' processes: high (nice {PRIORITY_NICE} where the "
+                        "system allows it, the default: a browser or a build on this machine waits for them) or "
+                        "normal (docs/sitl.md)")
     p.set_defaults(func=run)
     return p
 
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
                 "zenoh_config": args.zenoh_config, "zenoh_multicast": args.zenoh_multicast,
                 "origins": args.origin or [], "allowed_hosts": args.allowed_host or [],
                 "insecure_bus": args.insecure_bus, "foxglove": args.foxglove,
-          "vehicle_priority": args.vehicle_priority}
+                "vehicle_priority": args.vehicle_priority}
     if args.bus_key_file:
         kw["bus_key_file"] = args.bus_key_file
     if args.mavlink:

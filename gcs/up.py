@@ -24,6 +24,7 @@ from flight.airframe import AIR_DENSITY_LIMITS, DEFAULT_AIRFRAME, RHO_AIR, get_a
 from flight.bus import Bus
 from flight.busauth import BusAuth, ensure_key
 from flight.control.params import VARIANTS
+from flight.process import Priority
 from gcs.api import build_app
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
@@ -79,7 +80,7 @@ class GcsSettings(BaseModel):
     hall_origin: tuple[float, float, float] = Field(DEFAULT_ORIGIN, description="lat, lon [deg], alt [m AMSL] of "
                                                                                 "the hall's origin")
     foxglove: bool = Field(False, description="a live Foxglove WebSocket server at /foxglove (gcs/foxglove.py)")
-    vehicle_priority: Literal["high", "normal"] = Field(
+    vehicle_priority: Priority = Field(
         "high", description="the CPU priority of the simulated vehicles' sim and flight processes (--priority)")
 
     @field_validator("mavlink")
