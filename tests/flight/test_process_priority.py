@@ -19,11 +19,24 @@ from flight.process import LinkSettings, raise_priority
 if {user!r} is not None:
     os.setuid({user!r})  # after the imports: the interpreter and the tree stay readable
 said = raise_priority(LinkSettings(priority={priority!r}), "flight")
-group = open("/proc/self/autogroup").read().split()[-1] if os.path.exists("/proc/self/autogroup") else None
+words = open("/proc/self/autogroup").read().split() if os.path.exists("/proc/self/autogroup") else []
+group = words[-1] if words else None  # empty in a session that never got an autogroup (a container's first)
 print(json.dumps({{"said": said, "nice": os.getpriority(os.PRIO_PROCESS, 0), "group": group}}))
 """
 
 root = pytest.mark.skipif(os.geteuid() != 0, reason="lowering a nice value needs root; CI runs as root")
+
+
+def _own_group() -> str | None:
+    """This test's own scheduling group's nice, read as the child reads its own: None where the file is empty
+    (the kernel prints nothing for a session that has no autogroup of its own, e.g. a container's first
+    session, where CI runs) or absent."""
+    try:
+        with open("/proc/self/autogroup") as f:
+            words = f.read().split()
+    except OSError:
+        return None
+    return words[-1] if words else None
 
 
 def _child(priority: str, session: bool = True, user: int | None = None) -> dict:
@@ -44,13 +57,13 @@ def test_high_lowers_the_nice_value_and_the_sessions_group():
 def test_a_process_that_leads_no_session_leaves_its_shells_group_alone():
     r = _child("high", session=False)
     assert r["nice"] == PRIORITY_NICE, r
-    assert r["group"] == "0", r  # the session it shares (this test's) keeps its group's nice
+    assert r["group"] == _own_group(), r  # the session it shares (this test's) keeps its group's nice
     assert "scheduling group" not in r["said"], r
 
 
 def test_normal_changes_nothing():
     r = _child("normal")
-    assert r["nice"] == 0 and r["group"] in ("0", None), r
+    assert r["nice"] == 0 and r["group"] == "0", r  # a new session's own group, untouched
     assert r["said"] == "xwing flight: priority normal", r
 
 
