@@ -18,6 +18,8 @@
 #   XWING_GCS_BIND       127.0.0.1         host address and port of the console
 #   XWING_GCS_PORT       8000
 #   XWING_GCS_ORIGIN     http://localhost:8000   the browser origin the console is opened from
+#   XWING_GCS_VIEW_PORT  8001              the 3D view's own port (its own origin: docs/console.md), published
+#                                          on XWING_GCS_BIND under the same number (the page asks for it)
 #   XWING_TOKEN, XWING_VIEWER_TOKEN        the gcs's tokens (default: generated in its volume, printed at start)
 #   XWING_TAG            latest            tag of the xwing images built here
 #
@@ -72,13 +74,15 @@ services:
     <<: *xwing
     image: xwing-gcs:${XWING_TAG:-latest}
     build: { context: .., dockerfile: docker/gcs.Dockerfile }
-    command: [gcs, --host, 0.0.0.0, --port, "8000", --no-browser, --origin, "${XWING_GCS_ORIGIN:-http://localhost:8000}",
+    command: [gcs, --host, 0.0.0.0, --port, "8000", --view-port, "${XWING_GCS_VIEW_PORT:-8001}", --no-browser,
+              --origin, "${XWING_GCS_ORIGIN:-http://localhost:8000}",
               --zenoh-mode, client, --zenoh-connect, *router, --zenoh-config, *zenoh-config, *bus-key]
     environment:
       XWING_TOKEN: ${XWING_TOKEN:-}
       XWING_VIEWER_TOKEN: ${XWING_VIEWER_TOKEN:-}
     ports:
       - "${XWING_GCS_BIND:-127.0.0.1}:${XWING_GCS_PORT:-8000}:8000/tcp"
+      - "${XWING_GCS_BIND:-127.0.0.1}:${XWING_GCS_VIEW_PORT:-8001}:${XWING_GCS_VIEW_PORT:-8001}/tcp"
     volumes:
       - gcs-home:/home/xwing/.xwing
       - ${XWING_SECRETS:-./secrets}/gcs:/etc/xwing/zenoh:ro

@@ -9,6 +9,8 @@ and the WebSockets included, before any route reads a byte of the body):
 - :class:`PlanRateLimit`: ``POST /api/plan`` without the operator token, per client address, through a
   :class:`TokenBucket` (429 with Retry-After).
 - :class:`BodyLimit`: a body larger than its route's limit is refused (413) before the route sees it.
+- :class:`ViewPort`: the 3D view's own port serves the 3D view and nothing else (404), each answer marked
+  ``Origin-Agent-Cluster: ?1`` (the browser may then draw it in a process of its own).
 
 Each refusal is one line that says what was refused, the limit and what to do instead, in the API's one error
 body (``{"detail": {"code", "message"}}``; the 421 is plain text: it answers any path, the console's too).
@@ -55,6 +57,16 @@ def host_name(host: str) -> str | None:
     if not name or (rest and not (rest.startswith(":") and rest[1:].isdigit())):
         return None
     return name
+
+
+def with_port(origin: str, port: int) -> str:
+    """``origin`` with another port: ``http://gcs.local:8000`` -> ``http://gcs.local:8001`` (also one that had
+    none)."""
+    parts = urlsplit(origin.strip().rstrip("/"))
+    host = parts.hostname or ""
+    if ":" in host:
+        host = f"[{host}]"
+    return f"{parts.scheme}://{host}:{port}"
 
 
 def allowed_hosts(bind_host: str, origins: Iterable[str] = (), extra: Iterable[str] = ()) -> set[str]:
@@ -230,3 +242,36 @@ class BodyLimit:
     def _text(size: int, limit: int, more: bool = False) -> str:
         got = f"more than {size}" if more else f"{size}"
         return f"request body of {got} bytes exceeds this route's limit of {limit} bytes ({limit / 2**20:.1f} MiB)"
+
+
+class ViewPort:
+    """On port ``port`` (the 3D view's own), only paths under ``prefix`` are served (404 otherwise: the API and the
+    console live on the console's port); each answer there says ``Origin-Agent-Cluster: ?1``. That port is a
+    separate origin of the same site, which Chromium then gives a renderer process of its own (measured: a frame
+    busy 80 ms of every 100 ms held its parent page's timers up by 50 ms p95 same-origin, 3 ms so): software WebGL's
+    frames no longer hold up the console's thread. Other ports pass through untouched."""
+
+    def __init__(self, app: ASGIApp, port: int, prefix: str):
+        self.app, self.port, self.prefix = app, port, prefix
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        server = scope.get("server") or (None, None)
+        if scope["type"] not in ("http", "websocket") or server[1] != self.port:
+            await self.app(scope, receive, send)
+            return
+        path = scope.get("path", "")
+        if path != self.prefix and not path.startswith(self.prefix + "/"):
+            text = (f"404 Not Found: port {self.port} serves the 3D view only ({self.prefix}/); the console and the "
+                    "API are on the console's port")
+            if scope["type"] == "websocket":
+                await refuse_websocket(receive, send, text[:120])
+            else:
+                await refuse_http(send, 404, text, code="not_found")
+            return
+
+        async def marked(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), (b"origin-agent-cluster", b"?1")]}
+            await send(message)
+
+        await self.app(scope, receive, marked)

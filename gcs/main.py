@@ -49,6 +49,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     add_zenoh_arguments(p, "where vehicles reach the gcs in peer mode (default tcp/127.0.0.1:7447)")
     p.add_argument("--home", help="tokens, runs and logs (default $XWING_HOME or ~/.xwing)")
     p.add_argument("--no-3d", action="store_true", help="no viser 3D view")
+    p.add_argument("--view-port", type=int, metavar="PORT",
+                   help="the 3D view's own port (default --port + 1): a separate origin, so the browser draws the "
+                        "view in a process of its own and the console's page never waits for it; 0: through --port")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
     p.add_argument("--origin", action="append", metavar="URL", help="another allowed browser origin")
     p.add_argument("--allowed-host", action="append", metavar="NAME",
@@ -94,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
                 "origins": args.origin or [], "allowed_hosts": args.allowed_host or [],
                 "insecure_bus": args.insecure_bus, "foxglove": args.foxglove,
                 "vehicle_priority": args.vehicle_priority}
+    if args.view_port is not None:
+        kw["view_port"] = args.view_port
     if args.bus_key_file:
         kw["bus_key_file"] = args.bus_key_file
     if args.mavlink:

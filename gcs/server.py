@@ -72,6 +72,8 @@ class Gcs:
     allowed_hosts: set[str] = field(default_factory=lambda: set(guards.LOOPBACK_HOSTS))
     """Host names the gcs answers to (gcs/guards.py allowed_hosts); any other Host header is refused."""
     viser_sessions: ViserSessions = field(default_factory=ViserSessions)
+    view_port: int | None = None
+    """The 3D view's own port (``xwing up --view-port``), or None: it is served under /viser on this port."""
     """The session cookies of the 3D view (POST /api/viser/session issues them, the /viser proxy checks them)."""
     planner: PlanWorkers = field(default_factory=PlanWorkers)
     """The planning processes (each plan with its time budget; gcs/plan_workers.py), started on first use."""

@@ -28,16 +28,19 @@ from flight.process import Priority
 from gcs.api import build_app
 from gcs.auth import load_tokens
 from gcs.fleet import Fleet
-from gcs.guards import allowed_hosts
+from gcs.guards import ViewPort, allowed_hosts, with_port
 from gcs.launcher import Launcher, VehicleSpec
 from gcs.mavlink_endpoint import DEFAULT_ORIGIN, MavlinkEndpoint, parse_url
 from gcs.plan_workers import PLAN_TIME_BUDGET, PlanWorkers
 from gcs.recorder import Recorder
-from gcs.server import Gcs
+from gcs.server import WEB_DIR, Gcs
 
 DEFAULT_FENCE = (-10.0, -10.0, -1.0, 10.0, 10.0, 8.0)
 _HOST_NAME = re.compile(r"[a-z0-9]([a-z0-9.-]{0,251}[a-z0-9])?|\[[0-9a-f:.]{2,45}\]")
 """An allowed Host name: a DNS name or IPv4 address, or an IPv6 address in brackets; no port."""
+VIEW3D_AGENT = WEB_DIR / "view3d-agent.js"
+"""The script the /viser proxy puts into viser's page: it paces the view's frames and tells the console its frame
+rate through postMessage (the frame is another origin)."""
 SCENE_POSE_INTERVAL = 1.0 / 25.0
 """The 3D view moves a vehicle at most this often [s]: a screen needs no more, and each viser update costs
 the gcs ~0.5 ms on a slow machine (at the state's 100 Hz that was two thirds of the gcs's CPU)."""
@@ -64,6 +67,10 @@ class GcsSettings(BaseModel):
     zenoh_multicast: bool = False
     home: Path = Field(default_factory=lambda: Path(os.environ.get("XWING_HOME", Path.home() / ".xwing")))
     scene: bool = Field(True, description="the viser 3D view under /viser")
+    view_port: int | None = Field(
+        None, ge=0, le=65535,
+        description="the 3D view's own port (default: port + 1): a second origin, so a browser draws the view in a "
+                    "process of its own, not on the console's thread; 0: through the console's port (docs/console.md)")
     origins: list[str] = Field(default_factory=list, description="extra allowed browser origins")
     allowed_hosts: list[str] = Field(
         default_factory=list, description="extra Host names the gcs answers to (beside 127.0.0.1, localhost, [::1], "
@@ -97,6 +104,15 @@ class GcsSettings(BaseModel):
         if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and -500.0 <= alt <= 9000.0):
             raise ValueError("hall_origin: latitude within -90..90, longitude -180..180, altitude -500..9000 m")
         return v
+
+    @model_validator(mode="after")
+    def _view_port(self):
+        if self.view_port is None:
+            self.view_port = self.port + 1 if 0 < self.port < 65535 else 0
+        if self.view_port and self.view_port == self.port:
+            raise ValueError(f"view_port: {self.view_port} is the console's own port (use 0 to serve the 3D view "
+                             "through it)")
+        return self
 
     @model_validator(mode="after")
     def _zenoh(self):
@@ -147,9 +163,14 @@ class GroundStation:
         self._closing = threading.Event()
         self._known: set[str] = set()
         self._scene_next: dict[str, float] = {}
+        self._view_socket = None
+        self._view_server = None
 
     def start(self) -> None:
         s = self.settings
+        # The ports first: one taken is a usage error before anything starts.
+        listen_socket(s.host, s.port, "--port").close()  # uvicorn binds it again in serve()
+        self._view_socket = listen_socket(s.host, s.view_port, "--view-port") if s.scene and s.view_port else None
         # The keys: created once (0600) in the home, handed to every process started here by path. The bus key
         # seals the gcs's commands and checks the vehicles' messages; the MAVLink key signs the FC link of the
         # simulated vehicles (a real vehicle's FC has its own, set up with the firmware: docs/security.md).
@@ -170,6 +191,9 @@ class GroundStation:
             except Exception as err:  # noqa: BLE001 - the console works without the 3D view
                 print(f"xwing gcs: 3D view off: {err}", file=sys.stderr)
                 self.scene = None
+                if self._view_socket is not None:
+                    self._view_socket.close()
+                    self._view_socket = None
         # Peer mode: the vehicles' processes connect to the gcs. Client mode: they are clients of the same router.
         router = s.zenoh_connect if s.zenoh_mode == "client" else None
         self.launcher = Launcher(s.zenoh_listen[0] if s.zenoh_listen else "", self.run_dir,
@@ -178,13 +202,16 @@ class GroundStation:
                                  priority=s.vehicle_priority)
         port = s.port
         origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", *s.origins}
+        # The 3D view's frame has an origin of its own (the view port): its WebSocket says so.
+        view_origins = origins | {with_port(o, s.view_port) for o in origins} if s.view_port else origins
         self.recorder = Recorder(s.home / "logs", meta=self._flight_meta)
         hosts = allowed_hosts(s.host, origins, s.allowed_hosts)
         self.planner = PlanWorkers(budget=s.plan_budget)
         self.planner.start()  # the workers import the planner while the rest starts
         gcs = Gcs(self.fleet, self.tokens, self.launcher, self.scene, origins, allowed_hosts=hosts,
                   planner=self.planner, log_dirs=[s.home / "logs", s.home / "onboard", self.run_dir],
-                  recorder=self.recorder)
+                  recorder=self.recorder,
+                  view_port=s.view_port if self._view_socket is not None else None)
         self.gcs = gcs
         self.fleet.add_listener(self.recorder.on_message)
         self._flusher = threading.Thread(target=self._flush_logs, name="log-flush", daemon=True)
@@ -206,7 +233,8 @@ class GroundStation:
         if self.scene is not None:
             from gcs.viser_proxy import mount_viser
 
-            mount_viser(self.app, self.scene.port, "/viser", allowed_origins=origins, sessions=gcs.viser_sessions)
+            mount_viser(self.app, self.scene.port, "/viser", allowed_origins=view_origins, sessions=gcs.viser_sessions,
+                        agent=VIEW3D_AGENT)
             self.fleet.add_listener(self._to_scene)
         for i in range(s.vehicles):
             self.launcher.start(VehicleSpec(f"x{i + 1}", s.airframe, s.controller, None, s.geofence, seed=i,
@@ -264,9 +292,20 @@ class GroundStation:
     def serve(self, open_browser: bool = False) -> int:
         import uvicorn
 
-        config = uvicorn.Config(self.app, host=self.settings.host, port=self.settings.port, log_level="warning",
-                                ws_ping_interval=20.0)
+        s = self.settings
+        config = uvicorn.Config(self.app, host=s.host, port=s.port, log_level="warning", ws_ping_interval=20.0)
         server = uvicorn.Server(config)
+        if self._view_socket is not None:
+            # The 3D view on its own port: another origin, which Chromium (Origin-Agent-Cluster) draws in a renderer
+            # process of its own, so a frame of software WebGL never holds up the console's thread. A second
+            # server on a thread of its own: only the /viser routes answer there (ViewPort), and they share
+            # nothing with the console's event loop but the session cookies (a lock) and viser's loopback port.
+            view = uvicorn.Server(uvicorn.Config(ViewPort(self.app, s.view_port, "/viser"), log_level="warning",
+                                                 ws_ping_interval=20.0, lifespan="off"))
+            self._view_server = view
+            threading.Thread(target=view.run, kwargs={"sockets": [self._view_socket]}, name="view-port",
+                             daemon=True).start()
+            print(f"xwing gcs: 3D view on port {s.view_port} (its own origin; --view-port)", flush=True)
         print(f"xwing gcs: console at {self.console_url()}", flush=True)
         print(f"xwing gcs: viewer link  http://127.0.0.1:{self.settings.port}/?token={self.tokens.viewer}")
         if self.foxglove is not None:
@@ -292,6 +331,12 @@ class GroundStation:
 
     def close(self) -> None:
         self._closing.set()
+        if self._view_server is not None:
+            self._view_server.should_exit = True
+            self._view_server = None
+        if self._view_socket is not None:
+            self._view_socket.close()
+            self._view_socket = None
         for endpoint in self.mavlink:
             endpoint.close()
         self.mavlink = []
@@ -315,3 +360,23 @@ class GroundStation:
         if self.bus is not None:
             self.bus.close()
             self.bus = None
+
+
+def listen_socket(host: str, port: int, option: str):
+    """A listening TCP socket on ``host``:``port`` (uvicorn serves the console and the 3D view on one event loop);
+    a UsageError naming ``option`` when the port is taken or the address is not this machine's."""
+    import socket
+
+    from flight.cli_common import UsageError
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host or "0.0.0.0", port))
+    except OSError as err:
+        sock.close()
+        raise UsageError(f"{option} {port}: cannot listen on {host or '0.0.0.0'}:{port} ({err.strerror})") from None
+    sock.listen(2048)
+    sock.set_inheritable(True)
+    return sock

@@ -10,6 +10,9 @@ the client's ``viser-v<version>`` subprotocol is passed through (viser refuses a
 CORS middleware does not cover WebSockets, so the handshake checks the Origin header here: with
 ``allowed_origins`` given, any other origin (or none) is refused before the upgrade (HTTP 403, close 1008).
 
+With ``agent`` given, viser's page gets that script as its first (``<script src="{prefix}/xwing-agent.js">``
+at the top of its head, before viser's own): the console's side of the frame (gcs/up.py VIEW3D_AGENT).
+
 The scene is live: only a browser holding a session cookie (``xwing_viser``, issued by
 ``POST /api/viser/session`` to a viewer or operator token, :class:`ViserSessions`) gets the page or the
 socket; without one HTTP answers 401 saying how to get one, and the WebSocket is closed with 1008 before
@@ -20,10 +23,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gzip
+import re
 import secrets
 import threading
 import time
 from collections import OrderedDict
+from pathlib import Path
 from urllib.parse import quote
 
 import fastapi
@@ -48,6 +54,9 @@ MAX_SESSIONS = 256
 NO_SESSION_TEXT = ("401 Unauthorized: the 3D view needs a session cookie: POST /api/viser/session with the viewer "
                    "or operator token (Authorization: Bearer TOKEN); the console does this when it opens\n")
 _PATH_SAFE = "/!$&'()*+,;=:@~-._"
+AGENT_NAME = "xwing-agent.js"
+"""The agent script's file name under the prefix."""
+_HEAD = re.compile(rb"<head[^>]*>", re.IGNORECASE)
 # Codes a close frame may carry (RFC 6455 7.4): 1005, 1006 and 1015 only describe what happened.
 _UNSENDABLE = {1004, 1005, 1006, 1015}
 
@@ -96,12 +105,14 @@ def mount_viser(
     allowed_origins: set[str] | None = None,
     *,
     sessions: ViserSessions,
+    agent: Path | None = None,
 ) -> None:
     """Proxy ``GET {prefix}/...`` and the viser WebSocket to viser on 127.0.0.1:``target_port``.
 
     ``{prefix}`` redirects to ``{prefix}/``. ``allowed_origins`` holds origins such as
     ``"http://127.0.0.1:8000"`` (compared case-insensitively); None accepts any origin. Every request needs
     a cookie ``xwing_viser`` that ``sessions`` issued (401, or close 1008 before accept, without one).
+    ``agent``: a script put into viser's page ahead of its own (served as ``{prefix}/xwing-agent.js``).
     """
     if not prefix.startswith("/") or prefix.endswith("/"):
         raise ValueError(f"prefix {prefix!r}: must start with '/' and not end with '/'")
@@ -121,21 +132,43 @@ def mount_viser(
         query = request.url.query
         return RedirectResponse(f"{prefix}/" + (f"?{query}" if query else ""), status_code=307)
 
+    tag = f'<script src="{prefix}/{AGENT_NAME}"></script>'.encode()
+    pages: dict[bytes, tuple[bytes, bytes]] = {}  # viser's page -> (with the agent, gzipped): one entry per viser
+
+    def with_agent(page: bytes) -> tuple[bytes, bytes]:
+        if page not in pages:
+            m = _HEAD.search(page)
+            out = page[:m.end()] + tag + page[m.end():] if m else tag + page
+            pages.clear()
+            pages[page] = (out, gzip.compress(out, compresslevel=6))
+        return pages[page]
+
+    async def agent_script(request: Request) -> Response:
+        if not has_session(request):
+            return no_session()
+        return Response(agent.read_bytes(), media_type="text/javascript", headers={"cache-control": "no-cache"})
+
     async def static(request: Request, path: str) -> Response:
         if not has_session(request):
             return no_session()
         target = "/" + quote(path, safe=_PATH_SAFE) + (f"?{request.url.query}" if request.url.query else "")
         gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
+        page = agent is not None and path in ("", "index.html")  # viser's page: the agent goes in, unpacked
         try:
             status, headers, body = await asyncio.wait_for(
-                _http_get(target_port, target, "gzip" if gzip_ok else "identity"), HTTP_TIMEOUT
+                _http_get(target_port, target, "gzip" if gzip_ok and not page else "identity"), HTTP_TIMEOUT
             )
         except (OSError, TimeoutError, ValueError, asyncio.IncompleteReadError) as err:
             return Response(f"viser unavailable: {type(err).__name__}\n", status_code=502, media_type="text/plain")
         out = {"vary": "Accept-Encoding", "cache-control": "no-cache"}
         for key in ("content-type", "content-encoding"):
-            if key in headers:
+            if key in headers and headers[key] != "identity":
                 out[key] = headers[key]
+        if page and status == 200 and headers.get("content-encoding", "identity") == "identity":
+            plain, packed = with_agent(body)
+            body = packed if gzip_ok else plain
+            if gzip_ok:
+                out["content-encoding"] = "gzip"
         return Response(body, status_code=status, headers=out)
 
     async def socket(websocket: WebSocket) -> None:
@@ -150,6 +183,8 @@ def mount_viser(
         await proxy_websocket(websocket, url, list(websocket.scope.get("subprotocols", [])), MAX_BODY)
 
     app.add_api_route(prefix, redirect, methods=["GET"], include_in_schema=False)
+    if agent is not None:
+        app.add_api_route(f"{prefix}/{AGENT_NAME}", agent_script, methods=["GET"], include_in_schema=False)
     app.add_api_route(prefix + "/{path:path}", static, methods=["GET"], include_in_schema=False)
     app.add_api_websocket_route(prefix, socket)
     app.add_api_websocket_route(prefix + "/{path:path}", socket)

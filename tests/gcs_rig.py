@@ -48,8 +48,11 @@ class GcsRig:
         zenoh = ["--zenoh-mode", "client", "--zenoh-connect", router] if router else ["--zenoh-listen", self.zenoh]
         argv = [sys.executable, "-m", "xwing", command, "--no-browser", "--home", str(self.home), "--port",
                 str(self.port), "--vehicles", str(vehicles), *zenoh, *extra]
+        self.view_port = free_port() if scene else None  # the 3D view's own port (its own origin)
         if not scene:
             argv.append("--no-3d")
+        elif "--view-port" not in extra:
+            argv += ["--view-port", str(self.view_port)]
         env = {k: v for k, v in os.environ.items() if k not in ("XWING_TOKEN", "XWING_VIEWER_TOKEN")}
         self.log_path = self.home / "gcs.out"
         self.home.mkdir(parents=True, exist_ok=True)

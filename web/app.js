@@ -793,19 +793,23 @@ const VIEW3D_SESSION_MS = 3600 * 1000;
 
 /**
  * The 3D view's session cookie (POST /api/viser/session with this tab's token; the /viser proxy refuses
- * anything without one): "ok", or the note to show instead of the view.
+ * anything without one) and where the view is: ``{src}``, its address, or ``{note}`` to show instead of it.
  */
-/** @type {Promise<string> | null} */
+/** @type {Promise<{src: string} | {note: string}> | null} */
 let view3dSession = null;  // the promise of the first session cookie, asked for once the view is first shown
 
-async function openView3dSession() {
-  if (!token) return "3D view: open the console with the viewer or operator token (?token=...) to see it";
+/** @param {string} query the view's own query (e.g. ?darkMode) */
+async function openView3dSession(query) {
+  if (!token) return { note: "3D view: open the console with the viewer or operator token (?token=...) to see it" };
   try {
-    await post("/api/viser/session");
-    return "ok";
+    /** @type {import("./types/wire").ViewSession} */
+    const at = await post("/api/viser/session");
+    // Its own port is another origin: the browser draws it in a process of its own (docs/console.md).
+    const origin = at.port ? `${location.protocol}//${location.hostname}:${at.port}` : "";
+    return { src: `${origin}${at.path}${query}` };
   } catch (err) {
-    if (err instanceof ApiError && err.status === 404) return "3D view off (the gcs runs with --no-3d)";
-    return `3D view refused: ${err.message}`;
+    if (err instanceof ApiError && err.status === 404) return { note: "3D view off (the gcs runs with --no-3d)" };
+    return { note: `3D view refused: ${err.message}` };
   }
 }
 
@@ -825,112 +829,17 @@ const MAX_3D_LAG_MS = Number(new URLSearchParams(location.search).get("max3dlag"
 const LAG_PERIOD_MS = 50;
 /** The 3D view gets this long after it loads before its rate counts [ms]: the first frames compile shaders. */
 const VIEW3D_WARMUP_MS = 5000;
+/** A frame that has not reported for 2 s counts as drawing nothing only this long after it loaded [ms]: its first
+ * frames compile shaders and take its scene in, holding its thread for seconds (on this 2-core machine without a
+ * GPU, 5-12 s in a process of its own beside a flying vehicle), and a frame with no viser page in it never reports. */
+const VIEW3D_SILENT_MS = 15000;
 /** ... and must stay below MIN_3D_FPS this long [ms] before the map takes over. */
 const VIEW3D_SLOW_MS = 5000;
-/** viser's notice that WebGL runs on the CPU covers the scene; the console says it in the 3D view's title. */
-const SOFTWARE_GL_TOAST = "Software WebGL rendering detected";
-
-/** Share of the page's main thread the 3D view may take to draw: a same-origin frame draws on the console's own
- * thread, and software WebGL would otherwise take all of it (the plots, the instruments and the stream's
- * handling wait behind each frame). */
-const VIEW3D_BUDGET = 0.4;
-/** The 3D view draws at most this often [fps]: a monitoring view needs no more, and without a GPU each frame costs
- * the GPU process (software WebGL) more than the frame's own script, which the budget cannot see. */
-const VIEW3D_MAX_FPS = 12;
-
 /**
- * Give the 3D view's frame a budget of its page's main thread: its animation frames (viser's render loop asks
- * for one per frame) are granted only as often as their measured cost allows within ``share``, and at most
- * ``maxFps`` a second. Callbacks keep
- * their order and arguments; cancelAnimationFrame still works.
- * @param {Window & typeof globalThis} win the frame's window
- * @param {number} share 0..1
- * @param {number} maxFps frames per second at most
+ * What the 3D view's frame says once a second (web/view3d-agent.js, through postMessage): the frames it was
+ * granted per second, the share of its thread they took and whether viser drew in software.
+ * @typedef {{xwing: "view3d", fps: number, busy: number, software: boolean}} View3dReport
  */
-function budgetFrames(win, share, maxFps) {
-  const nativeRaf = win.requestAnimationFrame.bind(win);
-  /** @type {Map<number, FrameRequestCallback>} */
-  const queue = new Map();
-  let nextId = 1;
-  let allowedAt = 0;
-  let scheduled = false;
-  const run = (/** @type {number} */ t) => {
-    const batch = [...queue.values()];
-    queue.clear();
-    const t0 = performance.now();
-    for (const cb of batch) cb(t);  // what they ask for meanwhile waits: ``scheduled`` is still set
-    const cost = performance.now() - t0;
-    allowedAt = t0 + Math.max(cost / share, 1000 / maxFps);  // this page's clock (the frame's t has its own origin)
-    scheduled = false;
-    if (queue.size) schedule();
-  };
-  const schedule = () => {
-    if (scheduled) return;
-    scheduled = true;
-    const wait = allowedAt - performance.now();
-    if (wait > 0) win.setTimeout(() => nativeRaf(run), wait);
-    else nativeRaf(run);
-  };
-  win.requestAnimationFrame = (cb) => {
-    const id = nextId++;
-    queue.set(id, cb);
-    schedule();
-    return id;
-  };
-  win.cancelAnimationFrame = (id) => { queue.delete(id); };
-}
-
-/**
- * Count the 3D view's animation frames inside its (same-origin) frame: how often viser can draw, which on a
- * machine without a GPU is what the operator sees. Calls ``onRate`` once a second with frames per second.
- * @param {HTMLIFrameElement} frame
- * @param {(fps: number) => void} onRate
- * @returns {() => void} stops counting
- */
-function probeFrameRate(frame, onRate) {
-  const win = frame.contentWindow;
-  if (!win) return () => {};
-  let frames = 0;
-  let running = true;
-  const count = () => {
-    frames += 1;
-    if (running) win.requestAnimationFrame(count);
-  };
-  win.requestAnimationFrame(count);
-  let since = performance.now();
-  const timer = setInterval(() => {
-    const now = performance.now();
-    onRate(frames * 1000 / (now - since));
-    frames = 0;
-    since = now;
-  }, 1000);
-  return () => {
-    running = false;
-    clearInterval(timer);
-  };
-}
-
-/**
- * Hide viser's software-rendering notice inside the frame (the console's own title says it instead); any other
- * notice of viser's stays.
- * @param {HTMLIFrameElement} frame
- * @param {() => void} onSoftware called when the notice was seen
- */
-function hideSoftwareGlToast(frame, onSoftware) {
-  const doc = frame.contentDocument;
-  if (!doc || !doc.body) return;
-  const sweep = () => {
-    // The frame's elements are its own window's HTMLElements (instanceof this page's class is false).
-    for (const el of /** @type {NodeListOf<HTMLElement>} */ (doc.querySelectorAll('[role="alert"], .mantine-Notification-root'))) {
-      if (el.style && el.style.display !== "none" && (el.textContent || "").includes(SOFTWARE_GL_TOAST)) {
-        el.style.display = "none";
-        onSoftware();
-      }
-    }
-  };
-  new MutationObserver(sweep).observe(doc.body, { childList: true, subtree: true });
-  sweep();
-}
 
 /** @type {number[]} how late the page's lag timer fired [ms], over the last VIEW3D_SLOW_MS */
 const lags = [];
@@ -959,11 +868,9 @@ function initView3d() {
   const note = $("view3d-off");
   const paused = $("view3d-paused");
   const fpsBadge = $("view3d-fps");
-  const src = frame.dataset.src || "";
-  let stopProbe = () => {};
+  let src = "";
   let loadedAt = 0;
   let slowSince = 0;
-  let software = false;
   /** The map stands in whenever the 3D view is not drawing; the frame draws nothing while paused. */
   const showMap = (/** @type {boolean} */ on, /** @type {string} */ why) => {
     map.root.hidden = !on;
@@ -976,16 +883,17 @@ function initView3d() {
   const show = async (on, keep = true) => {
     toggle.checked = on;
     if (keep) localStorage.setItem(VIEW3D_KEY, on ? "on" : "off");
-    stopProbe();
     fpsBadge.textContent = "";
+    loadedAt = 0;  // the frame's rate counts again once its page has loaded
     if (on && !view3dSession) {
-      view3dSession = openView3dSession();
+      view3dSession = openView3dSession(new URL(frame.dataset.src || "/", location.href).search);
       setInterval(renewView3dSession, VIEW3D_SESSION_MS);
     }
-    const state = on && view3dSession ? await view3dSession : "ok";
+    const at = on && view3dSession ? await view3dSession : { note: "" };
     if (toggle.checked !== on) return;  // toggled again while the session was asked for
-    const ready = state === "ok";
-    note.textContent = ready ? note.textContent : state;
+    const ready = "src" in at;
+    if ("src" in at) src = at.src;
+    else if (at.note) note.textContent = at.note;
     note.hidden = !on || ready;
     frame.hidden = !on || !ready;
     showMap(!on || !ready, on ? "" : keep ? "3D view paused: the 2D map shows the vehicles" : paused.textContent);
@@ -995,48 +903,47 @@ function initView3d() {
   toggle.addEventListener("change", () => show(toggle.checked));
   show(localStorage.getItem(VIEW3D_KEY) !== "off");
   frame.addEventListener("load", () => {
-    if (!toggle.checked || frame.getAttribute("src") !== src) return;
-    // Same origin: a JSON 404 body in the frame means the gcs runs without the 3D view.
-    let off = false;
-    try {
-      const doc = frame.contentDocument;
-      off = Boolean(doc && doc.body) && /"detail"\s*:/.test(doc?.body.textContent || "") && !doc?.querySelector("script");
-    } catch {
-      off = false;
-    }
-    frame.hidden = off;
-    $("view3d-off").hidden = !off;
-    if (off) {
-      showMap(true, "the 2D map shows the vehicles");
-      return;
-    }
-    hideSoftwareGlToast(frame, () => { software = true; });
-    const win = /** @type {(Window & typeof globalThis) | null} */ (frame.contentWindow);
-    if (win) budgetFrames(win, VIEW3D_BUDGET, VIEW3D_MAX_FPS);
+    if (!toggle.checked || !src || frame.getAttribute("src") !== src) return;
     loadedAt = performance.now();
     slowSince = 0;
-    stopProbe();
-    stopProbe = probeFrameRate(frame, (fps) => {
-      const now = performance.now();
-      fpsBadge.textContent = `${fps.toFixed(0)} fps${software ? " · software WebGL" : ""}`;
-      fpsBadge.dataset.fps = String(fps);
-      fpsBadge.className = `small-text ${fps < MIN_3D_FPS ? "warn-text" : "muted"}`;
-      const lag = lagP95();
-      fpsBadge.dataset.lagMs = String(lag);
-      if (now - loadedAt < VIEW3D_WARMUP_MS || document.hidden) return;
-      if (fps >= MIN_3D_FPS && lag <= MAX_3D_LAG_MS) {
-        slowSince = 0;
-        return;
-      }
-      if (!slowSince) slowSince = now;
-      if (now - slowSince < VIEW3D_SLOW_MS) return;
-      const why = fps < MIN_3D_FPS ? `it drew ${fps.toFixed(1)} fps (below ${MIN_3D_FPS})`
-        : `it held this page up by ${lag.toFixed(0)} ms (p95, above ${MAX_3D_LAG_MS})`;
-      paused.textContent = `3D view paused: ${why}; the 2D map stands in (tick show to try 3D again)`;
-      logEvent({ wall: Date.now() / 1000, level: "warning", topic: "console", text: paused.textContent });
-      show(false, false);
-    });
   });
+  // The frame's agent reports once a second; a frame that never reports (no viser page in it) never counts as
+  // drawing, and after the warm-up and the slow period the map takes over.
+  let heardAt = 0;
+  window.addEventListener("message", (event) => {
+    if (event.source !== frame.contentWindow || event.data?.xwing !== "view3d") return;
+    heardAt = performance.now();
+    judge(/** @type {View3dReport} */ (event.data));
+  });
+  setInterval(() => {
+    const now = performance.now();
+    if (toggle.checked && loadedAt && now - loadedAt > VIEW3D_SILENT_MS && now - heardAt > 2000) {
+      judge({ xwing: "view3d", fps: 0, busy: 0, software: false });
+    }
+  }, 1000);
+  const judge = (/** @type {View3dReport} */ r) => {
+    if (!toggle.checked || !loadedAt) return;
+    const now = performance.now();
+    fpsBadge.textContent = `${r.fps.toFixed(0)} fps${r.software ? " · software WebGL" : ""}`;
+    fpsBadge.dataset.fps = String(r.fps);
+    fpsBadge.className = `small-text ${r.fps < MIN_3D_FPS ? "warn-text" : "muted"}`;
+    const lag = lagP95();
+    fpsBadge.dataset.lagMs = String(lag);
+    if (now - loadedAt < VIEW3D_WARMUP_MS || document.hidden) return;
+    if (r.fps >= MIN_3D_FPS && lag <= MAX_3D_LAG_MS) {
+      slowSince = 0;
+      return;
+    }
+    if (!slowSince) slowSince = now;
+    if (now - slowSince < VIEW3D_SLOW_MS) return;
+    const why = r.fps < MIN_3D_FPS ? `it drew ${r.fps.toFixed(1)} fps (below ${MIN_3D_FPS})`
+      : `it held this page up by ${lag.toFixed(0)} ms (p95, above ${MAX_3D_LAG_MS})`;
+    paused.textContent = `3D view paused: ${why}; the 2D map stands in (tick show to try 3D again)`;
+    paused.dataset.wall = String(Date.now() / 1000);  // when it handed over (a test reads it)
+    logEvent({ wall: Date.now() / 1000, level: "warning", topic: "console", text: paused.textContent });
+    loadedAt = 0;
+    show(false, false);
+  };
 }
 
 // ---- start ----------------------------------------------------------------------------------------

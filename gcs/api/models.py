@@ -38,6 +38,14 @@ class WhoAmI(BaseModel):
     console: str = Field(description="this console's id (X-Xwing-Console)")
 
 
+class ViewSession(BaseModel):
+    """Where the 3D view is, once its session cookie is set."""
+
+    port: int | None = Field(description="the view's own port (a separate origin: the browser draws it in a process "
+                                          "of its own); null: this port")
+    path: str = Field(description="its path, e.g. /viser/")
+
+
 # ---- vehicles --------------------------------------------------------------------------------------------
 class VehicleSummary(BaseModel):
     """One vehicle as GET /api/vehicles lists it (gcs/fleet.py VehicleView.summary, control and processes)."""
@@ -312,5 +320,5 @@ class ReplaySummary(BaseModel):
 
 RECEIVED = (Health, WhoAmI, VehicleSummary, VehicleDetail, Airframe, Builtin, ParamsSchema, ParamsValues,
             PlanResponse, UploadReply, ControlReply, ReleaseReply, SourceReply, HeartbeatReply, LogEntry,
-            ReplayData, ReplaySummary, TrimCurve)
+            ReplayData, ReplaySummary, TrimCurve, ViewSession)
 """The REST answers, for gcs/webtypes.py."""

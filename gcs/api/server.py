@@ -11,7 +11,7 @@ from fastapi import APIRouter, Request, Response
 from flight import schemas as S
 from gcs.api.deps import GcsDep, Role
 from gcs.api.errors import documented, refuse
-from gcs.api.models import Health, WhoAmI
+from gcs.api.models import Health, ViewSession, WhoAmI
 from gcs.auth import OPERATOR, VIEWER
 from gcs.server import console_id
 from gcs.viser_proxy import COOKIE as VISER_COOKIE
@@ -38,17 +38,17 @@ def message_schemas() -> dict:
     return S.json_schemas()
 
 
-@router.post("/api/viser/session", status_code=204, response_class=Response, responses=documented(401, 404))
-async def viser_session(request: Request, gcs: GcsDep, role: Role) -> Response:
-    """A session cookie for the 3D view (``xwing_viser``: HttpOnly, SameSite=Strict, Path=/viser, 12 h); a
-    viewer or operator token in the header. The /viser proxy refuses any request without a live one."""
+@router.post("/api/viser/session", response_model=ViewSession, responses=documented(401, 404))
+async def viser_session(request: Request, gcs: GcsDep, role: Role, response: Response) -> dict:
+    """A session cookie for the 3D view (``xwing_viser``: HttpOnly, SameSite=Strict, Path=/viser, 12 h; a cookie
+    names no port, so the view's own port gets it too) and where the view is; a viewer or operator token in the
+    header. The /viser proxy refuses any request without a live one."""
     if role not in (OPERATOR, VIEWER):
         refuse(401, "unauthorized", "the 3D view needs the viewer or operator token (Authorization: Bearer TOKEN)",
                headers={"WWW-Authenticate": "Bearer"})
     if gcs.scene is None:
         refuse(404, "not_found", "3D view off (the gcs runs with --no-3d)")
     sessions = gcs.viser_sessions
-    out = Response(status_code=204)
-    out.set_cookie(VISER_COOKIE, sessions.issue(time.monotonic()), max_age=int(sessions.lifetime),
-                   path="/viser", httponly=True, samesite="strict", secure=request.url.scheme == "https")
-    return out
+    response.set_cookie(VISER_COOKIE, sessions.issue(time.monotonic()), max_age=int(sessions.lifetime),
+                        path="/viser", httponly=True, samesite="strict", secure=request.url.scheme == "https")
+    return {"port": gcs.view_port, "path": "/viser/"}

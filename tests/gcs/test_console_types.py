@@ -53,7 +53,7 @@ def test_committed_wire_types_are_what_the_models_give():
               "ReplayMode", "ReplayState", "ReplayTelemetry", "ReplayTrajectory", "Report", "ScenePose",
               "TrimPoint", "ValidationItem", "Violation"}
     models = len(webtypes.RECEIVED) + len(webtypes.SENT) + len(webtypes.PARTIAL)
-    assert text.count("export interface ") == models + len(nested) == 48
+    assert text.count("export interface ") == models + len(nested) == 49
     assert all(f"export interface {n} {{" in text for n in nested)
     assert "  controlled_by: string | null;" in text  # a REST answer (VehicleSummary): every field present
     assert "  holder?: string | null;" in text  # the error body: an extra that does not apply is left out

@@ -207,10 +207,19 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
             while time.time() - t0 < WINDOW_S:
                 readings.append(read_page(page))
                 time.sleep(1.0)
-            page_p95 = read_page(page)["p95"]  # the page's own window: its last minute of states
+            t1 = time.time()
+            # The page's own measurements of the same minute (its shown p95 covers its last minute of states,
+            # which began a few seconds before this window: the ramp, and a 3D view handed over late).
+            page_p95 = page.evaluate("""([t0, t1]) => {
+                const o = performance.timeOrigin;
+                const ages = window.xwing.app.latencies.filter(x => (o + x.t) / 1000 >= t0 && (o + x.t) / 1000 <= t1)
+                    .map(x => x.age).sort((a, b) => a - b);
+                return ages.length ? ages[Math.min(ages.length - 1, Math.floor(0.95 * ages.length))] : null;
+            }""", [t0, t1])
+            shown_p95 = read_page(page)["p95"]
+            handed = page.evaluate("() => Number(document.getElementById('view3d-paused').dataset.wall || 'NaN')")
             shot(page, "circles")
             page.locator(".plots-panel").screenshot(path=str(ARTIFACTS / "console-live-plots.png"))
-            t1 = time.time()
             flown = [s for s in probe.states[n0:] if t0 <= s[0] <= t1]
             events = c.events("x1")
             mode = c.mode("x1")
@@ -228,8 +237,11 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
               f"{1e3 * test_p95:.0f} ms ({len(flown)} states), clock offset {readings[-1]['offset_ms']:.1f} ms "
               f"(rtt {readings[-1]['rtt_ms']:.1f} ms); plots {min(plot_hz):.1f}-{max(plot_hz):.1f} Hz (median "
               f"{statistics.median(plot_hz):.1f}); 3D view {min(fps3d, default=0):.0f}-{max(fps3d, default=0):.0f} "
-              f"fps, 2D map shown in {map_shown} of {len(readings)} readings; real-time factor {rtf:.3f}; mode {mode}")
+              f"fps, 2D map shown in {map_shown} of {len(readings)} readings (handed over "
+              f"{'never' if math.isnan(handed) else f'{t0 - handed:.1f} s before the minute'}); the page's shown p95 "
+              f"(its last minute) {1e3 * shown_p95:.0f} ms; real-time factor {rtf:.3f}; mode {mode}")
         for k, v in (("page_p95_ms", 1e3 * page_p95), ("test_p95_ms", 1e3 * test_p95), ("rtf", rtf),
+                     ("shown_p95_ms", 1e3 * shown_p95),
                      ("plot_hz_min", min(plot_hz)), ("plot_hz_median", statistics.median(plot_hz)),
                      ("fps3d_median", statistics.median(fps3d) if fps3d else 0.0), ("map_shown_s", map_shown)):
             record_property(k, round(v, 3))

@@ -284,17 +284,23 @@ def test_every_xwing_process_is_a_client_of_the_router(auth, tmp_path):
 
 
 def test_the_gcs_is_published_on_port_8000_on_loopback_by_default():
+    """The console on 8000, its 3D view's own port on 8001 (published under the number the gcs listens on: the
+    page asks the gcs for it), both on loopback unless XWING_GCS_BIND says otherwise."""
     for name, services in resolutions().items():
         gcs = services["gcs"]
-        assert gcs["ports"] == [("127.0.0.1", "8000", 8000, "tcp")], f"{name}: {gcs['ports']}"
+        assert gcs["ports"] == [("127.0.0.1", "8000", 8000, "tcp"), ("127.0.0.1", "8001", 8001, "tcp")], \
+            f"{name}: {gcs['ports']}"
         cmd = gcs["command"]
         assert cmd[0] == "gcs" and option(cmd, "--host") == ["0.0.0.0"] and option(cmd, "--port") == ["8000"]
+        assert option(cmd, "--view-port") == ["8001"], cmd
         assert "--no-browser" in cmd
         assert ("gcs-home", XWING_HOME, False) in gcs["volumes"], f"{name}: the tokens and logs must persist"
         assert services["zenohd"]["ports"][0][0] == "127.0.0.1", f"{name}: the router is open beyond the host"
-    published = resolutions((("XWING_GCS_BIND", "0.0.0.0"), ("XWING_GCS_PORT", "8080")))
+    published = resolutions((("XWING_GCS_BIND", "0.0.0.0"), ("XWING_GCS_PORT", "8080"),
+                             ("XWING_GCS_VIEW_PORT", "9001")))
     for name, services in published.items():
-        assert services["gcs"]["ports"] == [("0.0.0.0", "8080", 8000, "tcp")], name
+        assert services["gcs"]["ports"] == [("0.0.0.0", "8080", 8000, "tcp"), ("0.0.0.0", "9001", 9001, "tcp")], name
+        assert option(services["gcs"]["command"], "--view-port") == ["9001"], name
 
 
 def test_the_router_is_the_official_zenohd_on_the_zenoh_version_in_use():

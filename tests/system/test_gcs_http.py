@@ -107,7 +107,7 @@ def test_the_3d_view_needs_a_session_cookie(rig):
     r = anon.get("/viser/")
     assert r.status_code == 401 and "POST /api/viser/session" in r.text, r.text
     r = rig.http(rig.viewer).post("/api/viser/session")
-    assert r.status_code == 204, r.text
+    assert r.status_code == 200 and r.json() == {"port": rig.view_port, "path": "/viser/"}, r.text
     cookie = SimpleCookie(r.headers["set-cookie"])["xwing_viser"]
     assert len(cookie.value) >= 40 and cookie["path"] == "/viser" and cookie["httponly"]
     assert cookie["samesite"].lower() == "strict" and cookie["max-age"] == str(12 * 3600)
@@ -130,6 +130,44 @@ def test_the_3d_view_needs_a_session_cookie(rig):
     assert len(asyncio.run(first_frame())) > 16  # viser's scene, through the proxy
 
 
+def test_the_3d_view_has_a_port_and_an_origin_of_its_own(rig):
+    """The 3D view's own port (``--view-port``; GcsRig gives a free one) serves /viser and nothing else, each answer
+    marked Origin-Agent-Cluster (Chromium then draws the frame in a process of its own: docs/console.md); the
+    session cookie the console's port set opens it (a cookie names no port); its WebSocket is accepted from the
+    view's own origin, any other refused; viser's page carries the console's agent script first."""
+    view = f"http://127.0.0.1:{rig.view_port}"
+    r = rig.http(rig.viewer).post("/api/viser/session")
+    jar = {"xwing_viser": SimpleCookie(r.headers["set-cookie"])["xwing_viser"].value}
+    page = httpx.get(f"{view}/viser/?darkMode", cookies=jar, headers={"Accept-Encoding": "gzip"})
+    assert page.status_code == 200 and page.headers["origin-agent-cluster"] == "?1", page.headers
+    assert page.headers["content-encoding"] == "gzip" and b"<title>Viser</title>" in page.content
+    head = page.content[:page.content.index(b"</head>")]
+    assert head.count(b'<script src="/viser/xwing-agent.js"></script>') == 1, head[:400]
+    assert head.index(b"xwing-agent.js") < head.index(b"<script", head.index(b"xwing-agent.js") + 10)
+    agent = httpx.get(f"{view}/viser/xwing-agent.js", cookies=jar)
+    assert agent.status_code == 200 and b"postMessage" in agent.content
+    assert "javascript" in agent.headers["content-type"]
+    assert httpx.get(f"{view}/viser/xwing-agent.js").status_code == 401  # no session, no script either
+    for path in ("/api/health", "/", "/docs", "/openapi.json", "/static/app.js", "/viserx"):
+        r = httpx.get(view + path, cookies=jar)
+        assert r.status_code == 404 and "serves the 3D view only" in r.text, (path, r.status_code, r.text)
+    assert httpx.get(f"{rig.url}/api/health").headers.get("origin-agent-cluster") is None  # the console's port: as was
+    protocol = [f"viser-v{viser.__version__}"]
+    url = f"ws://127.0.0.1:{rig.view_port}/viser"
+    cookie = {"Cookie": f"xwing_viser={jar['xwing_viser']}"}
+
+    async def first_frame(origin: str) -> bytes:
+        async with websockets.connect(url, subprotocols=protocol, origin=origin, proxy=None, open_timeout=5,
+                                      additional_headers=cookie) as ws:
+            return await asyncio.wait_for(ws.recv(), 5)
+
+    assert len(asyncio.run(first_frame(view))) > 16
+    err = ws_refused(url, subprotocols=protocol, origin="http://evil.example", additional_headers=cookie)
+    assert isinstance(err, websockets.exceptions.InvalidStatus) and err.response.status_code == 403, err
+    err = ws_refused(f"ws://127.0.0.1:{rig.view_port}/api/replay", origin=view, additional_headers=cookie)
+    assert isinstance(err, websockets.exceptions.InvalidStatus) and err.response.status_code == 403, err
+
+
 def _listening(pid: int) -> list[tuple[str, int]]:
     """(address, port) of every TCP socket process ``pid`` listens on (from /proc: its fds' inodes)."""
     inodes = socket_inodes(pid)
@@ -149,10 +187,11 @@ def _listening(pid: int) -> list[tuple[str, int]]:
 def test_the_gcs_and_its_3d_view_listen_on_loopback_only(rig):
     listening = _listening(rig.proc.pid)
     zenoh_port = int(rig.zenoh.rsplit(":", 1)[1])
-    others = [(a, p) for a, p in listening if p not in (rig.port, zenoh_port)]
-    print(f"gcs listens on {sorted(listening)} (http {rig.port}, zenoh {zenoh_port}, viser the other)")
+    others = [(a, p) for a, p in listening if p not in (rig.port, rig.view_port, zenoh_port)]
+    print(f"gcs listens on {sorted(listening)} (http {rig.port}, 3D view {rig.view_port}, zenoh {zenoh_port}, viser "
+          "the other)")
     assert all(addr == "127.0.0.1" for addr, _ in listening), listening
-    assert (("127.0.0.1", rig.port) in listening) and len(others) == 1, listening
+    assert {("127.0.0.1", rig.port), ("127.0.0.1", rig.view_port)} <= set(listening) and len(others) == 1, listening
     low, high = map(int, open("/proc/sys/net/ipv4/ip_local_port_range").read().split())
     assert low <= others[0][1] <= high  # an OS-chosen port (scene.py asks viser for port 0), not viser's 8080
 

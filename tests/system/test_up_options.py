@@ -49,3 +49,24 @@ def test_vehicle_priority_normal_reaches_sim_and_flight_and_a_bad_one_is_refused
                 assert f.read().split()[-1] == "0", name
     finally:
         rig.close()
+
+
+def test_a_view_port_that_is_taken_or_the_consoles_own_is_refused_before_anything_starts(tmp_path):
+    """``--view-port``: a port another process holds, or the console's own, is exit code 2 naming the option, and
+    no vehicle process was started (the run's folder holds no process log)."""
+    import socket
+
+    from gcs_rig import free_port
+
+    port = free_port()
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen(1)
+        taken = held.getsockname()[1]
+        for view, words in ((taken, f"--view-port {taken}: cannot listen on 127.0.0.1:{taken}"),
+                            (port, "is the console's own port"), (70000, "less than or equal to 65535")):
+            home = tmp_path / f"refused-{view}"
+            r = subprocess.run([sys.executable, "-m", "xwing", "up", "--port", str(port), "--view-port", str(view),
+                                "--no-browser", "--home", str(home)], capture_output=True, text=True, timeout=60)
+            assert r.returncode == 2 and words in r.stderr, (view, r.returncode, r.stderr)
+            assert not list(home.glob("runs/*/*.log")), list(home.glob("runs/*/*"))
