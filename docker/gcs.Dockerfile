@@ -34,7 +34,7 @@ RUN pip install --only-binary=:all: '/tmp/xwing-src[gcs]' \
 
 USER 10001:10001
 WORKDIR /home/xwing
-EXPOSE 8000/tcp
+EXPOSE 8000/tcp 8001/tcp
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s \
   CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=2)"]
 ENTRYPOINT ["xwing"]
