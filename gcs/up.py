@@ -363,8 +363,9 @@ class GroundStation:
 
 
 def listen_socket(host: str, port: int, option: str):
-    """A listening TCP socket on ``host``:``port`` (uvicorn serves the console and the 3D view on one event loop);
-    a UsageError naming ``option`` when the port is taken or the address is not this machine's."""
+    """A listening TCP socket on ``host``:``port`` (the 3D view's server is given it; the console's port is only
+    tried with it, uvicorn binds that one itself); a UsageError naming ``option`` when the port is taken or the
+    address is not this machine's."""
     import socket
 
     from flight.cli_common import UsageError
@@ -378,5 +379,4 @@ def listen_socket(host: str, port: int, option: str):
         sock.close()
         raise UsageError(f"{option} {port}: cannot listen on {host or '0.0.0.0'}:{port} ({err.strerror})") from None
     sock.listen(2048)
-    sock.set_inheritable(True)
     return sock
