@@ -1,7 +1,6 @@
 import atexit
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,9 @@ def pytest_configure(config):
     if not config.getoption("--slow-host"):
         return
     os.sched_setaffinity(0, {0})  # inherited by every process the tests start
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    from busy import busy_loop
+
+    hog = busy_loop()
     os.sched_setaffinity(hog.pid, {0})
     atexit.register(hog.kill)
     config.stash[_HOG] = hog

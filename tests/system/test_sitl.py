@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from busy import busy_loop
 from gcs_rig import socket_inodes
 
 from flight.bus import Bus
@@ -707,7 +708,7 @@ def test_cpu_starvation_holds_or_lands_never_departs(rig, record_property):
     rig.airborne()
     pids = [rig.sim.pid, rig.fl.pid]
     before = {pid: os.sched_getaffinity(pid) for pid in pids}
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    hogs = [busy_loop() for _ in range(2)]
     try:
         for pid in (*pids, *(h.pid for h in hogs)):
             os.sched_setaffinity(pid, {0})
