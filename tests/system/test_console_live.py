@@ -149,14 +149,21 @@ def test_the_attitude_indicator_reads_a_roll_forced_in_the_sim(rig, browser):
 
 def test_the_2d_map_takes_over_from_a_slow_3d_view_and_shows_the_vehicle_where_it_is(rig, browser):
     """With the switch-over rate set above anything a renderer draws (``?min3dfps=1000``), the 3D view is paused
-    after its warm-up and the 5 s below it, the map stands in at >= 20 fps, and the vehicle it draws (its pixel
-    position mapped back to metres) is within 10 cm of the state the gcs serves."""
+    after its warm-up and the 5 s below it, the map stands in at >= 20 fps (within 10 s of showing), and the
+    vehicle it draws (its pixel position mapped back to metres) is within 10 cm of the state the gcs serves."""
     context, page, errors = open_console(browser, rig, "&min3dfps=1000")
     try:
         expect(page.locator("#view3d-paused")).to_contain_text("below 1000", timeout=40_000)
         expect(page.locator("#view3d")).to_have_attribute("src", "about:blank")
         expect(page.locator('[data-testid="map2d"]')).to_be_visible()
-        time.sleep(2.5)  # the map's rate over its 2 s window
+        # The map's rate is over its last 2 s. Right after the hand-over the 3D frame's process is being torn down
+        # (its software WebGL context with it), and the page may draw little for 2-4 s: the rate is read once
+        # the map has settled, and how long that took is reported.
+        took = time.monotonic()
+        time.sleep(2.5)
+        while page.evaluate("() => window.xwing.map.fps") < 20 and time.monotonic() - took < 10.0:
+            time.sleep(0.5)
+        took = time.monotonic() - took
         with Client(rig.url, token=rig.operator) as c:
             drawn = page.evaluate("""() => { const m = window.xwing.map; const s = m.vehicleScreen("x1");
                                             return s && {...m.toWorld(s.x, s.y), fps: m.fps}; }""")
@@ -164,7 +171,8 @@ def test_the_2d_map_takes_over_from_a_slow_3d_view_and_shows_the_vehicle_where_i
         page.locator('[data-testid="map2d"]').screenshot(path=str(ARTIFACTS / "console-live-map2d.png"))
         assert drawn is not None
         off = math.hypot(drawn["x"] - state[0], drawn["y"] - state[1])
-        print(f"2D map: vehicle drawn {100 * off:.1f} cm from its state, {drawn['fps']:.0f} fps")
+        print(f"2D map: vehicle drawn {100 * off:.1f} cm from its state, {drawn['fps']:.0f} fps "
+              f"({took:.1f} s after it showed)")
         assert off <= 0.10, (drawn, state)
         assert drawn["fps"] >= 20, drawn
         assert not errors, errors
