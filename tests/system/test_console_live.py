@@ -32,8 +32,15 @@ pytestmark = [pytest.mark.sitl, pytest.mark.browser]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 VIEWPORT = {"width": 1600, "height": 1500}
 OPEN = {"wait_until": "domcontentloaded", "timeout": 90_000}
-CIRCLE = {"builtin": "circle", "params": {"accel_g": 1.0, "radius": 1.5, "laps": 32.0, "altitude": 1.2}}
-"""A 1 g circle of 1.5 m: 3.8 m/s, a lap in 2.5 s, 32 laps about 80 s (the minute measured, and the ramps)."""
+CIRCLE = {"builtin": "circle", "params": {"accel_g": 1.0, "radius": 1.5, "laps": 44.0, "altitude": 1.2}}
+"""A 1 g circle of 1.5 m: 3.8 m/s, a lap in 2.5 s, 44 laps about 110 s (the minute measured, the ramps and the
+3D view's settling in flight)."""
+VIEW_FLIGHT_S = 15.0
+"""The 3D view kept this long into the flight has settled: its warm-up is long over, and 5 s below its rate hand it
+over [s]."""
+HANDOVER_S = 5.0
+"""After a hand-over the 3D frame's process is torn down (with its software WebGL context): the page may draw
+little for 2-4 s [s]."""
 WINDOW_S = 60.0
 RTF_MIN = 0.95
 """The sim's real-time factor the minute of circles must keep (issue 18's target is 0.98; see the test)."""
@@ -209,6 +216,15 @@ def test_the_console_stays_live_through_a_minute_of_circles_with_the_3d_view_on(
             c.start("x1")
             c.wait_mode("x1", "tracking", timeout=5)
             time.sleep(5.0)  # the ramp up to speed, and the page's p95 window filled with flight
+            # The flight's load can still tip the 3D view under its rate: the minute starts once the view has
+            # settled for flight too (kept VIEW_FLIGHT_S, or handed over and its frame's process gone HANDOVER_S).
+            since = time.time()
+            while time.time() - since < VIEW_FLIGHT_S:
+                handed = page.evaluate("() => Number(document.getElementById('view3d-paused').dataset.wall || 0)")
+                if handed:
+                    time.sleep(max(0.0, handed + HANDOVER_S - time.time()))
+                    break
+                time.sleep(0.5)
             t0 = time.time()
             n0 = len(probe.states)
             readings = []
