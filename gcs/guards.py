@@ -245,18 +245,18 @@ class BodyLimit:
 
 
 class ViewPort:
-    """On port ``port`` (the 3D view's own), only paths under ``prefix`` are served (404 otherwise: the API and the
-    console live on the console's port); each answer there says ``Origin-Agent-Cluster: ?1``. That port is a
-    separate origin of the same site, which Chromium then gives a renderer process of its own (measured: a frame
-    busy 80 ms of every 100 ms held its parent page's timers up by 50 ms p95 same-origin, 3 ms so): software WebGL's
-    frames no longer hold up the console's thread. Other ports pass through untouched."""
+    """The app as the 3D view's own port (``port``, named in the refusal) serves it: only paths under ``prefix``
+    (404 otherwise: the API and the console live on the console's port), each answer marked
+    ``Origin-Agent-Cluster: ?1``. That port is a separate origin of the same site, which Chromium then gives a
+    renderer process of its own (measured: a frame busy 80 ms of every 100 ms held its parent page's timers up by
+    50 ms p95 same-origin, 3 ms so): software WebGL's frames no longer hold up the console's thread. Only the view
+    port's server is given this wrapper (gcs/up.py serve)."""
 
     def __init__(self, app: ASGIApp, port: int, prefix: str):
         self.app, self.port, self.prefix = app, port, prefix
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        server = scope.get("server") or (None, None)
-        if scope["type"] not in ("http", "websocket") or server[1] != self.port:
+        if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
         path = scope.get("path", "")

@@ -837,8 +837,8 @@ const VIEW3D_SILENT_MS = 15000;
 const VIEW3D_SLOW_MS = 5000;
 /**
  * What the 3D view's frame says once a second (web/view3d-agent.js, through postMessage): the frames it was
- * granted per second, the share of its thread they took and whether viser drew in software.
- * @typedef {{xwing: "view3d", fps: number, busy: number, software: boolean}} View3dReport
+ * granted per second and whether viser drew in software.
+ * @typedef {{xwing: "view3d", fps: number, software: boolean}} View3dReport
  */
 
 /** @type {number[]} how late the page's lag timer fired [ms], over the last VIEW3D_SLOW_MS */
@@ -918,7 +918,7 @@ function initView3d() {
   setInterval(() => {
     const now = performance.now();
     if (toggle.checked && loadedAt && now - loadedAt > VIEW3D_SILENT_MS && now - heardAt > 2000) {
-      judge({ xwing: "view3d", fps: 0, busy: 0, software: false });
+      judge({ xwing: "view3d", fps: 0, software: false });
     }
   }, 1000);
   const judge = (/** @type {View3dReport} */ r) => {

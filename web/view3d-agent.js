@@ -27,7 +27,6 @@
   let allowedAt = 0;
   let scheduled = false;
   let frames = 0;
-  let busyMs = 0;
   let software = false;
 
   /** One granted animation frame: every callback asked for since the last, in order, then the next grant. */
@@ -43,7 +42,6 @@
       }
     }
     const cost = performance.now() - t0;
-    busyMs += cost;
     frames += 1;
     allowedAt = t0 + Math.min(MAX_PAUSE_MS, Math.max(cost / VIEW3D_BUDGET, 1000 / VIEW3D_MAX_FPS));
     scheduled = false;
@@ -86,9 +84,8 @@
   setInterval(() => {
     const now = performance.now();
     const span = now - since;
-    const report = { xwing: "view3d", fps: frames * 1000 / span, busy: busyMs / span, software };
+    const report = { xwing: "view3d", fps: frames * 1000 / span, software };
     frames = 0;
-    busyMs = 0;
     since = now;
     // What it says is no secret (a frame rate): any page that embeds the view may hear it.
     if (window.parent !== window) window.parent.postMessage(report, "*");
